@@ -1,0 +1,5 @@
+import sys
+
+from lyapunav.cli import main
+
+sys.exit(main())

@@ -1,0 +1,71 @@
+"""The command line: thin, it parses, calls the API and prints (DESIGN.md).
+
+Each group of commands lives in its own module of this package and is registered below.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+import typer
+
+from lyapunav import __version__
+from lyapunav.errors import LyapunavError
+
+app = typer.Typer(
+    name="lyapunav",
+    help=(
+        "Train DDPG navigation agents and judge their stability with the Lyapunov analysis "
+        "of Cabezas-Olivenza et al. (2023)."
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"lyapunav {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Show the version and exit."
+    ),
+) -> None:
+    """lyapunav: train, analyze and compare navigation agents."""
+
+
+def _register_commands() -> None:
+    from lyapunav.cli import scenario
+
+    app.add_typer(scenario.app, name="scenario")
+
+
+_register_commands()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``lyapunav`` console script; user errors exit with status 2."""
+    try:
+        app(args=argv, prog_name="lyapunav", standalone_mode=False)
+    except LyapunavError as exc:
+        print(f"lyapunav: error: {exc}", file=sys.stderr)
+        return 2
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.ClickException as exc:
+        exc.show()
+        return exc.exit_code
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        print("lyapunav: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""The one definition of the physics: the vehicle, the reward, distances and termination.
+
+Everything here is a pure function of a :class:`~lyapunav.scenario.Scenario` and arrays with any
+leading shape. The functions use ``jax.numpy``: they accept numpy arrays, return JAX arrays, and
+can be traced inside ``jax.jit``, ``jax.vmap`` and ``jax.lax.scan``. No other module writes these
+equations (DESIGN.md).
+
+State s = (x, y, theta) (Eq. 14); action a = U3 = theta_v, the steering direction in radians.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from lyapunav.scenario import Scenario
+
+#: Floor of dist_target in Eq. 13 so that the reward stays finite (SPEC.md, Decision).
+TARGET_DISTANCE_FLOOR = 1e-6
+
+
+def _xy(array) -> jnp.ndarray:
+    return jnp.asarray(array)[..., :2]
+
+
+def target_distance(scenario: Scenario, xy) -> jnp.ndarray:
+    """dist_target = ||(x_t, y_t) - (x, y)|| (Eq. 12; also RelPos of Eq. 6). xy: (..., 2)."""
+    target = jnp.asarray(scenario.target[:2], dtype=jnp.float32)
+    return jnp.linalg.norm(_xy(xy) - target, axis=-1)
+
+
+def obstacle_distance(scenario: Scenario, xy) -> jnp.ndarray:
+    """dist_obs = min_j ||obs_j - (x, y)|| (Eq. 11). xy: (..., 2). +inf without obstacles."""
+    xy = _xy(xy)
+    if len(scenario.obstacles) == 0:
+        return jnp.full(xy.shape[:-1], jnp.inf, dtype=jnp.result_type(xy, jnp.float32))
+    points = jnp.asarray(scenario.obstacles, dtype=jnp.float32)
+    squared = jnp.sum((xy[..., None, :] - points) ** 2, axis=-1)
+    return jnp.sqrt(jnp.min(squared, axis=-1))
+
+
+def reward_terms(scenario: Scenario, xy) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The two terms of Eq. 13 at positions (..., 2): lambda_1 / dist_target^2, lambda_2 dist_obs^2.
+
+    dist_target is floored at ``TARGET_DISTANCE_FLOOR``. A scenario without obstacles has no
+    obstacle term (it is 0 there, where Eq. 11 would be infinite).
+    """
+    dist_target = jnp.maximum(target_distance(scenario, xy), TARGET_DISTANCE_FLOOR)
+    target_term = scenario.lambda_1 / dist_target**2
+    if len(scenario.obstacles) == 0:
+        return target_term, jnp.zeros_like(target_term)
+    return target_term, scenario.lambda_2 * obstacle_distance(scenario, xy) ** 2
+
+
+def reward(scenario: Scenario, xy) -> jnp.ndarray:
+    """reward = lambda_1 (1 / dist_target)^2 + lambda_2 dist_obs^2 (Eq. 13) at (..., 2)."""
+    target_term, obstacle_term = reward_terms(scenario, xy)
+    return target_term + obstacle_term
+
+
+def fd(scenario: Scenario, rel_pos) -> jnp.ndarray:
+    """The heading blend factor fd = 1 / (1 + exp(-alpha_3 RelPos)) (Eq. 7)."""
+    return 1.0 / (1.0 + jnp.exp(-scenario.alpha_3 * jnp.asarray(rel_pos)))
+
+
+def step(scenario: Scenario, state, action) -> jnp.ndarray:
+    """One agent decision and one Euler step of the vehicle (Eqs. 4-10).
+
+    state: (..., 3) = (x, y, theta); action: (...,) steering direction U3 in radians.
+    x' = x + V cos(U3) dt, y' = y + V sin(U3) dt (Eqs. 4-5);
+    theta' = fd atan2(Vy, Vx) + (1 - fd) theta_target (Eqs. 8-10), with fd of Eq. 7 taken at
+    RelPos measured before the move (Eq. 6). atan2 keeps the quadrant (SPEC.md, Decision).
+    """
+    state = jnp.asarray(state)
+    action = jnp.asarray(action)
+    velocity_x = scenario.speed * jnp.cos(action) * scenario.dt
+    velocity_y = scenario.speed * jnp.sin(action) * scenario.dt
+    blend = fd(scenario, target_distance(scenario, state))
+    heading = blend * jnp.arctan2(velocity_y, velocity_x) + (1.0 - blend) * scenario.target[2]
+    return jnp.stack(
+        [state[..., 0] + velocity_x, state[..., 1] + velocity_y, heading], axis=-1
+    ).astype(jnp.result_type(state, jnp.float32))
+
+
+def observe(scenario: Scenario, state) -> jnp.ndarray:
+    """The observation (x, y, theta, RelPos), (..., 4) (SPEC.md, Observation)."""
+    state = jnp.asarray(state)
+    rel_pos = target_distance(scenario, state)
+    return jnp.concatenate([state[..., :3], rel_pos[..., None]], axis=-1)
+
+
+def collided(scenario: Scenario, xy) -> jnp.ndarray:
+    """dist_obs < collision distance (Sec. 2.2). xy: (..., 2)."""
+    return obstacle_distance(scenario, xy) < scenario.collision_distance
+
+
+def outside(scenario: Scenario, xy) -> jnp.ndarray:
+    """Outside the navigation area (leaving it ends the episode, Sec. 2.2). xy: (..., 2)."""
+    xy = _xy(xy)
+    x_min, x_max, y_min, y_max = scenario.area
+    x, y = xy[..., 0], xy[..., 1]
+    return (x < x_min) | (x > x_max) | (y < y_min) | (y > y_max)
+
+
+def reached_goal(scenario: Scenario, xy) -> jnp.ndarray:
+    """Within the goal radius of the target (outcome classification, SPEC.md)."""
+    return target_distance(scenario, xy) <= scenario.goal_radius

@@ -1,0 +1,24 @@
+"""The project's one exception family for errors a user can cause (a bad file, a bad option).
+
+Each message names the file, the field and the problem on one line; the command line prints it
+and exits with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class LyapunavError(ValueError):
+    """An error caused by user input: printed as one line, exit status 2 at the command line."""
+
+
+class ScenarioError(LyapunavError):
+    """A scenario file or scenario value is invalid."""
+
+
+def located(source: object, field: str | None, problem: str) -> str:
+    """Format ``"<source>: <field>: <problem>"`` leaving out the parts that are unknown."""
+    parts = [str(source)] if source else []
+    if field:
+        parts.append(f"key '{field}'")
+    parts.append(problem)
+    return ": ".join(parts)
