@@ -41,9 +41,14 @@ def _root(
 
 
 def _register_commands() -> None:
-    from lyapunav.cli import scenario
+    """Every module of this package that defines ``register(app)`` adds its commands."""
+    import importlib
+    import pkgutil
 
-    app.add_typer(scenario.app, name="scenario")
+    for module_info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"{__name__}.{module_info.name}")
+        if hasattr(module, "register"):
+            module.register(app)
 
 
 _register_commands()

@@ -52,3 +52,7 @@ def check(file: Annotated[Path, typer.Argument(help="Scenario TOML file to valid
     scenario = Scenario.from_toml(file)
     console.print(_summary_table(scenario))
     console.print(f"[green]ok[/green]: {file} is a valid scenario")
+
+
+def register(root: typer.Typer) -> None:
+    root.add_typer(app, name="scenario")
