@@ -24,8 +24,9 @@ def _xy(array) -> jnp.ndarray:
 
 def target_distance(scenario: Scenario, xy) -> jnp.ndarray:
     """dist_target = ||(x_t, y_t) - (x, y)|| (Eq. 12; also RelPos of Eq. 6). xy: (..., 2)."""
-    target = jnp.asarray(scenario.target[:2], dtype=jnp.float32)
-    return jnp.linalg.norm(_xy(xy) - target, axis=-1)
+    xy = _xy(xy)
+    target_x, target_y, _ = scenario.target
+    return jnp.sqrt((xy[..., 0] - target_x) ** 2 + (xy[..., 1] - target_y) ** 2)
 
 
 def obstacle_distance(scenario: Scenario, xy) -> jnp.ndarray:
@@ -34,8 +35,10 @@ def obstacle_distance(scenario: Scenario, xy) -> jnp.ndarray:
     if len(scenario.obstacles) == 0:
         return jnp.full(xy.shape[:-1], jnp.inf, dtype=jnp.result_type(xy, jnp.float32))
     points = jnp.asarray(scenario.obstacles, dtype=jnp.float32)
-    squared = jnp.sum((xy[..., None, :] - points) ** 2, axis=-1)
-    return jnp.sqrt(jnp.min(squared, axis=-1))
+    # x and y apart rather than a (..., N, 2) difference: XLA fuses this into one reduction.
+    gap_x = xy[..., 0, None] - points[:, 0]
+    gap_y = xy[..., 1, None] - points[:, 1]
+    return jnp.sqrt(jnp.min(gap_x * gap_x + gap_y * gap_y, axis=-1))
 
 
 def reward_terms(scenario: Scenario, xy) -> tuple[jnp.ndarray, jnp.ndarray]:

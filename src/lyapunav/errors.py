@@ -15,6 +15,18 @@ class ScenarioError(LyapunavError):
     """A scenario file or scenario value is invalid."""
 
 
+class PresetError(LyapunavError):
+    """A training preset file, a preset override or a training option is invalid."""
+
+
+class AgentFileError(LyapunavError):
+    """An agent file (agent.json + agent.safetensors) is missing, damaged or of another format."""
+
+
+class CheckpointError(LyapunavError):
+    """A training checkpoint cannot be resumed (missing, damaged or from another configuration)."""
+
+
 def located(source: object, field: str | None, problem: str) -> str:
     """Format ``"<source>: <field>: <problem>"`` leaving out the parts that are unknown."""
     parts = [str(source)] if source else []

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import sys
 
-import click
 import typer
+from typer import exceptions as typer_exceptions
 
 from lyapunav import __version__
 from lyapunav.errors import LyapunavError
@@ -61,14 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     except LyapunavError as exc:
         print(f"lyapunav: error: {exc}", file=sys.stderr)
         return 2
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         return exc.exit_code
-    except click.ClickException as exc:
-        exc.show()
-        return exc.exit_code
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt):
         print("lyapunav: interrupted", file=sys.stderr)
         return 130
+    except typer_exceptions.TyperException as exc:  # usage errors: typer's message and status
+        if hasattr(exc, "show"):
+            exc.show()
+        else:
+            print(f"lyapunav: error: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", 2)
     return 0
 
 

@@ -43,7 +43,7 @@ def show(
         )
     console.print(_summary_table(scenario))
     save_figure(scenario_figure(scenario), out)
-    console.print(f"wrote {out}")
+    console.print(f"wrote {out}", soft_wrap=True)
 
 
 @app.command("check")
@@ -51,7 +51,7 @@ def check(file: Annotated[Path, typer.Argument(help="Scenario TOML file to valid
     """Validate a scenario file and print its summary."""
     scenario = Scenario.from_toml(file)
     console.print(_summary_table(scenario))
-    console.print(f"[green]ok[/green]: {file} is a valid scenario")
+    console.print(f"[green]ok[/green]: {file} is a valid scenario", soft_wrap=True)
 
 
 def register(root: typer.Typer) -> None:
