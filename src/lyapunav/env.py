@@ -153,8 +153,12 @@ def observation_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def _transition_vector(functional: NavigationFunctional, vehicle, action) -> jnp.ndarray:
-    """One step of the functional env packed in one float32 vector (one device transfer)."""
+def _transition_vector(functional: NavigationFunctional, vehicle_and_action) -> jnp.ndarray:
+    """One step of the functional env, (x, y, theta, U3) in and one float32 vector out.
+
+    One argument and one result keep the per-step dispatch cost of the Gymnasium env low.
+    """
+    vehicle, action = vehicle_and_action[:3], vehicle_and_action[3]
     result = functional.step(EnvState(vehicle, jnp.zeros((), jnp.int32)), action)
     info = result.info
     return jnp.concatenate(
@@ -260,7 +264,8 @@ class NavigationEnv(gym.Env):
 
     def step(self, action):
         steering = min(max(float(np.asarray(action).reshape(-1)[0]), -math.pi), math.pi)
-        out = np.asarray(self._transition(self._vehicle, np.float32(steering)))
+        packed = np.array((*self._vehicle.tolist(), steering), dtype=np.float32)
+        out = np.asarray(self._transition(packed))
         values = out.tolist()
         self._vehicle = out[0:3]
         self._path.append(self._vehicle)
