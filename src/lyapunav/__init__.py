@@ -30,4 +30,25 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["ENV_ID", "LyapunavError", "Scenario", "ScenarioError", "__version__"]
+#: Imported on first use, so that ``import lyapunav`` stays light (JAX networks, training).
+_LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent": "lyapunav.agent"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'lyapunav' has no attribute {name!r}")
+
+
+__all__ = [
+    "ENV_ID",
+    "Agent",
+    "LyapunavError",
+    "Scenario",
+    "ScenarioError",
+    "__version__",
+    "load_agent",
+    "save_agent",
+]

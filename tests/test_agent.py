@@ -1,0 +1,193 @@
+"""Agent files: save/load round trip, the Agent API, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import lyapunav
+from lyapunav.agent import FORMAT_VERSION, load_agent, save_agent
+from lyapunav.errors import AgentFileError, LyapunavError
+from lyapunav.networks import Networks, input_scaling
+
+
+@pytest.fixture
+def saved(tmp_path, paper):
+    scaling = input_scaling(paper, "area")
+    actor, critic = Networks(scaling).init(jax.random.key(3))
+    folder = save_agent(
+        tmp_path / "agent",
+        actor,
+        critic,
+        {"scenario": paper, "input_scaling": scaling, "seed": 3, "preset": {"name": "test"}},
+    )
+    return folder, actor, critic, scaling
+
+
+def test_round_trip_keeps_weights_scenario_and_metadata(saved, paper):
+    folder, actor, critic, scaling = saved
+    agent = lyapunav.load_agent(folder)
+    for original, loaded in ((actor, agent.actor_params), (critic, agent.critic_params)):
+        same = jax.tree_util.tree_map(np.array_equal, original, loaded)
+        assert all(jax.tree_util.tree_leaves(same))
+    assert agent.scenario.to_dict() == paper.to_dict()
+    np.testing.assert_array_equal(agent.scenario.obstacles, paper.obstacles)
+    assert agent.metadata["seed"] == 3
+    assert agent.metadata["format_version"] == FORMAT_VERSION
+    assert agent.metadata["networks"]["input_scaling"] == scaling.to_dict()
+    assert agent.path == folder
+    assert "jax" in agent.metadata["versions"]
+
+
+@pytest.mark.parametrize("name", ["agent.json", "agent.safetensors"])
+def test_load_accepts_either_file(saved, name):
+    folder = saved[0]
+    agent = load_agent(folder / name)
+    assert agent.path == folder
+
+
+def test_act_and_q_are_batched_numpy_and_match_the_pure_functions(saved):
+    agent = load_agent(saved[0])
+    observations = np.random.default_rng(0).uniform(0, 14, (7, 4)).astype(np.float32)
+    actions = agent.act(observations)
+    assert isinstance(actions, np.ndarray) and actions.shape == (7,)
+    assert np.all(np.abs(actions) <= np.pi)
+    np.testing.assert_allclose(actions, agent.actor_apply(agent.actor_params, observations))
+    assert agent.act(observations[0]).shape == ()
+    np.testing.assert_allclose(agent.act(observations[0]), actions[0], rtol=1e-6)
+    values = agent.q(observations, actions)
+    assert values.shape == (7,)
+    pure = agent.critic_apply(agent.critic_params, observations, actions)
+    np.testing.assert_allclose(values, pure, rtol=1e-6)
+
+
+def test_pure_functions_trace_with_params_as_arguments(saved):
+    agent = load_agent(saved[0])
+    compiled = jax.jit(lambda params, obs: agent.actor_apply(params, obs))
+    observations = np.ones((3, 4), np.float32)
+    np.testing.assert_allclose(compiled(agent.actor_params, observations), agent.act(observations))
+
+
+def test_tensor_names_follow_the_paper(saved):
+    import safetensors.numpy
+
+    tensors = safetensors.numpy.load_file(saved[0] / "agent.safetensors")
+    assert "actor/ActorFC1/kernel" in tensors and "critic/fc5/bias" in tensors
+    assert sum(t.size for n, t in tensors.items() if n.startswith("actor/")) == 2851
+    assert sum(t.size for n, t in tensors.items() if n.startswith("critic/")) == 301
+
+
+def _error(path) -> str:
+    with pytest.raises(AgentFileError) as info:
+        load_agent(path)
+    message = str(info.value)
+    assert "\n" not in message
+    assert isinstance(info.value, LyapunavError)
+    return message
+
+
+def test_missing_folder(tmp_path):
+    assert "missing" in _error(tmp_path / "nowhere")
+
+
+def test_truncated_weights(saved):
+    weights = saved[0] / "agent.safetensors"
+    weights.write_bytes(weights.read_bytes()[:-100])
+    message = _error(saved[0])
+    assert "agent.safetensors" in message and "sha256" in message
+
+
+def _rewrite(folder, change):
+    path = folder / "agent.json"
+    document = json.loads(path.read_text())
+    change(document)
+    path.write_text(json.dumps(document))
+
+
+def test_truncated_weights_with_matching_checksum_is_not_a_safetensors_file(saved):
+    import hashlib
+
+    weights = saved[0] / "agent.safetensors"
+    weights.write_bytes(weights.read_bytes()[:50])
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    _rewrite(saved[0], lambda d: d["weights"].update(sha256=digest))
+    assert "not a valid safetensors file" in _error(saved[0])
+
+
+def test_missing_weights(saved):
+    (saved[0] / "agent.safetensors").unlink()
+    message = _error(saved[0])
+    assert "agent.safetensors" in message and "missing" in message
+
+
+def test_truncated_json(saved):
+    path = saved[0] / "agent.json"
+    path.write_text(path.read_text()[:40])
+    message = _error(saved[0])
+    assert "agent.json" in message and "not valid JSON" in message
+
+
+def test_not_an_agent_file(saved, tmp_path):
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"hello": 1}))
+    assert "key 'format'" in _error(other)
+    pickle_like = tmp_path / "model.pkl"
+    pickle_like.write_bytes(b"\x80\x04\x95 not a json file")
+    assert "not valid JSON" in _error(pickle_like)
+
+
+def test_wrong_format_version(saved):
+    _rewrite(saved[0], lambda d: d.update(format_version=99))
+    message = _error(saved[0])
+    assert "format_version" in message and "99" in message
+
+
+def test_mismatched_tensor_shape(saved, paper):
+    # Weights of networks built for another input size: same names, other shapes.
+    import hashlib
+
+    import safetensors.numpy
+
+    weights = saved[0] / "agent.safetensors"
+    tensors = safetensors.numpy.load_file(weights)
+    tensors["critic/fc1/kernel"] = np.zeros((5, 10), np.float32)
+    data = safetensors.numpy.save(tensors)
+    weights.write_bytes(data)
+    _rewrite(saved[0], lambda d: d["weights"].update(sha256=hashlib.sha256(data).hexdigest()))
+    message = _error(saved[0])
+    assert "critic/fc1/kernel" in message and "(5, 10)" in message
+
+
+def test_missing_and_unexpected_tensor(saved):
+    import hashlib
+
+    import safetensors.numpy
+
+    weights = saved[0] / "agent.safetensors"
+    tensors = safetensors.numpy.load_file(weights)
+    tensors["actor/ActorFC4/kernel"] = tensors.pop("actor/ActorFC3/kernel")
+    data = safetensors.numpy.save(tensors)
+    weights.write_bytes(data)
+    _rewrite(saved[0], lambda d: d["weights"].update(sha256=hashlib.sha256(data).hexdigest()))
+    assert "'actor/ActorFC3/kernel' missing" in _error(saved[0])
+
+
+def test_bad_scenario_in_metadata(saved):
+    _rewrite(saved[0], lambda d: d["scenario"].pop("target"))
+    message = _error(saved[0])
+    assert "agent.json" in message and "target" in message
+
+
+def test_save_is_atomic_and_leaves_no_temporary_files(saved):
+    folder = saved[0]
+    assert sorted(p.name for p in folder.iterdir()) == ["agent.json", "agent.safetensors"]
+
+
+def test_save_rejects_parameters_of_other_networks(tmp_path, paper):
+    actor, critic = Networks().init(jax.random.key(0))
+    with pytest.raises(ValueError, match="Tables 1-2"):
+        save_agent(tmp_path / "a", critic, actor, {"scenario": paper})
+    assert not (tmp_path / "a").exists()
