@@ -34,12 +34,12 @@ def test_all_violations_bound_is_one():
     assert clopper_pearson_upper(5, 5, 0.99) == 1.0
 
 
-def test_coverage_by_simulation():
-    rng = np.random.default_rng(0)
-    share, trials, confidence = 0.02, 400, 0.9
-    counts = rng.binomial(trials, share, size=4000)
-    covered = np.mean([clopper_pearson_upper(int(k), trials, confidence) >= share for k in counts])
-    assert covered >= confidence
+@pytest.mark.parametrize("share", [0.001, 0.02, 0.3])
+def test_exact_coverage_is_at_least_the_confidence(share):
+    trials, confidence = 400, 0.9
+    counts = np.arange(trials + 1)
+    covers = np.array([clopper_pearson_upper(int(k), trials, confidence) >= share for k in counts])
+    assert binom.pmf(counts, trials, share)[covers].sum() >= confidence
 
 
 @pytest.mark.parametrize(
