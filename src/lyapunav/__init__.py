@@ -32,6 +32,11 @@ _register()
 
 #: Imported on first use, so that ``import lyapunav`` stays light (JAX networks, training).
 _LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent": "lyapunav.agent"}
+_LAZY |= {
+    "simulate": "lyapunav.rollout",
+    "analyze": "lyapunav.lyapunov",
+    "load_analysis": "lyapunav.lyapunov",
+}
 
 
 def __getattr__(name: str):
@@ -49,6 +54,9 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "__version__",
+    "analyze",
     "load_agent",
+    "load_analysis",
     "save_agent",
+    "simulate",
 ]

@@ -34,3 +34,7 @@ def located(source: object, field: str | None, problem: str) -> str:
         parts.append(f"key '{field}'")
     parts.append(problem)
     return ": ".join(parts)
+
+
+class AnalysisError(LyapunavError):
+    """An analysis request or an analysis folder is invalid (bad option, policy or file)."""

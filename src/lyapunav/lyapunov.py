@@ -1,0 +1,738 @@
+"""The Lyapunov stability analysis over the navigation area (Sec. 2.3, Figure 4, Eq. 19).
+
+From every start s_0 of a grid over the area (x, y in {x_min, x_min + step, ...}, theta = theta0),
+the closed loop s(t+1) = f(s(t), pi(s(t))) (Eq. 18) runs for n steps, and
+
+    L = MaxReward - reward(s_0) > 0,    Delta_n L = reward(s_0) - reward(s_n) < 0    (Eq. 19).
+
+With ``value="critic"``, the value is the critic's, value(s) = Q(s, pi(s)), as in Figure 4's
+pseudocode: L = MaxReward - V(s_0), Delta_n L = V(s_0) - V(s_n).
+
+**Decisions** (SPEC.md, Lyapunov analysis). A rollout that terminates stays where it ended, so
+s_n is its final state. Starts already in collision or outside the area are *infeasible*; starts
+with L <= 0 (the target peak, reward(s_0) >= MaxReward) are the *peak*; both are reported apart
+and not counted. The verdict is *stable* when every counted start has L > 0 and Delta_n L < 0
+(and there is at least one counted start). The counted starts that break Eq. 19 form
+*violation zones*: connected components of grid cells, 4-connectivity (cells that share an edge).
+
+**Decision (grid).** The grid starts at the area's lower corner and holds every multiple of the
+step that lies in the area (141 x 141 points for 0.1 m on [0, 14]); a step that does not divide
+the area leaves the last row short of the upper edge rather than outside the area.
+
+Grids are arrays indexed ``[iy, ix]`` (rows are y, as in an image with the origin below).
+"""
+
+from __future__ import annotations
+
+import datetime
+import functools
+import json
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import ndimage
+
+from lyapunav import dynamics
+from lyapunav.errors import AnalysisError, LyapunavError, located
+from lyapunav.files import atomic_path, atomic_write
+from lyapunav.policies import (
+    check_actions,
+    compiled,
+    describe,
+    has_critic,
+    resolve_scenario,
+)
+from lyapunav.rollout import (
+    OUTCOMES,
+    checked_steps,
+    closed_loop,
+    outcome_codes,
+    policy_action,
+)
+from lyapunav.scenario import Scenario
+
+#: What the Lyapunov function is built from (Sec. 2.3 text; Figure 4's pseudocode).
+VALUES = ("reward", "critic")
+#: Connectivity of the violation zones: 4 = cells sharing an edge.
+CONNECTIVITY = 4
+#: Starts evaluated by one compiled call; larger grids run chunk by chunk.
+DEFAULT_CHUNK = 32768
+#: The largest grid analysed (about 50 bytes per start are kept).
+MAX_STARTS = 16_000_000
+#: Zones listed in analysis.json (all are in the label grid of analysis.npz).
+JSON_ZONES = 1000
+
+FORMAT = "lyapunav-analysis"
+FORMAT_VERSION = 1
+JSON_NAME = "analysis.json"
+GRIDS_NAME = "analysis.npz"
+
+_FOUR_NEIGHBOURS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=bool)
+
+
+# -- the grid of starts ----------------------------------------------------------------------
+
+
+def grid_axis(low: float, high: float, step: float) -> np.ndarray:
+    """{low, low + step, ...} up to high (Decision (grid)): 141 points for [0, 14] by 0.1."""
+    count = int(math.floor((high - low) / step + 1e-9)) + 1
+    # Rounded to 1e-10 m so that 0.1 * 6 reads 0.6, not 0.6000000000000001.
+    return np.minimum(np.round(low + step * np.arange(count), 10), high)
+
+
+def start_grid(scenario: Scenario, grid_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The x and y axes of the grid of starts over the scenario's area."""
+    x_min, x_max, y_min, y_max = scenario.area
+    return grid_axis(x_min, x_max, grid_step), grid_axis(y_min, y_max, grid_step)
+
+
+def grid_starts(x: np.ndarray, y: np.ndarray, theta0: float) -> np.ndarray:
+    """The (len(y) * len(x), 3) starts (x, y, theta0) in row-major ``[iy, ix]`` order."""
+    grid_x, grid_y = np.meshgrid(x, y)
+    theta = np.full(grid_x.size, theta0)
+    return np.stack([grid_x.ravel(), grid_y.ravel(), theta], axis=-1).astype(np.float32)
+
+
+# -- the compiled evaluation -----------------------------------------------------------------
+
+
+def state_value(scenario, actor_apply, critic_apply, actor_params, critic_params, state):
+    """The value the Lyapunov function is built from: reward(s) (Eq. 13), or Q(s, pi(s))
+    (Eq. 17, Figure 4) when a critic is given."""
+    if critic_apply is None:
+        return dynamics.reward(scenario, state[..., :2])
+    action = policy_action(actor_apply, actor_params, scenario, state)
+    values = critic_apply(critic_params, dynamics.observe(scenario, state), action)
+    return jnp.asarray(values, jnp.float32)
+
+
+@functools.partial(jax.jit, static_argnames=("scenario", "actor_apply", "critic_apply", "horizon"))
+def _evaluate(actor_params, critic_params, starts, *, scenario, actor_apply, critic_apply, horizon):
+    """One chunk of starts: the rollout summary and the values at s_0 and s_n."""
+    summary = closed_loop(scenario, actor_apply, actor_params, starts, horizon)
+    value = functools.partial(
+        state_value, scenario, actor_apply, critic_apply, actor_params, critic_params
+    )
+    return {
+        "value_start": value(starts),
+        "value_end": value(summary.final_state),
+        "final_state": summary.final_state,
+        "end_step": summary.end_step,
+        "termination": summary.termination,
+        "reached_goal": summary.reached_goal,
+        "infeasible": dynamics.collided(scenario, starts) | dynamics.outside(scenario, starts),
+    }
+
+
+def _progress(total: int, enabled: bool):
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("Lyapunov analysis (Eq. 19)"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("starts"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        disable=not enabled,
+    )
+
+
+def evaluate_starts(
+    runner,
+    scenario: Scenario,
+    starts: np.ndarray,
+    horizon: int,
+    critic: bool,
+    chunk: int,
+    progress: bool | None = None,
+) -> dict[str, np.ndarray]:
+    """Run :func:`_evaluate` over the starts chunk by chunk (the last chunk padded), so that the
+    memory is bounded by the chunk, not the grid; one compiled program serves every chunk."""
+    total = starts.shape[0]
+    size = min(chunk, total)
+    pieces: dict[str, list[np.ndarray]] = {}
+    kwargs = {
+        "scenario": scenario,
+        "actor_apply": runner.actor_apply,
+        "critic_apply": runner.critic_apply if critic else None,
+        "horizon": horizon,
+    }
+    critic_params = runner.critic_params if critic else ()
+    show = total > size if progress is None else progress
+    with _progress(total, show) as bar:
+        task = bar.add_task("analysis", total=total)
+        for begin in range(0, total, size):
+            piece = starts[begin : begin + size]
+            filled = piece.shape[0]
+            if filled < size:
+                piece = np.concatenate([piece, np.repeat(piece[:1], size - filled, axis=0)])
+            out = _evaluate(runner.actor_params, critic_params, jnp.asarray(piece), **kwargs)
+            for name, array in out.items():
+                pieces.setdefault(name, []).append(np.asarray(array)[:filled])
+            bar.advance(task, filled)
+    return {name: np.concatenate(parts) for name, parts in pieces.items()}
+
+
+# -- masks, statistics, zones, verdict -------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A violation zone: a connected set of counted starts with L <= 0 or Delta_n L >= 0."""
+
+    id: int
+    cells: int
+    area_m2: float
+    bbox: tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) of the cell centres
+    centroid: tuple[float, float]
+    worst_increment: float  # the largest Delta_n L in the zone
+    worst_at: tuple[float, float]
+    outcomes: dict[str, int] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "cells": self.cells,
+            "area_m2": self.area_m2,
+            "bbox": {key: value for key, value in zip(_BBOX_KEYS, self.bbox, strict=True)},
+            "centroid": list(self.centroid),
+            "worst_increment": self.worst_increment,
+            "worst_at": list(self.worst_at),
+            "outcomes": dict(self.outcomes),
+        }
+
+
+_BBOX_KEYS = ("x_min", "x_max", "y_min", "y_max")
+
+
+def violation_zones(
+    violating: np.ndarray,
+    increment: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    outcome: np.ndarray | None = None,
+) -> tuple[np.ndarray, list[Zone]]:
+    """The connected components (4-connectivity) of ``violating`` (a (ny, nx) bool grid).
+
+    Returns the label grid (0 outside the zones, zone k labelled k) and the zones, the worst
+    first: by largest Delta_n L (NaN counts as +inf), then by size. Areas count each cell as
+    step_x * step_y m^2.
+    """
+    labels, count = ndimage.label(violating, structure=_FOUR_NEIGHBOURS)
+    if count == 0:
+        return labels.astype(np.int32), []
+    index = np.arange(1, count + 1)
+    severity = np.where(np.isnan(increment), np.inf, increment)
+    worst = np.asarray(ndimage.maximum(severity, labels, index), float).reshape(-1)
+    cells = np.bincount(labels.ravel(), minlength=count + 1)[1:]
+    order = np.lexsort((-cells, -worst))  # worst first, then the largest
+    relabel = np.zeros(count + 1, np.int32)
+    relabel[order + 1] = np.arange(1, count + 1)
+    labels = relabel[labels]
+    cell_area = _spacing(x) * _spacing(y)
+    positions = ndimage.maximum_position(severity, labels, index)
+    centres = ndimage.center_of_mass(violating, labels, index)
+    boxes = ndimage.find_objects(labels)
+    kinds = len(OUTCOMES)
+    codes = np.zeros_like(labels) if outcome is None else np.asarray(outcome, np.int64)
+    by_zone = np.bincount((labels * kinds + codes).ravel(), minlength=(count + 1) * kinds)
+    by_zone = by_zone.reshape(count + 1, kinds)
+    zones = []
+    for zone_id in index:
+        rows, columns = boxes[zone_id - 1]
+        at_row, at_column = positions[zone_id - 1]
+        centre_row, centre_column = centres[zone_id - 1]
+        zones.append(
+            Zone(
+                id=int(zone_id),
+                cells=int(cells[order[zone_id - 1]]),
+                area_m2=float(cells[order[zone_id - 1]] * cell_area),
+                bbox=(
+                    float(x[columns.start]),
+                    float(x[columns.stop - 1]),
+                    float(y[rows.start]),
+                    float(y[rows.stop - 1]),
+                ),
+                centroid=(_at(x, centre_column), _at(y, centre_row)),
+                worst_increment=float(increment[at_row, at_column]),
+                worst_at=(float(x[at_column]), float(y[at_row])),
+                outcomes=_named_counts(by_zone[zone_id]) if outcome is not None else {},
+            )
+        )
+    return labels, zones
+
+
+def _spacing(axis: np.ndarray) -> float:
+    return float(axis[1] - axis[0]) if axis.size > 1 else 0.0
+
+
+def _at(axis: np.ndarray, position: float) -> float:
+    return float(np.interp(position, np.arange(axis.size), axis))
+
+
+def _named_counts(counts: np.ndarray) -> dict[str, int]:
+    return {name: int(counts[code]) for code, name in enumerate(OUTCOMES)}
+
+
+def _outcome_counts(codes: np.ndarray) -> dict[str, int]:
+    return _named_counts(np.bincount(np.asarray(codes, np.int64).ravel(), minlength=len(OUTCOMES)))
+
+
+def _extreme(values: np.ndarray, mask: np.ndarray, x, y, largest: bool) -> dict[str, Any]:
+    candidates = np.where(mask & ~np.isnan(values), values, -np.inf if largest else np.inf)
+    if not mask.any() or not np.isfinite(candidates).any():
+        return {"value": None, "at": None}
+    flat = int(np.argmax(candidates) if largest else np.argmin(candidates))
+    row, column = np.unravel_index(flat, values.shape)
+    return {"value": float(values[row, column]), "at": [float(x[column]), float(y[row])]}
+
+
+# -- the result ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class LyapunovAnalysis:
+    """The result of :func:`analyze`: the grids of Eq. 19, masks, statistics, zones, verdict.
+
+    Grids are (ny, nx) arrays indexed ``[iy, ix]`` at positions ``x[ix]``, ``y[iy]``.
+    ``outcome`` holds codes into :data:`~lyapunav.rollout.OUTCOMES`.
+    """
+
+    scenario: Scenario
+    parameters: dict[str, Any]
+    policy: dict[str, Any]
+    x: np.ndarray
+    y: np.ndarray
+    value_start: np.ndarray  # reward(s_0), or V(s_0)
+    value_end: np.ndarray  # reward(s_n), or V(s_n)
+    final_state: np.ndarray  # (ny, nx, 3)
+    end_step: np.ndarray
+    outcome: np.ndarray
+    termination: np.ndarray  # how each rollout ended: NONE (running), EXIT or COLLISION
+    infeasible: np.ndarray
+    elapsed_s: float = 0.0
+
+    # -- Eq. 19 and the masks ------------------------------------------------------------
+    @property
+    def max_reward(self) -> float:
+        return float(self.parameters["max_reward"])
+
+    @functools.cached_property
+    def lyapunov(self) -> np.ndarray:
+        """L = MaxReward - value(s_0) (Eq. 19)."""
+        return self.max_reward - self.value_start.astype(np.float64)
+
+    @functools.cached_property
+    def lyapunov_increment(self) -> np.ndarray:
+        """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
+        return self.value_start.astype(np.float64) - self.value_end.astype(np.float64)
+
+    @functools.cached_property
+    def peak(self) -> np.ndarray:
+        """Feasible starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
+        return ~self.infeasible & (self.lyapunov <= 0)
+
+    @functools.cached_property
+    def counted(self) -> np.ndarray:
+        """The starts that the verdict is about: neither infeasible nor in the peak."""
+        return ~self.infeasible & ~self.peak
+
+    @functools.cached_property
+    def violating(self) -> np.ndarray:
+        """Counted starts that break Eq. 19: not (L > 0 and Delta_n L < 0); NaN breaks it."""
+        holds = (self.lyapunov > 0) & (self.lyapunov_increment < 0)
+        return self.counted & ~holds
+
+    @property
+    def outcome_names(self) -> np.ndarray:
+        """The navigation outcome of every start as strings (goal, exit, collision, none)."""
+        return np.asarray(OUTCOMES)[self.outcome]
+
+    @functools.cached_property
+    def _zones(self) -> tuple[np.ndarray, list[Zone]]:
+        increment = self.lyapunov_increment
+        return violation_zones(self.violating, increment, self.x, self.y, self.outcome)
+
+    @property
+    def zone_labels(self) -> np.ndarray:
+        """(ny, nx) int32: 0 outside the violation zones, k in zone k (zone 1 is the worst)."""
+        return self._zones[0]
+
+    @property
+    def zones(self) -> list[Zone]:
+        return self._zones[1]
+
+    @property
+    def stable(self) -> bool:
+        """Every counted start has L > 0 and Delta_n L < 0 (and some start is counted)."""
+        return bool(self.counted.any()) and not bool(self.violating.any())
+
+    @property
+    def verdict(self) -> str:
+        if not self.counted.any():
+            return "no counted starts"
+        return "stable" if self.stable else "unstable"
+
+    @functools.cached_property
+    def statistics(self) -> dict[str, Any]:
+        """Counts, extremes over the counted starts (the paper's max L, min Delta L), outcomes."""
+        counted, x, y = self.counted, self.x, self.y
+        counted_count = int(counted.sum())
+        violating = int(self.violating.sum())
+        return {
+            "starts": int(self.infeasible.size),
+            "infeasible": int(self.infeasible.sum()),
+            "peak": int(self.peak.sum()),
+            "counted": counted_count,
+            "violating": violating,
+            "violating_fraction": violating / counted_count if counted_count else None,
+            "violating_area_m2": violating * _spacing(x) * _spacing(y),
+            "zones": len(self.zones),
+            "lyapunov": {
+                "max": _extreme(self.lyapunov, counted, x, y, largest=True),
+                "min": _extreme(self.lyapunov, counted, x, y, largest=False),
+            },
+            "lyapunov_increment": {
+                "max": _extreme(self.lyapunov_increment, counted, x, y, largest=True),
+                "min": _extreme(self.lyapunov_increment, counted, x, y, largest=False),
+            },
+            "outcomes": _outcome_counts(self.outcome[counted]),
+            "outcomes_all_feasible": _outcome_counts(self.outcome[~self.infeasible]),
+        }
+
+    # -- saving and loading --------------------------------------------------------------
+    def grids(self) -> dict[str, np.ndarray]:
+        """The arrays saved in analysis.npz."""
+        return {
+            "x": self.x,
+            "y": self.y,
+            "lyapunov": self.lyapunov,
+            "lyapunov_increment": self.lyapunov_increment,
+            "value_start": self.value_start,
+            "value_end": self.value_end,
+            "final_state": self.final_state,
+            "end_step": self.end_step,
+            "outcome": self.outcome,
+            "termination": self.termination,
+            "infeasible": self.infeasible,
+            "peak": self.peak,
+            "counted": self.counted,
+            "violating": self.violating,
+            "zone_labels": self.zone_labels,
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """The content of analysis.json (without the grids)."""
+        from lyapunav import __version__
+
+        zones = self.zones
+        return {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "equation": "L = MaxReward - value(s0) > 0, Delta_n L = value(s0) - value(s_n) < 0",
+            "parameters": self.parameters,
+            "grid": {"nx": int(self.x.size), "ny": int(self.y.size), "indexing": "[iy, ix]"},
+            "verdict": self.verdict,
+            "stable": self.stable,
+            "statistics": self.statistics,
+            "zones": [zone.to_dict() for zone in zones[:JSON_ZONES]],
+            "zones_listed": min(len(zones), JSON_ZONES),
+            "outcome_codes": list(OUTCOMES),
+            "policy": self.policy,
+            "scenario": self.scenario.to_dict(),
+            "elapsed_s": self.elapsed_s,
+            "lyapunav_version": __version__,
+            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        }
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``folder/analysis.npz`` (the grids) then ``folder/analysis.json``, atomically."""
+        folder = Path(folder)
+        with atomic_path(folder / GRIDS_NAME) as temporary, open(temporary, "wb") as handle:
+            np.savez_compressed(handle, **self.grids())
+        atomic_write(folder / JSON_NAME, _to_json(self.summary()))
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path) -> LyapunovAnalysis:
+        """Read a saved analysis (never unpickles); any problem raises AnalysisError."""
+        return load_analysis(folder)
+
+
+def _to_json(data: Any) -> str:
+    return json.dumps(_json_ready(data), indent=2, allow_nan=False) + "\n"
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer | np.bool_):
+        return value.item()
+    if isinstance(value, Mapping):
+        return {str(key): _json_ready(item) for key, item in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [_json_ready(item) for item in value]
+    return value
+
+
+# -- loading ---------------------------------------------------------------------------------
+
+_GRID_DTYPES = {
+    "lyapunov": "f",
+    "lyapunov_increment": "f",
+    "value_start": "f",
+    "value_end": "f",
+    "final_state": "f",
+    "end_step": "i",
+    "outcome": "i",
+    "termination": "i",
+    "infeasible": "b",
+}
+
+
+def load_analysis(folder: str | Path) -> LyapunovAnalysis:
+    """Read ``analysis.json`` and ``analysis.npz`` from a folder (or either file's path).
+
+    The grids are read with ``allow_pickle=False``; shapes, types and the consistency of the two
+    files (the verdict and counts recomputed from the grids) are checked.
+    """
+    folder = Path(folder)
+    if folder.name in (JSON_NAME, GRIDS_NAME):
+        folder = folder.parent
+    json_path, grids_path = folder / JSON_NAME, folder / GRIDS_NAME
+    document = _read_document(json_path)
+    arrays = _read_grids(grids_path)
+    try:
+        scenario = Scenario.from_dict(document["scenario"], source=f"{json_path}: scenario")
+    except (LyapunavError, TypeError) as exc:
+        raise AnalysisError(located(json_path, "scenario", f"invalid ({exc})")) from None
+    parameters = _require(document, json_path, "parameters", dict)
+    _require(parameters, json_path, "max_reward", float | int, "parameters.")
+    result = LyapunovAnalysis(
+        scenario=scenario,
+        parameters=parameters,
+        policy=document.get("policy", {}),
+        x=arrays["x"],
+        y=arrays["y"],
+        value_start=arrays["value_start"],
+        value_end=arrays["value_end"],
+        final_state=arrays["final_state"],
+        end_step=arrays["end_step"],
+        outcome=arrays["outcome"].astype(np.int8),
+        termination=arrays["termination"].astype(np.int8),
+        infeasible=arrays["infeasible"],
+        elapsed_s=float(document.get("elapsed_s") or 0.0),
+    )
+    _check_consistent(result, document, json_path)
+    return result
+
+
+def _read_document(json_path: Path) -> dict[str, Any]:
+    try:
+        document = json.loads(json_path.read_text("utf-8"))
+    except FileNotFoundError:
+        raise AnalysisError(located(json_path, None, "missing: not an analysis folder")) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise AnalysisError(located(json_path, None, f"not valid JSON ({exc})")) from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        raise AnalysisError(located(json_path, "format", f"not a {FORMAT} file"))
+    if document.get("format_version") != FORMAT_VERSION:
+        problem = f"unsupported version {document.get('format_version')!r}"
+        raise AnalysisError(located(json_path, "format_version", problem))
+    for key in ("scenario", "parameters", "statistics", "stable"):
+        if key not in document:
+            raise AnalysisError(located(json_path, key, "missing"))
+    return document
+
+
+def _require(mapping: dict, source: Path, key: str, kind, prefix: str = "") -> Any:
+    if key not in mapping:
+        raise AnalysisError(located(source, prefix + key, "missing"))
+    if not isinstance(mapping[key], kind):
+        raise AnalysisError(located(source, prefix + key, f"has the wrong type ({mapping[key]!r})"))
+    return mapping[key]
+
+
+def _read_grids(grids_path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(grids_path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+    except FileNotFoundError:
+        problem = "missing (the grids of the analysis)"
+        raise AnalysisError(located(grids_path, None, problem)) from None
+    except Exception as exc:  # zipfile / pickle refusal / damaged data
+        raise AnalysisError(located(grids_path, None, f"not a valid .npz file ({exc})")) from None
+    for name in ("x", "y"):
+        if name not in arrays:
+            raise AnalysisError(located(grids_path, name, "missing"))
+        if arrays[name].ndim != 1 or arrays[name].dtype.kind != "f" or arrays[name].size == 0:
+            raise AnalysisError(located(grids_path, name, "must be a 1-D float array"))
+    shape = (arrays["y"].size, arrays["x"].size)
+    for name, kind in _GRID_DTYPES.items():
+        if name not in arrays:
+            raise AnalysisError(located(grids_path, name, "missing"))
+        expected = (*shape, 3) if name == "final_state" else shape
+        if arrays[name].shape != expected:
+            problem = f"has shape {arrays[name].shape}, expected {expected}"
+            raise AnalysisError(located(grids_path, name, problem))
+        if arrays[name].dtype.kind != kind:
+            problem = f"has dtype {arrays[name].dtype}, expected kind '{kind}'"
+            raise AnalysisError(located(grids_path, name, problem))
+    if arrays["outcome"].min(initial=0) < 0 or arrays["outcome"].max(initial=0) >= len(OUTCOMES):
+        raise AnalysisError(located(grids_path, "outcome", "holds codes outside 0..3"))
+    return arrays
+
+
+def _check_consistent(result: LyapunovAnalysis, document: dict, json_path: Path) -> None:
+    statistics = document["statistics"]
+    for key in ("starts", "counted", "violating", "peak", "infeasible"):
+        if statistics.get(key) != result.statistics[key]:
+            problem = (
+                f"{statistics.get(key)!r} does not match the grids of {GRIDS_NAME} "
+                f"({result.statistics[key]}): the two files do not belong together"
+            )
+            raise AnalysisError(located(json_path, f"statistics.{key}", problem))
+    if document["stable"] != result.stable:
+        raise AnalysisError(located(json_path, "stable", f"does not match {GRIDS_NAME}"))
+
+
+# -- the analysis ----------------------------------------------------------------------------
+
+
+def _number(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise AnalysisError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(float(value)):
+        raise AnalysisError(f"{name} must be finite, got {value!r}")
+    return float(value)
+
+
+def _checked_grid_step(grid_step: Any, scenario: Scenario) -> float:
+    step = _number(grid_step, "grid step")
+    x_min, x_max, y_min, y_max = scenario.area
+    if step <= 0:
+        raise AnalysisError(f"grid step must be > 0 m, got {step:g}")
+    if step > min(x_max - x_min, y_max - y_min):
+        raise AnalysisError(
+            f"grid step {step:g} m is larger than the area ({x_max - x_min:g} m x "
+            f"{y_max - y_min:g} m of scenario '{scenario.name}')"
+        )
+    return step
+
+
+def analyze(
+    policy: Any,
+    scenario: Scenario | str | Path | None = None,
+    grid_step: float = 0.1,
+    horizon: int = 200,
+    theta0: float = 0.0,
+    value: str = "reward",
+    max_reward: float | None = None,
+    *,
+    chunk_size: int = DEFAULT_CHUNK,
+    progress: bool | None = None,
+) -> LyapunovAnalysis:
+    """The Lyapunov analysis of Sec. 2.3 over the navigation area (Figure 4, Eq. 19).
+
+    ``policy``: an agent (:func:`lyapunav.load_agent`), a compiled policy or any object with
+    ``act``; ``scenario``: the map (default: the policy's own, else the paper's); ``grid_step``:
+    the spacing of the starts in m; ``horizon``: n, the steps of the closed loop; ``theta0``:
+    the start heading; ``value``: ``"reward"`` (Sec. 2.3) or ``"critic"`` (Figure 4's
+    Q(s, pi(s))); ``max_reward``: MaxReward (default the scenario's, 100). ``chunk_size``
+    starts run per compiled call; ``progress`` shows a progress bar (default: when the grid
+    takes more than one chunk). Bad arguments raise :class:`~lyapunav.errors.AnalysisError`.
+    """
+    began = time.perf_counter()
+    scenario = resolve_scenario(policy, scenario)
+    step = _checked_grid_step(grid_step, scenario)
+    horizon = checked_steps(horizon, "horizon")
+    theta0 = _number(theta0, "theta0")
+    if value not in VALUES:
+        raise AnalysisError(f"value must be one of {', '.join(VALUES)}, got {value!r}")
+    peak = scenario.max_reward if max_reward is None else _number(max_reward, "max reward")
+    chunk = checked_steps(chunk_size, "chunk size")
+    runner = compiled(policy)
+    check_actions(runner, scenario)
+    if value == "critic":
+        _check_critic(runner, scenario)
+    x, y = start_grid(scenario, step)
+    if x.size * y.size > MAX_STARTS:
+        raise AnalysisError(
+            f"grid step {step:g} m gives {x.size} x {y.size} starts, more than {MAX_STARTS:,}; "
+            "choose a larger step"
+        )
+    out = evaluate_starts(
+        runner, scenario, grid_starts(x, y, theta0), horizon, value == "critic", chunk, progress
+    )
+    shape = (y.size, x.size)
+    return LyapunovAnalysis(
+        scenario=scenario,
+        parameters={
+            "grid_step": step,
+            "horizon": horizon,
+            "theta0": theta0,
+            "value": value,
+            "max_reward": peak,
+            "connectivity": CONNECTIVITY,
+        },
+        policy=describe(policy),
+        x=x,
+        y=y,
+        value_start=out["value_start"].reshape(shape),
+        value_end=out["value_end"].reshape(shape),
+        final_state=out["final_state"].reshape(*shape, 3),
+        end_step=out["end_step"].reshape(shape),
+        outcome=outcome_codes(out["termination"], out["reached_goal"]).reshape(shape),
+        termination=out["termination"].reshape(shape),
+        infeasible=out["infeasible"].reshape(shape),
+        elapsed_s=time.perf_counter() - began,
+    )
+
+
+def _check_critic(runner: Any, scenario: Scenario) -> None:
+    if not has_critic(runner):
+        raise AnalysisError(
+            f"value 'critic' needs a critic, and {describe(runner)['type']} has none "
+            "(critic_apply + critic_params, or q)"
+        )
+    observation = jnp.asarray([[*scenario.target[:2], 0.0, 0.0]] * 2, jnp.float32)
+    try:
+        values = np.asarray(
+            runner.critic_apply(runner.critic_params, observation, jnp.zeros(2, jnp.float32))
+        )
+    except Exception as exc:
+        raise AnalysisError(f"the critic fails on observations of shape (2, 4): {exc}") from None
+    if values.shape != (2,):
+        raise AnalysisError(f"the critic returned shape {values.shape} for 2 observations")
+
+
+__all__ = [
+    "CONNECTIVITY",
+    "VALUES",
+    "LyapunovAnalysis",
+    "Zone",
+    "analyze",
+    "grid_axis",
+    "grid_starts",
+    "load_analysis",
+    "start_grid",
+    "state_value",
+    "violation_zones",
+]

@@ -1,0 +1,283 @@
+"""Policies: what closes the loop s(t+1) = f(s(t), pi(s(t))) of Eq. 18.
+
+Two kinds of policy drive the rollouts and the Lyapunov analysis:
+
+- a :class:`CompiledPolicy` provides ``actor_apply(params, observation)``, a pure, jax-traceable
+  function, and its ``actor_params``; it runs inside the compiled rollout, the parameters passed
+  as arguments so that one compiled program serves every policy with the same function and
+  parameter shapes. Agents (:func:`lyapunav.load_agent`) are compiled policies; they also
+  provide ``critic_apply`` and ``critic_params`` for the critic value of Figure 4.
+- any other object with ``act(observation) -> actions`` (a :class:`Policy`: a numpy function, a
+  PyTorch model wrapped by the user) runs through :func:`jax.pure_callback`, once per step for
+  all starts at once (:class:`HostPolicy`). ``q(observation, actions)``, if present, is its critic.
+
+Observations are (x, y, theta, RelPos), shape (N, 4) (SPEC.md, Observation); actions are the
+steering direction U3 in radians, shape (N,). The rollout clips actions to [-pi, pi], the action
+space of the environment.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lyapunav.errors import AnalysisError
+from lyapunav.scenario import Scenario
+
+#: Bound of the steering direction U3 (the environment's action space).
+ACTION_BOUND = math.pi
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Anything that maps a batch of observations (N, 4) to steering directions (N,) in radians."""
+
+    def act(self, observation: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class CompiledPolicy(Protocol):
+    """A policy that runs inside compiled code: ``actor_apply(actor_params, obs (..., 4))``.
+
+    Optionally also ``critic_apply(critic_params, obs (..., 4), action (...,)) -> Q (...,)`` and
+    ``critic_params`` (Eq. 17), for ``value="critic"``.
+    """
+
+    @property
+    def actor_params(self) -> Any: ...
+
+    def actor_apply(self, params: Any, observation: jax.Array) -> jax.Array: ...
+
+
+def _bearing(params: dict[str, jax.Array], observation: jax.Array) -> jax.Array:
+    target = params["target"]
+    return jnp.arctan2(target[1] - observation[..., 1], target[0] - observation[..., 0])
+
+
+class SteerToTarget:
+    """The reference policy: steer straight at the target, U3 = atan2(y_t - y, x_t - x).
+
+    It reads x and y from the observation (SPEC.md, Observation) and knows the target's
+    position, a parameter, so one compiled program serves every target. On a map without
+    obstacles it reaches the goal from everywhere and its Lyapunov increment (Eq. 19) is
+    negative everywhere off the target peak; behind an obstacle it collides.
+    """
+
+    def __init__(self, scenario: Scenario | str | None = None):
+        self.scenario = Scenario.resolve(scenario)
+        target_x, target_y, _ = self.scenario.target
+        self.actor_params = {"target": jnp.asarray([target_x, target_y], jnp.float32)}
+
+    actor_apply = staticmethod(_bearing)
+
+    def act(self, observation) -> np.ndarray:
+        """The bearing to the target, (N, 4) -> (N,) radians (numpy)."""
+        observation = np.asarray(observation, np.float32)
+        target_x, target_y, _ = self.scenario.target
+        bearing = np.arctan2(target_y - observation[..., 1], target_x - observation[..., 0])
+        return bearing.astype(np.float32)
+
+    def __repr__(self) -> str:
+        return f"SteerToTarget(scenario={self.scenario.name!r})"
+
+
+def _mlp(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+    hidden = jnp.asarray(observation, jnp.float32)
+    layers = params["layers"]
+    for index, (kernel, bias) in enumerate(layers):
+        hidden = hidden @ kernel + bias
+        if index < len(layers) - 1:
+            hidden = jax.nn.relu(hidden)
+    return jnp.tanh(hidden[..., 0]) * params["scale"]
+
+
+class MLPPolicy:
+    """A feed-forward actor from plain weight arrays: relu hidden layers, tanh output x pi.
+
+    The shape of the paper's actor (Table 2: 4-50-50-1, ActorTanh, ActorScaling) by default;
+    useful to analyze weights exported from elsewhere and in benchmarks (:meth:`random`).
+    ``layers`` is a list of (kernel (inputs, outputs), bias (outputs,)) pairs.
+    """
+
+    def __init__(self, layers: list[tuple[Any, Any]], scale: float = ACTION_BOUND):
+        self.actor_params = {
+            "layers": [
+                (jnp.asarray(kernel, jnp.float32), jnp.asarray(bias, jnp.float32))
+                for kernel, bias in layers
+            ],
+            "scale": jnp.asarray(scale, jnp.float32),
+        }
+
+    actor_apply = staticmethod(_mlp)
+
+    @classmethod
+    def random(cls, seed: int = 0, sizes: tuple[int, ...] = (4, 50, 50, 1)) -> MLPPolicy:
+        """Glorot-uniform weights and zero biases; default sizes are the paper's actor."""
+        rng = np.random.default_rng(seed)
+        layers = []
+        for inputs, outputs in zip(sizes[:-1], sizes[1:], strict=True):
+            limit = math.sqrt(6.0 / (inputs + outputs))
+            layers.append((rng.uniform(-limit, limit, (inputs, outputs)), np.zeros(outputs)))
+        return cls(layers)
+
+    def act(self, observation) -> np.ndarray:
+        """The action (N, 4) -> (N,) in numpy, through the same function as the compiled path."""
+        return np.asarray(_jitted_mlp(self.actor_params, jnp.asarray(observation, jnp.float32)))
+
+
+_jitted_mlp = jax.jit(_mlp)
+
+
+class HostPolicy:
+    """Any :class:`Policy` (``act``, optional ``q``) as a compiled policy, via host callbacks.
+
+    Inside the compiled rollout, each step calls ``policy.act`` once with the observations of all
+    starts, (N, 4) float32 numpy, and expects (N,) actions back.
+    """
+
+    def __init__(self, policy: Any):
+        self.policy = policy
+        self.actor_params: tuple = ()
+        self.critic_params: tuple = ()
+
+    def _act(self, observation: np.ndarray) -> np.ndarray:
+        actions = np.asarray(self.policy.act(np.asarray(observation, np.float32)), np.float32)
+        return actions.reshape(observation.shape[:-1])
+
+    def _q(self, observation: np.ndarray, action: np.ndarray) -> np.ndarray:
+        values = self.policy.q(np.asarray(observation, np.float32), np.asarray(action, np.float32))
+        return np.asarray(values, np.float32).reshape(observation.shape[:-1])
+
+    def actor_apply(self, params: Any, observation: jax.Array) -> jax.Array:
+        shape = jax.ShapeDtypeStruct(observation.shape[:-1], jnp.float32)
+        return jax.pure_callback(self._act, shape, observation)
+
+    def critic_apply(self, params: Any, observation: jax.Array, action: jax.Array) -> jax.Array:
+        shape = jax.ShapeDtypeStruct(observation.shape[:-1], jnp.float32)
+        return jax.pure_callback(self._q, shape, observation, action)
+
+    @property
+    def has_critic(self) -> bool:
+        return callable(getattr(self.policy, "q", None))
+
+    def __repr__(self) -> str:
+        return f"HostPolicy({self.policy!r})"
+
+
+def is_compiled(policy: Any) -> bool:
+    """Whether the policy provides ``actor_apply`` and ``actor_params`` (runs compiled)."""
+    return callable(getattr(policy, "actor_apply", None)) and hasattr(policy, "actor_params")
+
+
+def has_critic(policy: Any) -> bool:
+    """Whether the policy can give Q(s, a): ``critic_apply`` + ``critic_params``, or ``q``."""
+    if isinstance(policy, HostPolicy):
+        return policy.has_critic
+    if is_compiled(policy):
+        return callable(getattr(policy, "critic_apply", None)) and hasattr(policy, "critic_params")
+    return callable(getattr(policy, "q", None))
+
+
+def compiled(policy: Any) -> Any:
+    """The policy as a :class:`CompiledPolicy`: itself, or a :class:`HostPolicy` around ``act``.
+
+    Anything else raises :class:`~lyapunav.errors.AnalysisError`.
+    """
+    if is_compiled(policy):
+        return policy
+    if isinstance(policy, Policy):
+        return HostPolicy(policy)
+    raise AnalysisError(
+        f"{type(policy).__name__} is not a policy: it needs act(observation) or "
+        "actor_apply(params, observation) and actor_params"
+    )
+
+
+def describe(policy: Any) -> dict[str, Any]:
+    """A short JSON-able description of a policy, saved with analysis results."""
+    inner = policy.policy if isinstance(policy, HostPolicy) else policy
+    info: dict[str, Any] = {"type": f"{type(inner).__module__}.{type(inner).__qualname__}"}
+    path = getattr(inner, "path", None)
+    if path is not None:
+        info["path"] = str(path)
+    info["compiled"] = is_compiled(inner)
+    return info
+
+
+def check_actions(policy: Any, scenario: Scenario) -> None:
+    """Call the policy once on two observations and check the shape and values it returns.
+
+    Catches, before any compilation, a policy that does not take the 4 observations of this
+    scenario or returns something other than one finite steering direction per observation.
+    """
+    observation = np.asarray(
+        [[*scenario.target[:2], 0.0, 0.0], [scenario.area[0], scenario.area[2], 0.0, 1.0]],
+        np.float32,
+    )
+    name = type(policy.policy if isinstance(policy, HostPolicy) else policy).__name__
+    try:
+        actions = np.asarray(policy.actor_apply(policy.actor_params, jnp.asarray(observation)))
+    except AnalysisError:
+        raise
+    except Exception as exc:
+        raise AnalysisError(
+            f"policy {name} fails on observations (x, y, theta, RelPos) of shape (2, 4): {exc}"
+        ) from None
+    if actions.shape != (2,):
+        raise AnalysisError(
+            f"policy {name} returned actions of shape {actions.shape} for observations of shape "
+            "(2, 4); expected (2,)"
+        )
+    if not np.isfinite(actions).all():
+        raise AnalysisError(f"policy {name} returned non-finite actions {actions.tolist()}")
+
+
+def check_scenario(policy: Any, scenario: Scenario) -> None:
+    """The scenario must give the observation that the policy was trained on.
+
+    RelPos (Eq. 6) is measured from the target: an agent trained for one target observes
+    nonsense under another. Maps with other obstacles, areas or constants are allowed (a
+    robustness test).
+    """
+    own = getattr(policy.policy if isinstance(policy, HostPolicy) else policy, "scenario", None)
+    if not isinstance(own, Scenario) or own is scenario:
+        return
+    if not np.allclose(own.target[:2], scenario.target[:2], atol=1e-9):
+        where = getattr(policy, "path", None) or type(policy).__name__
+        raise AnalysisError(
+            f"{scenario.source}: target ({scenario.target[0]:g}, {scenario.target[1]:g}) does "
+            f"not match the observation of {where}, trained for the target "
+            f"({own.target[0]:g}, {own.target[1]:g}) (RelPos, Eq. 6)"
+        )
+
+
+def resolve_scenario(policy: Any, scenario: Scenario | str | None) -> Scenario:
+    """The scenario to run a policy in: the one given (checked against the policy's own), else
+    the policy's own (an agent's training scenario), else the paper's."""
+    if scenario is None:
+        own = getattr(policy, "scenario", None)
+        return own if isinstance(own, Scenario) else Scenario.paper()
+    scenario = Scenario.resolve(scenario)
+    check_scenario(policy, scenario)
+    return scenario
+
+
+__all__ = [
+    "ACTION_BOUND",
+    "CompiledPolicy",
+    "HostPolicy",
+    "MLPPolicy",
+    "Policy",
+    "SteerToTarget",
+    "check_actions",
+    "check_scenario",
+    "compiled",
+    "describe",
+    "has_critic",
+    "is_compiled",
+    "resolve_scenario",
+]
