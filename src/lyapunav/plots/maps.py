@@ -1,22 +1,15 @@
-"""Figures (matplotlib, Agg): the map of Figure 6 and the environment's frames.
-
-Every figure is a function of a scenario or a result; files are written atomically.
-"""
+"""The map of Figure 6, the environment's frames, and writing figures to files."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from lyapunav.files import atomic_path  # noqa: E402
-from lyapunav.scenario import Scenario  # noqa: E402
+from lyapunav.files import atomic_path
+from lyapunav.scenario import Scenario
 
 FIGURE_FORMATS = (".png", ".svg", ".pdf")
 
