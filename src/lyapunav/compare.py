@@ -1,0 +1,373 @@
+"""Compare agents on stability and on the navigation objectives (Sec. 3.3 of the paper).
+
+Each agent's :class:`~lyapunav.lyapunov.LyapunovAnalysis` gives one row of the comparison: the
+verdict of Eq. 19, where the Lyapunov function fails to decrease (count, area, zones, the worst
+start), the extremes the paper quotes (max L, min Delta L), and the navigation outcome of every
+feasible start. The conclusion says in words which agent is stable, which meets the navigation
+objectives, and which zones need more training, as Sec. 3.3 does for agents K and J.
+
+**Decision (navigation objectives).** The paper's objectives are to avoid the obstacles and to
+reach the target or leave the area (Sec. 2.2). An agent *meets the navigation objectives* when it
+reaches the goal or exits without collision from at least ``NAVIGATION_THRESHOLD`` (90%) of the
+feasible starts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lyapunav.errors import LyapunavError
+from lyapunav.files import atomic_write
+from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, load_analysis
+from lyapunav.rollout import OUTCOMES
+
+#: Share of feasible starts that must reach the goal or exit without collision.
+NAVIGATION_THRESHOLD = 0.9
+#: Zones named in the conclusion, per agent.
+ZONES_IN_WORDS = 3
+FORMAT = "lyapunav-comparison"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class AgentRow:
+    """One agent in the comparison table."""
+
+    name: str
+    verdict: str
+    counted: int
+    decreasing_share: float | None  # counted starts with Delta L < 0
+    violations: int
+    violating_area_m2: float
+    zones: int
+    worst_increment: float | None  # the largest Delta L among the violating starts
+    worst_at: tuple[float, float] | None
+    max_lyapunov: float | None
+    min_increment: float | None
+    feasible: int
+    outcomes: dict[str, float]  # share of the feasible starts, per outcome
+    mean_steps_to_goal: float | None
+    horizon: int
+    zone_list: list[Zone] = field(default_factory=list, repr=False)
+
+    @property
+    def stable(self) -> bool:
+        return self.verdict == "stable"
+
+    @property
+    def navigation_share(self) -> float:
+        """Share of feasible starts that reach the goal or exit without collision."""
+        return self.outcomes.get("goal", 0.0) + self.outcomes.get("exit", 0.0)
+
+    @property
+    def navigates(self) -> bool:
+        return self.navigation_share >= NAVIGATION_THRESHOLD
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data.pop("zone_list")
+        data["zones_detail"] = [zone.to_dict() for zone in self.zone_list]
+        data["navigation_share"] = self.navigation_share
+        data["navigates"] = self.navigates
+        data["stable"] = self.stable
+        return data
+
+
+def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
+    """The comparison row of one analysis."""
+    statistics = result.statistics
+    counted = int(statistics["counted"])
+    decreasing = int((result.counted & (result.lyapunov_increment < 0)).sum())
+    feasible_outcomes = statistics["outcomes_all_feasible"]
+    feasible = int(sum(feasible_outcomes.values()))
+    zones = result.zones
+    worst = zones[0] if zones else None
+    return AgentRow(
+        name=name,
+        verdict=result.verdict,
+        counted=counted,
+        decreasing_share=decreasing / counted if counted else None,
+        violations=int(statistics["violating"]),
+        violating_area_m2=float(statistics["violating_area_m2"]),
+        zones=len(zones),
+        worst_increment=None if worst is None else worst.worst_increment,
+        worst_at=None if worst is None else tuple(worst.worst_at),
+        max_lyapunov=statistics["lyapunov"]["max"]["value"],
+        min_increment=statistics["lyapunov_increment"]["min"]["value"],
+        feasible=feasible,
+        outcomes={
+            outcome: (feasible_outcomes[outcome] / feasible if feasible else 0.0)
+            for outcome in OUTCOMES
+        },
+        mean_steps_to_goal=mean_steps_to_goal(result),
+        horizon=int(result.parameters["horizon"]),
+        zone_list=list(zones),
+    )
+
+
+def mean_steps_to_goal(result: LyapunovAnalysis) -> float | None:
+    """Mean number of steps until the goal radius is first reached, over the feasible starts
+    whose outcome is ``goal`` (None when no start reaches it)."""
+    goal_step = getattr(result, "goal_step", None)
+    if goal_step is None:
+        return None
+    reached = ~result.infeasible & (result.outcome == OUTCOMES.index("goal"))
+    return float(np.mean(goal_step[reached])) if reached.any() else None
+
+
+# -- the comparison ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Rows, one per agent, and the conclusion in words."""
+
+    rows: list[AgentRow]
+    scenario_name: str
+    area: tuple[float, float, float, float]
+    parameters: dict[str, Any]
+
+    @property
+    def conclusion(self) -> str:
+        return conclusion(self.rows, self.area)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "scenario": self.scenario_name,
+            "parameters": self.parameters,
+            "navigation_threshold": NAVIGATION_THRESHOLD,
+            "agents": [row.to_dict() for row in self.rows],
+            "conclusion": self.conclusion,
+        }
+
+    def table(self) -> list[tuple[str, list[str]]]:
+        """The table as (quantity, one cell per agent) rows, formatted for people."""
+        return [(label, [cell(row) for row in self.rows]) for label, cell in TABLE_COLUMNS]
+
+    def to_markdown(self) -> str:
+        header = "| quantity | " + " | ".join(row.name for row in self.rows) + " |"
+        rule = "|---|" + "---|" * len(self.rows)
+        body = [f"| {label} | " + " | ".join(cells) + " |" for label, cells in self.table()]
+        return "\n".join([header, rule, *body, "", self.conclusion, ""])
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``comparison.json`` and ``comparison.md`` atomically."""
+        folder = Path(folder)
+        atomic_write(folder / "comparison.json", json.dumps(_finite(self.to_dict()), indent=2))
+        title = f"# Comparison of agents on scenario '{self.scenario_name}'\n\n"
+        atomic_write(folder / "comparison.md", title + self.to_markdown())
+        return folder
+
+
+def compare_analyses(
+    analyses: Sequence[LyapunovAnalysis], names: Sequence[str] | None = None
+) -> Comparison:
+    """Compare analyses made on the same scenario, grid and horizon."""
+    if not analyses:
+        raise LyapunavError("compare needs at least one agent or analysis")
+    names = list(names) if names is not None else [f"agent {i + 1}" for i in range(len(analyses))]
+    if len(names) != len(analyses):
+        raise LyapunavError(f"{len(names)} names given for {len(analyses)} agents")
+    reference = analyses[0]
+    for name, result in zip(names[1:], analyses[1:], strict=True):
+        _check_comparable(reference, names[0], result, name)
+    keys = ("grid_step", "horizon", "theta0", "value", "max_reward")
+    return Comparison(
+        rows=[agent_row(n, r) for n, r in zip(names, analyses, strict=True)],
+        scenario_name=reference.scenario.name,
+        area=reference.scenario.area,
+        parameters={key: reference.parameters[key] for key in keys},
+    )
+
+
+def _check_comparable(a: LyapunovAnalysis, a_name: str, b: LyapunovAnalysis, b_name: str) -> None:
+    for key in ("grid_step", "horizon", "theta0", "value", "max_reward"):
+        if a.parameters[key] != b.parameters[key]:
+            raise LyapunavError(
+                f"{b_name}: parameter '{key}' is {b.parameters[key]!r} but {a_name} has "
+                f"{a.parameters[key]!r}: compare analyses made with the same parameters"
+            )
+    if a.scenario.to_dict() != b.scenario.to_dict():
+        raise LyapunavError(
+            f"{b_name}: scenario '{b.scenario.name}' differs from {a_name}'s "
+            f"'{a.scenario.name}': compare agents on the same map"
+        )
+
+
+def load_or_analyze(item: Any, **analyze_options) -> tuple[str, LyapunovAnalysis]:
+    """(name, analysis) of an analysis, an analysis folder, an agent folder or an agent."""
+    from lyapunav.lyapunov import analyze
+
+    if isinstance(item, LyapunovAnalysis):
+        return item.policy.get("name") or "analysis", item
+    if not isinstance(item, str | Path):
+        return type(item).__name__, analyze(item, **analyze_options)
+    path = Path(item)
+    folder = path.parent if path.suffix else path
+    if path.name == JSON_NAME or (path / JSON_NAME).is_file():
+        return _display_name(folder), load_analysis(folder)
+    from lyapunav.agent import load_agent
+
+    return _display_name(folder), analyze(load_agent(path), **analyze_options)
+
+
+def _display_name(folder: Path) -> str:
+    """seed-3/last -> 'seed-3/last': the last two parts name an agent of a training run."""
+    parts = folder.resolve().parts
+    return "/".join(parts[-2:]) if len(parts) >= 2 else folder.name
+
+
+def compare(items: Sequence[Any], names: Sequence[str] | None = None, **analyze_options):
+    """Compare agents or analyses (objects or folders); agents are analyzed first.
+
+    ``analyze_options`` go to :func:`lyapunav.analyze` (grid_step, horizon, theta0, value, ...).
+    Returns the :class:`Comparison` and the analyses, in the order given.
+    """
+    loaded = [load_or_analyze(item, **analyze_options) for item in items]
+    given = list(names) if names is not None else _unique([name for name, _ in loaded])
+    analyses = [result for _, result in loaded]
+    return compare_analyses(analyses, given), analyses
+
+
+def _unique(names: list[str]) -> list[str]:
+    seen: dict[str, int] = {}
+    unique = []
+    for name in names:
+        seen[name] = seen.get(name, 0) + 1
+        unique.append(name if seen[name] == 1 else f"{name} ({seen[name]})")
+    return unique
+
+
+# -- formatting ------------------------------------------------------------------------------
+
+
+def _number(value: float | None, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def _percent(share: float | None) -> str:
+    return "-" if share is None else f"{100 * share:.1f}%"
+
+
+def _point(point) -> str:
+    return "-" if point is None else f"({point[0]:g}, {point[1]:g})"
+
+
+TABLE_COLUMNS = [
+    ("verdict", lambda r: r.verdict),
+    ("counted starts", lambda r: f"{r.counted:,}"),
+    ("Delta L < 0", lambda r: _percent(r.decreasing_share)),
+    ("violating starts", lambda r: f"{r.violations:,}"),
+    ("violating area", lambda r: f"{r.violating_area_m2:.2f} m²"),
+    ("violation zones", lambda r: str(r.zones)),
+    ("worst Delta L", lambda r: _number(r.worst_increment)),
+    ("worst at (x, y)", lambda r: _point(r.worst_at)),
+    ("max L", lambda r: _number(r.max_lyapunov)),
+    ("min Delta L", lambda r: _number(r.min_increment)),
+    ("goal", lambda r: _percent(r.outcomes["goal"])),
+    ("exit", lambda r: _percent(r.outcomes["exit"])),
+    ("collision", lambda r: _percent(r.outcomes["collision"])),
+    ("none (still running)", lambda r: _percent(r.outcomes["none"])),
+    ("mean steps to goal", lambda r: _number(r.mean_steps_to_goal, 1)),
+]
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _finite(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(item) for item in value]
+    return value
+
+
+# -- the conclusion in words ------------------------------------------------------------------
+
+
+_PLACES = (
+    ("bottom-left", "bottom", "bottom-right"),
+    ("left", "centre", "right"),
+    ("top-left", "top", "top-right"),
+)
+
+
+def where_in_area(point: Sequence[float], area: tuple[float, float, float, float]) -> str:
+    """A place in words, by the ninth of the area it falls in: 'the top-left of the area'."""
+    x_min, x_max, y_min, y_max = area
+    column = min(2, max(0, int(3 * (point[0] - x_min) / (x_max - x_min))))
+    row = min(2, max(0, int(3 * (point[1] - y_min) / (y_max - y_min))))
+    return f"the {_PLACES[row][column]} of the area"
+
+
+def _stability_sentence(row: AgentRow, area) -> str:
+    if row.verdict == "no counted starts":
+        return f"{row.name} has no counted starts, so its stability cannot be judged."
+    if row.stable:
+        return (
+            f"{row.name} is stable: the Lyapunov function decreases within n = {row.horizon} "
+            f"steps from every one of its {row.counted:,} counted starts "
+            f"(max L = {_number(row.max_lyapunov)}, min Delta L = {_number(row.min_increment)})."
+        )
+    zones = row.zone_list[:ZONES_IN_WORDS]
+    places = "; ".join(
+        f"{zone.area_m2:.2f} m² around ({zone.centroid[0]:.1f}, {zone.centroid[1]:.1f}) in "
+        f"{where_in_area(zone.centroid, area)}"
+        for zone in sorted(zones, key=lambda z: -z.cells)
+    )
+    share = 1 - (row.decreasing_share or 0.0)
+    return (
+        f"{row.name} is not stable: Delta L >= 0 from {row.violations:,} of its "
+        f"{row.counted:,} counted starts ({_percent(share)}, {row.violating_area_m2:.2f} m² in "
+        f"{row.zones} zone{'s' if row.zones != 1 else ''}); the worst, Delta L = "
+        f"{_number(row.worst_increment)} at {_point(row.worst_at)}. The zones that need more "
+        f"training: {places}{'; ...' if row.zones > ZONES_IN_WORDS else ''}."
+    )
+
+
+def _navigation_sentence(row: AgentRow) -> str:
+    verdict = "meets" if row.navigates else "does not meet"
+    return (
+        f"{row.name} reaches the goal from {_percent(row.outcomes['goal'])} of the feasible "
+        f"starts, exits from {_percent(row.outcomes['exit'])}, collides from "
+        f"{_percent(row.outcomes['collision'])} and is still running after n = {row.horizon} "
+        f"steps from {_percent(row.outcomes['none'])}: it {verdict} the navigation objectives "
+        f"(goal or exit without collision from at least {_percent(NAVIGATION_THRESHOLD)})."
+    )
+
+
+def _overall(rows: Sequence[AgentRow]) -> str:
+    both = [row.name for row in rows if row.stable and row.navigates]
+    if both:
+        return f"Stable and meeting the navigation objectives: {', '.join(both)}."
+    stable = [row.name for row in rows if row.stable]
+    navigating = [row.name for row in rows if row.navigates]
+    parts = ["No agent is both stable and meeting the navigation objectives"]
+    if stable:
+        parts.append(f"stable but not navigating: {', '.join(stable)}")
+    if navigating:
+        parts.append(f"navigating but not stable: {', '.join(navigating)}")
+    if not stable and not navigating:
+        parts.append("none is stable and none navigates")
+    return "; ".join(parts) + "."
+
+
+def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]) -> str:
+    """The comparison in words, in the spirit of Sec. 3.3; ``area`` names where zones lie."""
+    sentences = []
+    for row in rows:
+        sentences.append(_stability_sentence(row, area))
+        sentences.append(_navigation_sentence(row))
+    sentences.append(_overall(rows))
+    return " ".join(sentences)
