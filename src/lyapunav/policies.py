@@ -19,6 +19,7 @@ space of the environment.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -266,8 +267,24 @@ def resolve_scenario(policy: Any, scenario: Scenario | str | None) -> Scenario:
     return scenario
 
 
+#: Policies that the command line knows by name (instead of an agent path).
+BUILTIN_POLICIES = {"steer-to-target": SteerToTarget}
+
+
+def load_policy(spec: str | Path, scenario: Scenario | None = None) -> Any:
+    """A built-in policy by name (``steer-to-target``, for ``scenario``) or an agent from its
+    folder or files (:func:`lyapunav.load_agent`; a bad file raises ``AgentFileError``)."""
+    name = str(spec)
+    if name in BUILTIN_POLICIES and not Path(name).exists():
+        return BUILTIN_POLICIES[name](scenario)
+    from lyapunav.agent import load_agent
+
+    return load_agent(spec)
+
+
 __all__ = [
     "ACTION_BOUND",
+    "BUILTIN_POLICIES",
     "CompiledPolicy",
     "HostPolicy",
     "MLPPolicy",
@@ -279,5 +296,6 @@ __all__ = [
     "describe",
     "has_critic",
     "is_compiled",
+    "load_policy",
     "resolve_scenario",
 ]

@@ -288,6 +288,17 @@ def checked_steps(steps, name: str = "steps") -> int:
     return int(steps)
 
 
+def trajectory_starts(scenario: Scenario, theta0: float = 0.0, per_axis: int = 4) -> np.ndarray:
+    """Starts spread over the area for figures like 9 and 14: a ``per_axis`` x ``per_axis``
+    lattice inside the area (its edges left out), without those in collision."""
+    x_min, x_max, y_min, y_max = scenario.area
+    xs = np.linspace(x_min, x_max, per_axis + 2)[1:-1]
+    ys = np.linspace(y_min, y_max, per_axis + 2)[1:-1]
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2).round(2)
+    free = grid[scenario.is_free(grid)]
+    return np.concatenate([free, np.full((len(free), 1), theta0)], axis=1).astype(np.float32)
+
+
 def simulate(
     policy: Any, starts, steps: int, scenario: Scenario | str | None = None
 ) -> Trajectories:
@@ -334,4 +345,5 @@ __all__ = [
     "outcome_codes",
     "policy_action",
     "simulate",
+    "trajectory_starts",
 ]

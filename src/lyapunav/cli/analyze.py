@@ -1,0 +1,255 @@
+"""``lyapunav analyze`` and ``lyapunav simulate``: the Lyapunov analysis and trajectories."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+AgentArgument = Annotated[
+    str,
+    typer.Argument(
+        help="Agent folder, agent.json or agent.safetensors; or 'steer-to-target', the "
+        "reference policy that steers straight at the target."
+    ),
+]
+ScenarioOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--scenario",
+        "-s",
+        help="Scenario TOML file or 'paper' (default: the agent's training scenario).",
+    ),
+]
+StartOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--start",
+        help="A start X,Y,THETA (m, m, rad; THETA may be left out: 0). Repeat for more.",
+    ),
+]
+
+
+def parse_start(text: str) -> tuple[float, float, float]:
+    """'X,Y,THETA' or 'X,Y' as three finite numbers."""
+    parts = [part.strip() for part in text.split(",")]
+    try:
+        numbers = [float(part) for part in parts]
+    except ValueError:
+        numbers = []
+    if len(numbers) == 2:
+        numbers.append(0.0)
+    if len(numbers) != 3 or not all(math.isfinite(number) for number in numbers):
+        raise typer.BadParameter(
+            f"{text!r} is not X,Y,THETA (three numbers separated by commas)", param_hint="--start"
+        )
+    return tuple(numbers)
+
+
+def _figure_path(out: Path) -> None:
+    from lyapunav.plots import FIGURE_FORMATS
+
+    if out.suffix.lower() not in FIGURE_FORMATS:
+        raise typer.BadParameter(
+            f"must end in one of {', '.join(FIGURE_FORMATS)}", param_hint="--out"
+        )
+
+
+def _policy_and_scenario(agent: str, scenario: Path | None):
+    from lyapunav.policies import load_policy
+    from lyapunav.scenario import Scenario
+
+    chosen = Scenario.resolve(scenario) if scenario is not None else None
+    return load_policy(agent, chosen), chosen
+
+
+def _value(entry: dict) -> str:
+    if entry["value"] is None:
+        return "-"
+    x, y = entry["at"]
+    return f"{entry['value']:.6g} at ({x:g}, {y:g})"
+
+
+def summary_table(result) -> Table:
+    """The verdict and the statistics of an analysis, as the paper reports them (Sec. 3)."""
+    statistics = result.statistics
+    colour = "green" if result.stable else "red"
+    table = Table(title="Lyapunov analysis (Eq. 19)", show_header=False)
+    table.add_column(style="bold")
+    table.add_column()
+    parameters = result.parameters
+    table.add_row("verdict", f"[{colour}]{result.verdict}[/{colour}]")
+    table.add_row("scenario", f"{result.scenario.name} ({result.scenario.source})")
+    table.add_row(
+        "grid",
+        f"{result.x.size} x {result.y.size} starts, step {parameters['grid_step']:g} m, "
+        f"theta0 = {parameters['theta0']:g} rad",
+    )
+    table.add_row(
+        "horizon, value",
+        f"n = {parameters['horizon']} steps, {parameters['value']}, "
+        f"MaxReward = {parameters['max_reward']:g}",
+    )
+    table.add_row(
+        "starts",
+        f"{statistics['counted']} counted, {statistics['peak']} in the target peak (L <= 0), "
+        f"{statistics['infeasible']} infeasible",
+    )
+    fraction = statistics["violating_fraction"]
+    table.add_row(
+        "violating (L <= 0 or Delta L >= 0)",
+        f"{statistics['violating']}"
+        + (f" ({100 * fraction:.2f}% of counted)" if fraction is not None else "")
+        + f", {statistics['zones']} zones, {statistics['violating_area_m2']:.4g} m^2",
+    )
+    table.add_row("max L", _value(statistics["lyapunov"]["max"]))
+    table.add_row("min L", _value(statistics["lyapunov"]["min"]))
+    table.add_row("max Delta L", _value(statistics["lyapunov_increment"]["max"]))
+    table.add_row("min Delta L", _value(statistics["lyapunov_increment"]["min"]))
+    outcomes = statistics["outcomes"]
+    table.add_row("outcomes (counted)", ", ".join(f"{k} {v}" for k, v in outcomes.items()))
+    table.add_row("time", f"{result.elapsed_s:.2f} s")
+    return table
+
+
+def zones_table(result, count: int = 5) -> Table:
+    """The worst violation zones."""
+    table = Table(title=f"Violation zones (worst {min(count, len(result.zones))})")
+    for column in ("zone", "cells", "area m^2", "x range", "y range", "worst Delta L", "at"):
+        table.add_column(column)
+    for zone in result.zones[:count]:
+        x_min, x_max, y_min, y_max = zone.bbox
+        table.add_row(
+            str(zone.id),
+            str(zone.cells),
+            f"{zone.area_m2:.4g}",
+            f"{x_min:g} .. {x_max:g}",
+            f"{y_min:g} .. {y_max:g}",
+            f"{zone.worst_increment:.6g}",
+            f"({zone.worst_at[0]:g}, {zone.worst_at[1]:g})",
+        )
+    return table
+
+
+def analyze_command(
+    agent: AgentArgument,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the result and figures.")],
+    scenario: ScenarioOption = None,
+    grid_step: Annotated[float, typer.Option(help="Spacing of the grid of starts, m.")] = 0.1,
+    horizon: Annotated[int, typer.Option(help="n, the steps of the closed loop (Eq. 19).")] = 200,
+    theta0: Annotated[float, typer.Option(help="Start heading of every grid start, rad.")] = 0.0,
+    value: Annotated[
+        str, typer.Option(help="reward (Sec. 2.3) or critic (Q(s, pi(s)), Figure 4).")
+    ] = "reward",
+    max_reward: Annotated[
+        float | None, typer.Option(help="MaxReward of Eq. 19 (default: the scenario's).")
+    ] = None,
+    start: StartOption = None,
+    figure_format: Annotated[
+        str, typer.Option("--format", help="Figure format: png, svg or pdf.")
+    ] = "png",
+    chunk_size: Annotated[int, typer.Option(help="Starts per compiled call.")] = 32768,
+) -> None:
+    """The Lyapunov analysis (Sec. 2.3, Eq. 19) from every start of a grid over the area.
+
+    Writes OUT/analysis.json, OUT/analysis.npz and the figures (Figures 8-19 and the outcome
+    map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0.
+    """
+    from lyapunav.lyapunov import analyze
+    from lyapunav.plots import FIGURE_FORMATS, write_analysis_figures
+    from lyapunav.rollout import simulate, trajectory_starts
+
+    suffix = f".{figure_format.lower().lstrip('.')}"
+    if suffix not in FIGURE_FORMATS:
+        raise typer.BadParameter("must be one of png, svg, pdf", param_hint="--format")
+    if out.exists() and not out.is_dir():
+        raise typer.BadParameter(f"{out} exists and is not a folder", param_hint="--out")
+    starts = [parse_start(text) for text in start or []]
+    policy, chosen = _policy_and_scenario(agent, scenario)
+    result = analyze(
+        policy,
+        chosen,
+        grid_step=grid_step,
+        horizon=horizon,
+        theta0=theta0,
+        value=value,
+        max_reward=max_reward,
+        chunk_size=chunk_size,
+        progress=True,
+    )
+    trajectories = simulate(
+        policy, starts or trajectory_starts(result.scenario, theta0), horizon, result.scenario
+    )
+    result.save(out)
+    written = write_analysis_figures(result, out, trajectories, suffix)
+    console.print(summary_table(result))
+    if result.zones:
+        console.print(zones_table(result))
+    console.print(
+        f"wrote {out}/analysis.json, analysis.npz and {len(written)} figures", soft_wrap=True
+    )
+
+
+def simulate_command(
+    agent: AgentArgument,
+    start: StartOption = None,
+    steps: Annotated[int, typer.Option(help="Steps of the closed loop.")] = 200,
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Figure of the trajectories (.png, .svg, .pdf).")
+    ] = Path("trajectories.png"),
+    values: Annotated[
+        Path | None,
+        typer.Option(help="Also draw reward and L along the trajectories (Figure 8) here."),
+    ] = None,
+    scenario: ScenarioOption = None,
+) -> None:
+    """Closed-loop trajectories from given starts (Figures 9 and 14), where each ended and why."""
+    from lyapunav.plots import save_figure, trajectories_figure, trajectory_values_figure
+    from lyapunav.rollout import checked_steps, simulate
+
+    if not start:
+        raise typer.BadParameter("give at least one start X,Y,THETA", param_hint="--start")
+    starts = [parse_start(text) for text in start]
+    _figure_path(out)
+    if values is not None and values.suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise typer.BadParameter("must end in .png, .svg or .pdf", param_hint="--values")
+    steps = checked_steps(steps)
+    policy, chosen = _policy_and_scenario(agent, scenario)
+    trajectories = simulate(policy, starts, steps, chosen)
+    save_figure(trajectories_figure(trajectories), out)
+    if values is not None:
+        save_figure(trajectory_values_figure(trajectories), values)
+    console.print(trajectories_table(trajectories))
+    console.print(f"wrote {out}" + (f" and {values}" if values else ""), soft_wrap=True)
+
+
+def trajectories_table(trajectories) -> Table:
+    """Per start: outcome, end step, final state, L(s_0) and Delta L (Eq. 19)."""
+    table = Table(title=f"Trajectories (n = {trajectories.steps} steps)")
+    for column in ("start", "outcome", "ended at step", "final state", "L(s0)", "Delta L"):
+        table.add_column(column)
+    lyapunov = trajectories.lyapunov()[:, 0]
+    increment = trajectories.lyapunov_increment()
+    for index in range(trajectories.states.shape[0]):
+        start = trajectories.states[index, 0]
+        final = trajectories.final_states[index]
+        table.add_row(
+            f"({start[0]:g}, {start[1]:g}, {start[2]:g})",
+            str(trajectories.outcome[index]),
+            str(int(trajectories.end_step[index])),
+            f"({final[0]:.3f}, {final[1]:.3f}, {final[2]:.3f})",
+            f"{lyapunov[index]:.6g}",
+            f"{increment[index]:.6g}",
+        )
+    return table
+
+
+def register(root: typer.Typer) -> None:
+    root.command("analyze")(analyze_command)
+    root.command("simulate")(simulate_command)
