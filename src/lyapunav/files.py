@@ -21,6 +21,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp"
     )
     os.close(handle)
+    os.chmod(temporary, 0o666 & ~_umask())  # as an ordinary open() would, not mkstemp's 0600
     try:
         yield Path(temporary)
         os.replace(temporary, path)
@@ -28,6 +29,12 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write(path: str | Path, data: bytes | str) -> Path:

@@ -1,0 +1,529 @@
+"""The report of a study: ``report.html`` (one self-contained, offline file) and ``report.md``.
+
+A *study* is a folder with a manifest, ``study.json``, naming the scenario, the agents and, for
+each, its saved analysis, trajectories and training curve. :func:`write_report` builds both
+reports from those saved results without recomputing any analysis: the figures are drawn again
+from the saved grids, the interactive 3-D surfaces of L and Delta L are embedded with plotly.js
+inlined (no CDN, no network), and static figures are embedded as PNG data.
+
+Layout of a study folder::
+
+    study.json                   the manifest (format lyapunav-study)
+    scenario.png                 the map (Figure 6)
+    training_curves.png          returns against episodes, per agent (when trained)
+    comparison.json, .md         the comparison (lyapunav.compare)
+    comparison_sign_maps.png     Delta L sign maps of the agents, side by side
+    comparison_outcomes.png      navigation outcome maps of the agents, side by side
+    agents/NAME/analysis.json, analysis.npz, *.png     each agent's analysis and figures
+    agents/NAME/trajectories.npz                        its trajectories (Figures 9, 14)
+    report.html, report.md
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lyapunav.compare import Comparison, compare_analyses
+from lyapunav.errors import LyapunavError, located
+from lyapunav.files import atomic_path, atomic_write
+from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
+from lyapunav.rollout import OUTCOMES, Trajectories
+from lyapunav.scenario import Scenario
+
+STUDY_FORMAT = "lyapunav-study"
+STUDY_VERSION = 1
+STUDY_NAME = "study.json"
+#: Violating starts listed per agent in the report's table, worst first.
+VIOLATIONS_LISTED = 25
+
+
+class ReportError(LyapunavError):
+    """A study folder cannot be reported on (missing or damaged manifest or results)."""
+
+
+# -- the study manifest ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StudyAgent:
+    """One agent of a study: where its results are, relative to the study folder."""
+
+    name: str
+    analysis: str  # folder with analysis.json + analysis.npz
+    trajectories: str | None = None  # trajectories.npz
+    progress: str | None = None  # progress.csv of its training
+    agent: str | None = None  # the agent folder, if any
+
+    def to_dict(self) -> dict[str, Any]:
+        return {key: value for key, value in self.__dict__.items()}
+
+
+def write_study(folder: str | Path, agents: list[StudyAgent], parameters: dict[str, Any]) -> Path:
+    """Write ``study.json`` (atomically)."""
+    document = {
+        "format": STUDY_FORMAT,
+        "format_version": STUDY_VERSION,
+        "parameters": parameters,
+        "agents": [agent.to_dict() for agent in agents],
+    }
+    return atomic_write(Path(folder) / STUDY_NAME, json.dumps(document, indent=2) + "\n")
+
+
+def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
+    """The agents and parameters of a study folder; problems raise :class:`ReportError`."""
+    path = Path(folder) / STUDY_NAME
+    try:
+        document = json.loads(path.read_text("utf-8"))
+    except FileNotFoundError:
+        raise ReportError(located(path, None, "missing: not a study folder")) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ReportError(located(path, None, f"not valid JSON ({exc})")) from None
+    if not isinstance(document, dict) or document.get("format") != STUDY_FORMAT:
+        raise ReportError(located(path, "format", f"not a {STUDY_FORMAT} file"))
+    if document.get("format_version") != STUDY_VERSION:
+        version = document.get("format_version")
+        raise ReportError(located(path, "format_version", f"unsupported version {version!r}"))
+    entries = document.get("agents")
+    if not isinstance(entries, list) or not entries:
+        raise ReportError(located(path, "agents", "must be a non-empty list"))
+    agents = []
+    for index, entry in enumerate(entries):
+        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+            raise ReportError(located(path, f"agents[{index}].name", "missing"))
+        if not isinstance(entry.get("analysis"), str):
+            raise ReportError(located(path, f"agents[{index}].analysis", "missing"))
+        known = {key: entry.get(key) for key in StudyAgent.__dataclass_fields__}
+        agents.append(StudyAgent(**known))
+    return agents, document.get("parameters", {})
+
+
+# -- trajectories on disk ------------------------------------------------------------------
+
+
+def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
+    """Write trajectories as ``.npz`` (no pickles), atomically."""
+    with atomic_path(path) as temporary, open(temporary, "wb") as handle:
+        np.savez_compressed(
+            handle,
+            states=trajectories.states,
+            outcome=np.asarray([OUTCOMES.index(name) for name in trajectories.outcome], np.int8),
+            end_step=trajectories.end_step,
+            termination=trajectories.termination,
+            reached_goal=trajectories.reached_goal,
+        )
+    return Path(path)
+
+
+def load_trajectories(path: str | Path, scenario: Scenario) -> Trajectories:
+    """Read trajectories saved by :func:`save_trajectories`."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+        states = arrays["states"]
+        count = states.shape[0]
+        if states.ndim != 3 or states.shape[2] != 3:
+            raise ValueError(f"states has shape {states.shape}, expected (N, steps+1, 3)")
+        for name in ("outcome", "end_step", "termination", "reached_goal"):
+            if arrays[name].shape != (count,):
+                raise ValueError(f"{name} has shape {arrays[name].shape}, expected ({count},)")
+        outcome = np.asarray(OUTCOMES)[arrays["outcome"].astype(int)]
+    except FileNotFoundError:
+        raise ReportError(located(path, None, "missing")) from None
+    except (KeyError, ValueError, IndexError, OSError) as exc:
+        raise ReportError(located(path, None, f"not a trajectories file ({exc})")) from None
+    return Trajectories(
+        scenario=scenario,
+        states=states,
+        outcome=outcome,
+        end_step=arrays["end_step"],
+        termination=arrays["termination"],
+        reached_goal=arrays["reached_goal"].astype(bool),
+    )
+
+
+# -- training curves -------------------------------------------------------------------------
+
+
+def read_progress(path: str | Path) -> dict[str, np.ndarray]:
+    """The columns of a ``progress.csv`` (numbers), keyed by header."""
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+    except FileNotFoundError:
+        raise ReportError(located(path, None, "missing")) from None
+    if not rows:
+        return {}
+    columns: dict[str, list[float]] = {key: [] for key in rows[0]}
+    for row in rows:
+        for key in columns:
+            try:
+                columns[key].append(float(row[key]))
+            except (TypeError, ValueError):
+                columns[key].append(math.nan)
+    return {key: np.asarray(values) for key, values in columns.items()}
+
+
+EPISODE_COLUMNS = ("episode",)
+RETURN_COLUMNS = ("episode_return", "return")
+AVERAGE_COLUMNS = ("average_return", "moving_average_return", "average")
+
+
+def _column(progress: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarray | None:
+    return next((progress[name] for name in names if name in progress), None)
+
+
+def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
+    """Returns of the training episodes and their moving average, one colour per agent."""
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(8, 4.5))
+    for index, (name, progress) in enumerate(curves.items()):
+        episode = _column(progress, EPISODE_COLUMNS)
+        returns = _column(progress, RETURN_COLUMNS)
+        average = _column(progress, AVERAGE_COLUMNS)
+        if episode is None:
+            continue
+        colour = f"C{index}"
+        if returns is not None:
+            axes.plot(episode, returns, color=colour, alpha=0.25, linewidth=0.8)
+        if average is not None:
+            axes.plot(episode, average, color=colour, linewidth=1.8, label=f"{name} (average)")
+    axes.set_xlabel("episode")
+    axes.set_ylabel("episode return")
+    axes.set_title("Training: episode returns (light) and their moving average (50 episodes)")
+    axes.grid(alpha=0.3)
+    if axes.get_legend_handles_labels()[0]:
+        axes.legend(fontsize=8)
+    return figure
+
+
+# -- interactive surfaces -------------------------------------------------------------------
+
+
+def _surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
+    """A plotly 3-D surface of L or Delta L over the counted starts, clipped to their range."""
+    import plotly.graph_objects as go
+    import plotly.io as pio
+
+    from lyapunav.plots.analysis import interest_range
+
+    if quantity == "lyapunov":
+        values, title, floor = result.lyapunov, "L = MaxReward - value(s0)", None
+    else:
+        values = result.lyapunov_increment
+        title, floor = "Delta_n L = value(s0) - value(s_n)", -result.max_reward
+    low, high = interest_range(values, result.counted, floor)
+    shown = np.where(result.counted, np.clip(values, low, high), np.nan)
+    figure = go.Figure(
+        go.Surface(
+            x=result.x,
+            y=result.y,
+            z=shown,
+            colorscale="Viridis",
+            cmin=low,
+            cmax=high,
+            colorbar={"title": {"text": "L" if quantity == "lyapunov" else "Delta L"}},
+        )
+    )
+    figure.update_layout(
+        title=f"{title} (counted starts; clipped to [{low:.4g}, {high:.4g}])",
+        scene={"xaxis_title": "x [m]", "yaxis_title": "y [m]", "zaxis_title": quantity},
+        height=520,
+        margin={"l": 0, "r": 0, "t": 50, "b": 0},
+    )
+    return pio.to_html(
+        figure, include_plotlyjs=False, full_html=False, div_id=div_id, config={"responsive": True}
+    )
+
+
+# -- tables ----------------------------------------------------------------------------------
+
+
+def violating_starts(result: LyapunovAnalysis, count: int = VIOLATIONS_LISTED) -> list[dict]:
+    """The violating starts, the worst (largest Delta L) first."""
+    increment = result.lyapunov_increment
+    rows, columns = np.nonzero(result.violating)
+    severity = np.where(np.isnan(increment[rows, columns]), np.inf, increment[rows, columns])
+    order = np.argsort(-severity, kind="stable")[:count]
+    listed = []
+    for pick in order:
+        row, column = rows[pick], columns[pick]
+        listed.append(
+            {
+                "x": float(result.x[column]),
+                "y": float(result.y[row]),
+                "L": float(result.lyapunov[row, column]),
+                "Delta L": float(increment[row, column]),
+                "outcome": OUTCOMES[int(result.outcome[row, column])],
+                "end step": int(result.end_step[row, column]),
+                "zone": int(result.zone_labels[row, column]),
+            }
+        )
+    return listed
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}" if math.isfinite(value) else "-"
+    return str(value)
+
+
+def _html_table(header: list[str], rows: list[list[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(str(name))}</th>" for name in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(_cell(value))}</td>" for value in row) + "</tr>"
+        for row in rows
+    )
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _md_table(header: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(value) for value in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+# -- the report ------------------------------------------------------------------------------
+
+
+@dataclass
+class _Agent:
+    entry: StudyAgent
+    analysis: LyapunovAnalysis
+    trajectories: Trajectories | None
+    progress: dict[str, np.ndarray] | None
+    folder: Path
+
+
+def _load_agents(folder: Path) -> tuple[list[_Agent], dict[str, Any]]:
+    entries, parameters = read_study(folder)
+    agents = []
+    for entry in entries:
+        analysis = load_analysis(folder / entry.analysis)
+        trajectories = (
+            load_trajectories(folder / entry.trajectories, analysis.scenario)
+            if entry.trajectories
+            else None
+        )
+        progress = read_progress(folder / entry.progress) if entry.progress else None
+        agents.append(_Agent(entry, analysis, trajectories, progress, folder / entry.analysis))
+    return agents, parameters
+
+
+def write_figures(folder: Path, agents: list[_Agent], comparison: Comparison) -> dict[str, Path]:
+    """Draw every figure of the report from the saved results; returns name -> path."""
+    from lyapunav.plots import save_figure, scenario_figure
+    from lyapunav.plots.analysis import write_analysis_figures
+    from lyapunav.plots.comparison import comparison_figure
+
+    scenario = agents[0].analysis.scenario
+    figures = {"scenario": save_figure(scenario_figure(scenario), folder / "scenario.png")}
+    curves = {agent.entry.name: agent.progress for agent in agents if agent.progress}
+    if curves:
+        figures["training"] = save_figure(
+            training_curves_figure(curves), folder / "training_curves.png"
+        )
+    analyses = [agent.analysis for agent in agents]
+    names = [agent.entry.name for agent in agents]
+    for kind in ("sign", "outcome"):
+        path = folder / f"comparison_{kind}_maps.png"
+        figures[f"comparison_{kind}"] = save_figure(comparison_figure(analyses, names, kind), path)
+    for agent in agents:
+        for path in write_analysis_figures(agent.analysis, agent.folder, agent.trajectories):
+            figures[f"{agent.entry.name}/{path.stem}"] = path
+    return figures
+
+
+def write_report(folder: str | Path) -> tuple[Path, Path]:
+    """Build ``report.html`` and ``report.md`` of a study folder from its saved results."""
+    folder = Path(folder)
+    agents, parameters = _load_agents(folder)
+    comparison = compare_analyses(
+        [agent.analysis for agent in agents], [agent.entry.name for agent in agents]
+    )
+    comparison.save(folder)
+    figures = write_figures(folder, agents, comparison)
+    page = _html_page(folder, agents, comparison, figures, parameters)
+    html_path = atomic_write(folder / "report.html", page)
+    md_path = atomic_write(
+        folder / "report.md", _markdown(folder, agents, comparison, figures, parameters)
+    )
+    return html_path, md_path
+
+
+def _image(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _parameters_rows(parameters: dict[str, Any], comparison: Comparison) -> list[list[Any]]:
+    merged = {**comparison.parameters, **parameters}
+    return [
+        [key, json.dumps(value) if isinstance(value, dict | list) else value]
+        for key, value in merged.items()
+    ]
+
+
+_STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
+h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
+table { border-collapse: collapse; margin: 1em 0; font-size: .9em; }
+th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
+th:first-child, td:first-child { text-align: left; }
+img { max-width: 100%; } .figures { display: flex; flex-wrap: wrap; gap: 1em; }
+.figures img { max-width: 48%; } .conclusion { background: #f4f7fb; padding: 1em; }
+.stable { color: #1a7f37; font-weight: bold; } .unstable { color: #b42318; font-weight: bold; }
+nav a { margin-right: 1em; }
+"""
+
+
+def _html_page(folder, agents, comparison, figures, parameters) -> str:
+    from plotly.offline import get_plotlyjs
+
+    scenario = agents[0].analysis.scenario
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>lyapunav report: {html.escape(scenario.name)}</title>",
+        f"<style>{_STYLE}</style>",
+        f"<script type='text/javascript'>{get_plotlyjs()}</script>",
+        "</head><body>",
+        f"<h1>Lyapunov stability report: scenario '{html.escape(scenario.name)}'</h1>",
+        "<nav>"
+        + "".join(
+            f"<a href='#{anchor}'>{label}</a>"
+            for anchor, label in [
+                ("scenario", "Scenario"),
+                ("training", "Training"),
+                ("comparison", "Comparison"),
+            ]
+            + [(f"agent-{i}", a.entry.name) for i, a in enumerate(agents)]
+            + [("parameters", "Parameters")]
+        )
+        + "</nav>",
+        "<h2 id='scenario'>Scenario</h2>",
+        _html_table(["", ""], [[k, v] for k, v in scenario.summary().items()]),
+        _image(figures["scenario"], "the map"),
+        "<h2 id='training'>Training</h2>",
+        _image(figures["training"], "training curves")
+        if "training" in figures
+        else "<p>No training curves: the agents were not trained in this study.</p>",
+        "<h2 id='comparison'>Comparison</h2>",
+        _html_table(
+            ["quantity", *[row.name for row in comparison.rows]],
+            [[label, *cells] for label, cells in comparison.table()],
+        ),
+        f"<p class='conclusion' id='conclusion'>{html.escape(comparison.conclusion)}</p>",
+        "<div class='figures'>",
+        _image(figures["comparison_sign"], "Delta L sign maps"),
+        _image(figures["comparison_outcome"], "outcome maps"),
+        "</div>",
+    ]
+    for index, agent in enumerate(agents):
+        parts += _html_agent(index, agent, figures)
+    parts += [
+        "<h2 id='parameters'>Parameters</h2>",
+        _html_table(["parameter", "value"], _parameters_rows(parameters, comparison)),
+        "</body></html>",
+    ]
+    return "\n".join(parts)
+
+
+def _html_agent(index: int, agent: _Agent, figures: dict[str, Path]) -> list[str]:
+    name, result = agent.entry.name, agent.analysis
+    verdict_class = "stable" if result.stable else "unstable"
+    figure = lambda stem: figures.get(f"{name}/{stem}")  # noqa: E731
+    parts = [
+        f"<h2 id='agent-{index}'>{html.escape(name)}: "
+        f"<span class='{verdict_class}'>{html.escape(result.verdict)}</span></h2>",
+    ]
+    if figure("trajectories"):
+        parts.append(_image(figure("trajectories"), f"trajectories of {name}"))
+    parts += [
+        "<h3>Lyapunov function and its increment</h3>",
+        _surface_html(result, "lyapunov", f"surface-lyapunov-{index}"),
+        _surface_html(result, "increment", f"surface-increment-{index}"),
+        "<div class='figures'>",
+        _image(figure("increment_regions"), f"Delta L sign map of {name}"),
+        _image(figure("outcomes"), f"outcome map of {name}"),
+        "</div>",
+        "<h3>Violating starts (worst first)</h3>",
+    ]
+    listed = violating_starts(result)
+    if listed:
+        header = list(listed[0])
+        parts.append(_html_table(header, [list(row.values()) for row in listed]))
+        parts.append(_image(figure("violations"), f"violating starts of {name}"))
+    else:
+        parts.append("<p>None: every counted start satisfies Eq. 19.</p>")
+    return parts
+
+
+def _relative(path: Path, folder: Path) -> str:
+    return path.relative_to(folder).as_posix()
+
+
+def _markdown(folder, agents, comparison, figures, parameters) -> str:
+    scenario = agents[0].analysis.scenario
+    lines = [
+        f"# Lyapunov stability report: scenario '{scenario.name}'",
+        "",
+        "## Scenario",
+        "",
+        _md_table(["", ""], [[k, v] for k, v in scenario.summary().items()]),
+        "",
+        f"![the map]({_relative(figures['scenario'], folder)})",
+        "",
+        "## Training",
+        "",
+        f"![training curves]({_relative(figures['training'], folder)})"
+        if "training" in figures
+        else "No training curves: the agents were not trained in this study.",
+        "",
+        "## Comparison",
+        "",
+        comparison.to_markdown(),
+        f"![Delta L sign maps]({_relative(figures['comparison_sign'], folder)})",
+        f"![outcome maps]({_relative(figures['comparison_outcome'], folder)})",
+        "",
+    ]
+    for agent in agents:
+        name, result = agent.entry.name, agent.analysis
+        lines += [f"## {name}: {result.verdict}", ""]
+        for stem in (
+            "trajectories",
+            "lyapunov_surface_clipped",
+            "increment_surface_clipped",
+            "increment_regions",
+            "outcomes",
+            "violations",
+        ):
+            path = figures.get(f"{name}/{stem}")
+            if path:
+                lines.append(f"![{stem} of {name}]({_relative(path, folder)})")
+        listed = violating_starts(result)
+        lines.append("")
+        if listed:
+            lines += [
+                "Violating starts (worst first):",
+                "",
+                _md_table(list(listed[0]), [list(row.values()) for row in listed]),
+                "",
+            ]
+        else:
+            lines += ["No violating start: every counted start satisfies Eq. 19.", ""]
+    lines += [
+        "## Parameters",
+        "",
+        _md_table(["parameter", "value"], _parameters_rows(parameters, comparison)),
+        "",
+    ]
+    return "\n".join(lines)
