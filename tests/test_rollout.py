@@ -1,0 +1,177 @@
+"""Closed-loop rollouts (Eq. 18): freezing at termination, outcomes, and agreement with the env."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import paper_data
+from lyapunav import Scenario, dynamics, simulate
+from lyapunav.env import NavigationFunctional
+from lyapunav.errors import AnalysisError
+from lyapunav.policies import MLPPolicy, SteerToTarget
+from lyapunav.rollout import COLLISION, EXIT, NONE, closed_loop, trajectory_starts
+
+
+class Constant:
+    """Always the same steering direction (a compiled policy with one parameter)."""
+
+    def __init__(self, angle: float):
+        self.actor_params = {"angle": jnp.float32(angle)}
+
+    @staticmethod
+    def actor_apply(params, observation):
+        return jnp.full(observation.shape[:-1], params["angle"])
+
+
+class ActOnly:
+    """The same policy as ``inner`` through ``act`` only: the host-callback path."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def act(self, observation):
+        return self.inner.act(observation)
+
+
+def test_straight_line_in_an_open_field(open_field):
+    result = simulate(SteerToTarget(open_field), [2.0, 12.0, 0.0], 50, open_field)
+    assert result.states.shape == (1, 51, 3)
+    np.testing.assert_allclose(result.states[0, :, 0], 2.0 + 0.1 * np.arange(51), atol=1e-4)
+    np.testing.assert_allclose(result.states[0, :, 1], 12.0, atol=1e-5)
+    assert result.outcome.tolist() == ["none"] and result.end_step.tolist() == [50]
+
+
+def test_reaches_the_goal_and_stays_there(open_field):
+    result = simulate(SteerToTarget(open_field), [[2.0, 12.0, 0.0], [1.0, 1.0, 1.0]], 200)
+    assert result.outcome.tolist() == ["goal", "goal"]
+    final = result.final_states[:, :2]
+    assert np.all(np.linalg.norm(final - [12.0, 12.0], axis=1) <= 0.1 + 1e-5)
+
+
+def test_collision_freezes_the_rollout_where_it_ended(paper):
+    # From (3, 3) the bearing to (12, 12) runs into the block at (4.5..5.5)^2: the first state
+    # within 0.5 m of the corner point (4.5, 4.5) is after k = 17 steps of 0.1 m along the diagonal.
+    result = simulate(SteerToTarget(paper), [3.0, 3.0, 0.0], 60, paper)
+    assert result.outcome.tolist() == ["collision"] and result.end_step.tolist() == [17]
+    expected = 3.0 + 1.7 / math.sqrt(2.0)
+    np.testing.assert_allclose(result.final_states[0, :2], [expected, expected], atol=1e-4)
+    frozen = result.states[0, 17:]
+    np.testing.assert_array_equal(frozen, np.broadcast_to(frozen[0], frozen.shape))
+    distances = np.asarray(dynamics.obstacle_distance(paper, result.states[0, 16:18, :2]))
+    assert distances[0] >= 0.5 > distances[1]
+
+
+def test_exit_and_infeasible_starts(open_field, paper):
+    leaving = simulate(Constant(0.0), [[13.05, 12.0, 0.0]], 30, open_field)
+    assert leaving.outcome.tolist() == ["exit"]
+    assert leaving.end_step[0] == 10 and leaving.final_states[0, 0] > 14.0
+    starts = [[0.0, 0.0, 0.0], [-1.0, 5.0, 0.0], [5.0, 5.0, 0.0]]
+    stuck = simulate(Constant(0.0), starts, 10, paper)
+    assert stuck.outcome.tolist() == ["collision", "exit", "collision"]
+    assert stuck.end_step.tolist() == [0, 0, 0]
+    np.testing.assert_array_equal(stuck.final_states, np.asarray(starts, np.float32))
+
+
+def _edge_target_field() -> Scenario:
+    data = paper_data()
+    data["obstacles"] = {"points": [], "segment": [], "rectangle": []}
+    data["target"] = {"x": 14.0, "y": 7.0, "theta": 0.0}
+    return Scenario.from_dict(data, source="edge-target")
+
+
+def test_goal_counts_only_states_before_the_rollout_ended():
+    field = _edge_target_field()
+    # One step of 0.1 m towards -45 degrees from (13.95, 7.55) lands inside the goal radius
+    # (0.48 m from the target) but outside the area: the exit, not a goal.
+    through = simulate(Constant(-math.pi / 4), [13.95, 7.55, 0.0], 5, field)
+    assert through.outcome.tolist() == ["exit"] and through.end_step.tolist() == [1]
+    assert float(dynamics.target_distance(field, through.final_states[0])) < field.goal_radius
+    # A state inside the radius while still running counts, whatever ends the rollout after.
+    inside = simulate(Constant(0.0), [13.3, 7.0, 0.0], 20, field)
+    assert inside.outcome.tolist() == ["goal"] and inside.termination.tolist() == [EXIT]
+
+
+def _reference(scenario, policy, starts, steps):
+    """Step by step with the functional environment (its own termination and physics)."""
+    functional = NavigationFunctional(scenario)
+    state, _ = functional.reset_to(starts)
+    vehicle = np.asarray(state.vehicle)
+    collision = np.asarray(dynamics.collided(scenario, vehicle))
+    outside = np.asarray(dynamics.outside(scenario, vehicle))
+    termination = np.where(collision, COLLISION, np.where(outside, EXIT, NONE))
+    running = termination == NONE
+    end_step = np.where(running, steps, 0)
+    step = jax.jit(functional.step)
+    for index in range(1, steps + 1):
+        observation = dynamics.observe(scenario, vehicle)
+        action = jnp.clip(policy.actor_apply(policy.actor_params, observation), -math.pi, math.pi)
+        out = step(state._replace(vehicle=jnp.asarray(vehicle)), action)
+        stop = running & np.asarray(out.terminated)
+        termination = np.where(stop, np.where(out.info.collision, COLLISION, EXIT), termination)
+        end_step = np.where(stop, index, end_step)
+        vehicle = np.where(running[:, None], np.asarray(out.state.vehicle), vehicle)
+        running &= ~stop
+    return vehicle, termination, end_step
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_same_terminations_as_the_environment_everywhere(paper, seed):
+    """The skipped collision checks (clearance bounds) change nothing: every termination and
+    final state equals the functional environment's, step by step, over a grid of starts."""
+    policy = MLPPolicy.random(seed)
+    axis = np.linspace(0.2, 13.8, 36)
+    grid_x, grid_y = np.meshgrid(axis, axis)
+    starts = np.stack([grid_x.ravel(), grid_y.ravel(), np.zeros(grid_x.size)], -1)
+    starts = starts.astype(np.float32)
+    summary = jax.jit(lambda params, s: closed_loop(paper, policy.actor_apply, params, s, 60))(
+        policy.actor_params, starts
+    )
+    vehicle, termination, end_step = _reference(paper, policy, starts, 60)
+    np.testing.assert_array_equal(np.asarray(summary.termination), termination)
+    np.testing.assert_array_equal(np.asarray(summary.end_step), end_step)
+    np.testing.assert_allclose(np.asarray(summary.final_state), vehicle, atol=1e-3)
+    assert len(set(termination.tolist())) > 1
+
+
+def test_host_callback_policy_gives_the_same_trajectories(paper):
+    policy = MLPPolicy.random(1)
+    starts = trajectory_starts(paper)
+    compiled_run = simulate(policy, starts, 40, paper)
+    host_run = simulate(ActOnly(policy), starts, 40, paper)
+    np.testing.assert_allclose(host_run.states, compiled_run.states, atol=1e-4)
+    np.testing.assert_array_equal(host_run.outcome, compiled_run.outcome)
+
+
+def test_rewards_and_lyapunov_along_trajectories(open_field):
+    result = simulate(SteerToTarget(open_field), [2.0, 12.0, 0.0], 50, open_field)
+    rewards = result.rewards()
+    assert rewards[0, 0] == pytest.approx(5.0 / 100.0, rel=1e-5)
+    assert rewards[0, -1] == pytest.approx(5.0 / 25.0, rel=1e-4)
+    np.testing.assert_allclose(result.lyapunov(), 100.0 - rewards)
+    assert result.lyapunov_increment()[0] == pytest.approx(0.05 - 0.2, rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("starts", "steps", "match"),
+    [
+        ([1.0, 2.0], 10, "shape"),
+        ([[1.0, np.nan, 0.0]], 10, "finite"),
+        (np.zeros((0, 3)), 10, "shape"),
+        ([1.0, 2.0, 0.0], 0, "positive"),
+        ([1.0, 2.0, 0.0], 2.5, "positive"),
+    ],
+)
+def test_bad_simulation_requests(starts, steps, match):
+    with pytest.raises(AnalysisError, match=match):
+        simulate(SteerToTarget(), starts, steps)
+
+
+def test_trajectory_starts_are_free(paper):
+    starts = trajectory_starts(paper, theta0=0.5)
+    assert starts.shape[1] == 3 and len(starts) >= 10
+    assert paper.is_free(starts[:, :2]).all() and np.all(starts[:, 2] == np.float32(0.5))
