@@ -1,0 +1,164 @@
+"""The report: every file of a study, rebuilt from saved results, and the HTML in a browser."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from lyapunav import Scenario
+from lyapunav.lyapunov import analyze
+from lyapunav.policies import MLPPolicy, SteerToTarget
+from lyapunav.report import (
+    ReportError,
+    StudyAgent,
+    load_trajectories,
+    read_study,
+    save_trajectories,
+    write_report,
+    write_study,
+)
+from lyapunav.rollout import simulate
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("study")
+    scenario = Scenario.paper()
+    starts = np.array([[x, y, 0.0] for x in (1, 6, 9) for y in (2, 8)], np.float32)
+    agents = []
+    for name, policy in (("steer", SteerToTarget(scenario)), ("random", MLPPolicy.random(3))):
+        analyze(policy, scenario, grid_step=0.5, horizon=120).save(folder / "agents" / name)
+        path = folder / "agents" / name / "trajectories.npz"
+        save_trajectories(simulate(policy, starts, 120, scenario), path)
+        progress = folder / "agents" / name / "progress.csv"
+        episodes = np.arange(1, 61)
+        rows = ["episode,episode_return,average_return"]
+        rows += [f"{e},{np.sin(e)},{e / 10}" for e in episodes]
+        progress.write_text("\n".join(rows) + "\n")
+        agents.append(
+            StudyAgent(
+                name,
+                f"agents/{name}",
+                f"agents/{name}/trajectories.npz",
+                f"agents/{name}/progress.csv",
+            )
+        )
+    write_study(folder, agents, {"seeds": [0, 1]})
+    write_report(folder)
+    return folder
+
+
+def test_every_file_is_written(study):
+    for name in (
+        "report.html",
+        "report.md",
+        "comparison.json",
+        "comparison.md",
+        "scenario.png",
+        "training_curves.png",
+        "comparison_sign_maps.png",
+        "comparison_outcome_maps.png",
+    ):
+        assert (study / name).stat().st_size > 0, name
+    for agent in ("steer", "random"):
+        for name in ("trajectories.png", "increment_regions.png", "outcomes.png"):
+            assert (study / "agents" / agent / name).is_file()
+
+
+def test_report_is_self_contained(study):
+    page = (study / "report.html").read_text()
+    # nothing loaded from elsewhere (plotly.js itself mentions its CDN for unused geo maps)
+    assert "<script src=" not in page and "<link" not in page
+    assert page.count("data:image/png;base64,") >= 8
+    assert "Plotly.newPlot" in page
+
+
+def test_markdown_has_the_tables_and_links_to_existing_figures(study):
+    markdown = (study / "report.md").read_text()
+    comparison = json.loads((study / "comparison.json").read_text())
+    assert comparison["conclusion"] in markdown
+    assert "| verdict |" in markdown
+    for line in markdown.splitlines():
+        if line.startswith("!["):
+            target = line[line.index("](") + 2 : -1]
+            assert (study / target).is_file(), target
+
+
+def test_rebuilding_gives_the_same_comparison(study, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    (copy / "report.html").unlink()
+    write_report(copy)
+    before = json.loads((study / "comparison.json").read_text())
+    after = json.loads((copy / "comparison.json").read_text())
+    assert before == after
+    assert (copy / "report.html").is_file()
+
+
+def test_trajectories_round_trip(study):
+    scenario = Scenario.paper()
+    loaded = load_trajectories(study / "agents" / "steer" / "trajectories.npz", scenario)
+    again = simulate(SteerToTarget(scenario), loaded.starts, 120, scenario)
+    np.testing.assert_array_equal(loaded.states, again.states)
+    np.testing.assert_array_equal(loaded.outcome, again.outcome)
+
+
+def test_bad_study_folder(tmp_path):
+    with pytest.raises(ReportError, match="not a study folder"):
+        read_study(tmp_path)
+    (tmp_path / "study.json").write_text('{"format": "other"}')
+    with pytest.raises(ReportError, match="format"):
+        read_study(tmp_path)
+
+
+def _browser_or_skip():
+    playwright = pytest.importorskip("playwright.sync_api")
+    if not os.path.exists(CHROMIUM):
+        if os.environ.get("CI"):
+            pytest.fail("chromium is not installed (.ci/run installs it)")
+        pytest.skip("chromium is not installed")
+    return playwright
+
+
+def test_html_report_in_a_real_browser_offline(study, tmp_path):
+    playwright = _browser_or_skip()
+    with playwright.sync_playwright() as driver:
+        browser = driver.chromium.launch(
+            executable_path=CHROMIUM,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+            ],
+        )
+        context = browser.new_context(offline=True, viewport={"width": 1280, "height": 900})
+        page = context.new_page()
+        errors, requests = [], []
+        page.on("pageerror", lambda error: errors.append(str(error)))
+        page.on("request", lambda request: requests.append(request.url))
+        page.goto((study / "report.html").as_uri())
+        page.wait_for_selector("#surface-increment-1 canvas", timeout=30_000)
+        assert errors == []
+        assert [url for url in requests if not url.startswith(("file:", "data:"))] == []
+        assert page.locator(".js-plotly-plot").count() == 4
+        for surface in ("lyapunov-0", "increment-0", "lyapunov-1", "increment-1"):
+            assert page.locator(f"#surface-{surface} canvas").count() > 0
+        table = page.locator("table").nth(1).inner_text()
+        assert "verdict" in table and "steer" in table and "random" in table
+        assert "is not stable" in page.locator("#conclusion").inner_text()
+        shot = tmp_path / "report.png"
+        page.locator("#surface-lyapunov-0").screenshot(path=str(shot))
+        browser.close()
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(shot).convert("L"), float)
+    assert pixels.std() > 10, "the surface screenshot is blank"
