@@ -27,6 +27,7 @@ from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write
 from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, load_analysis
 from lyapunav.rollout import OUTCOMES
+from lyapunav.scenario import Scenario
 
 #: Share of feasible starts that must reach the goal or exit without collision.
 NAVIGATION_THRESHOLD = 0.9
@@ -203,21 +204,24 @@ def _check_comparable(a: LyapunovAnalysis, a_name: str, b: LyapunovAnalysis, b_n
         )
 
 
-def load_or_analyze(item: Any, **analyze_options) -> tuple[str, LyapunovAnalysis]:
-    """(name, analysis) of an analysis, an analysis folder, an agent folder or an agent."""
+def load_or_analyze(
+    item: Any, scenario: Scenario | None = None, **analyze_options
+) -> tuple[str, LyapunovAnalysis]:
+    """(name, analysis) of an analysis, an analysis folder, an agent folder, a built-in policy
+    name (``steer-to-target``) or a policy object; policies are analyzed on ``scenario``."""
     from lyapunav.lyapunov import analyze
+    from lyapunav.policies import load_policy
 
     if isinstance(item, LyapunovAnalysis):
         return item.policy.get("name") or "analysis", item
     if not isinstance(item, str | Path):
-        return type(item).__name__, analyze(item, **analyze_options)
+        return type(item).__name__, analyze(item, scenario, **analyze_options)
     path = Path(item)
     folder = path.parent if path.suffix else path
     if path.name == JSON_NAME or (path / JSON_NAME).is_file():
         return _display_name(folder), load_analysis(folder)
-    from lyapunav.agent import load_agent
-
-    return _display_name(folder), analyze(load_agent(path), **analyze_options)
+    name = str(item) if not path.exists() else _display_name(folder)
+    return name, analyze(load_policy(item, scenario), scenario, **analyze_options)
 
 
 def _display_name(folder: Path) -> str:
@@ -226,13 +230,18 @@ def _display_name(folder: Path) -> str:
     return "/".join(parts[-2:]) if len(parts) >= 2 else folder.name
 
 
-def compare(items: Sequence[Any], names: Sequence[str] | None = None, **analyze_options):
+def compare(
+    items: Sequence[Any],
+    names: Sequence[str] | None = None,
+    scenario: Scenario | None = None,
+    **analyze_options,
+):
     """Compare agents or analyses (objects or folders); agents are analyzed first.
 
-    ``analyze_options`` go to :func:`lyapunav.analyze` (grid_step, horizon, theta0, value, ...).
-    Returns the :class:`Comparison` and the analyses, in the order given.
+    ``scenario`` and ``analyze_options`` go to :func:`lyapunav.analyze` (grid_step, horizon,
+    theta0, value, ...). Returns the :class:`Comparison` and the analyses, in the order given.
     """
-    loaded = [load_or_analyze(item, **analyze_options) for item in items]
+    loaded = [load_or_analyze(item, scenario, **analyze_options) for item in items]
     given = list(names) if names is not None else _unique([name for name, _ in loaded])
     analyses = [result for _, result in loaded]
     return compare_analyses(analyses, given), analyses

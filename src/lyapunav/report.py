@@ -106,6 +106,46 @@ def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
     return agents, document.get("parameters", {})
 
 
+def slug(name: str) -> str:
+    """A folder name for an agent name: 'seed-0/last' -> 'seed-0-last'."""
+    cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip("-.")
+    return cleaned or "agent"
+
+
+def save_study(
+    folder: str | Path,
+    analyses: dict[str, LyapunovAnalysis],
+    parameters: dict[str, Any],
+    trajectories: dict[str, Trajectories] | None = None,
+    progress: dict[str, Path] | None = None,
+    agents: dict[str, Path] | None = None,
+) -> list[StudyAgent]:
+    """Save a study: each analysis (and trajectories, training progress) under
+    ``agents/NAME/``, and the manifest ``study.json``; :func:`write_report` then builds the
+    report from these files alone."""
+    folder = Path(folder)
+    entries, used = [], set()
+    for name, result in analyses.items():
+        stem = slug(name)
+        while stem in used:
+            stem += "_"
+        used.add(stem)
+        base = Path("agents") / stem
+        result.save(folder / base)
+        entry = {"name": name, "analysis": base.as_posix()}
+        if trajectories and name in trajectories:
+            save_trajectories(trajectories[name], folder / base / "trajectories.npz")
+            entry["trajectories"] = (base / "trajectories.npz").as_posix()
+        if progress and name in progress:
+            atomic_write(folder / base / "progress.csv", Path(progress[name]).read_bytes())
+            entry["progress"] = (base / "progress.csv").as_posix()
+        if agents and name in agents:
+            entry["agent"] = str(agents[name])
+        entries.append(StudyAgent(**entry))
+    write_study(folder, entries, parameters)
+    return entries
+
+
 # -- trajectories on disk ------------------------------------------------------------------
 
 

@@ -1,0 +1,95 @@
+"""``lyapunav compare`` and ``lyapunav report``: agents side by side, and the study's report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+
+def comparison_table(comparison) -> Table:
+    """The comparison as a rich table: one column per agent."""
+    table = Table(title=f"Comparison on scenario '{comparison.scenario_name}'")
+    table.add_column("quantity", style="bold")
+    for row in comparison.rows:
+        table.add_column(row.name, justify="right")
+    for label, cells in comparison.table():
+        if label == "verdict":
+            cells = [f"[{'green' if cell == 'stable' else 'red'}]{cell}[/]" for cell in cells]
+        table.add_row(label, *cells)
+    return table
+
+
+def compare_command(
+    items: Annotated[
+        list[str],
+        typer.Argument(
+            help="Agents (folders or agent.json), analysis folders (with analysis.json), or "
+            "'steer-to-target'; agents are analyzed first."
+        ),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Folder for comparison.json/.md, figures, study."),
+    ] = None,
+    name: Annotated[
+        list[str] | None, typer.Option("--name", help="A name per agent, in order.")
+    ] = None,
+    scenario: Annotated[
+        Path | None, typer.Option("--scenario", "-s", help="Scenario for the agents analyzed.")
+    ] = None,
+    grid_step: Annotated[float, typer.Option(help="Grid spacing for the agents, m.")] = 0.1,
+    horizon: Annotated[int, typer.Option(help="n of Eq. 19 for the agents analyzed.")] = 200,
+    theta0: Annotated[float, typer.Option(help="Start heading, rad.")] = 0.0,
+    value: Annotated[str, typer.Option(help="reward or critic.")] = "reward",
+    report: Annotated[
+        bool, typer.Option("--report/--no-report", help="Also write report.html and report.md.")
+    ] = False,
+) -> None:
+    """Compare agents on stability (Eq. 19) and on the navigation objectives (Sec. 3.3)."""
+    from lyapunav.compare import compare
+    from lyapunav.report import save_study, write_report
+    from lyapunav.scenario import Scenario
+
+    if out is not None and out.exists() and not out.is_dir():
+        raise typer.BadParameter(f"{out} exists and is not a folder", param_hint="--out")
+    chosen = Scenario.resolve(scenario) if scenario is not None else None
+    comparison, analyses = compare(
+        items, name, chosen, grid_step=grid_step, horizon=horizon, theta0=theta0, value=value
+    )
+    console.print(comparison_table(comparison))
+    console.print(comparison.conclusion, soft_wrap=False)
+    if out is None:
+        return
+    from lyapunav.plots import save_figure
+    from lyapunav.plots.comparison import comparison_figure
+
+    names = [row.name for row in comparison.rows]
+    save_study(out, dict(zip(names, analyses, strict=True)), {"command": "compare"})
+    comparison.save(out)
+    for kind in ("sign", "outcome"):
+        figure = comparison_figure(analyses, names, kind)
+        save_figure(figure, out / f"comparison_{kind}_maps.png")
+    if report:
+        write_report(out)
+    console.print(f"wrote {out}/comparison.json, comparison.md and figures", soft_wrap=True)
+
+
+def report_command(
+    folder: Annotated[Path, typer.Argument(help="A study folder (with study.json).")],
+) -> None:
+    """Rebuild report.html and report.md of a study from its saved results (no recomputing)."""
+    from lyapunav.report import write_report
+
+    html_path, md_path = write_report(folder)
+    console.print(f"wrote {html_path} and {md_path}", soft_wrap=True)
+
+
+def register(root: typer.Typer) -> None:
+    root.command("compare")(compare_command)
+    root.command("report")(report_command)
