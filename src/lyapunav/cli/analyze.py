@@ -10,6 +10,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.errors import AnalysisError
+
 console = Console()
 
 AgentArgument = Annotated[
@@ -36,6 +38,11 @@ StartOption = Annotated[
 ]
 
 
+def _option_error(option: str, problem: str) -> AnalysisError:
+    """A bad option value: one line, exit status 2 (like every user error)."""
+    return AnalysisError(f"{option}: {problem}")
+
+
 def parse_start(text: str) -> tuple[float, float, float]:
     """'X,Y,THETA' or 'X,Y' as three finite numbers."""
     parts = [part.strip() for part in text.split(",")]
@@ -46,8 +53,8 @@ def parse_start(text: str) -> tuple[float, float, float]:
     if len(numbers) == 2:
         numbers.append(0.0)
     if len(numbers) != 3 or not all(math.isfinite(number) for number in numbers):
-        raise typer.BadParameter(
-            f"{text!r} is not X,Y,THETA (three numbers separated by commas)", param_hint="--start"
+        raise _option_error(
+            "--start", f"{text!r} is not X,Y,THETA (three numbers separated by commas)"
         )
     return tuple(numbers)
 
@@ -56,9 +63,7 @@ def _figure_path(out: Path) -> None:
     from lyapunav.plots import FIGURE_FORMATS
 
     if out.suffix.lower() not in FIGURE_FORMATS:
-        raise typer.BadParameter(
-            f"must end in one of {', '.join(FIGURE_FORMATS)}", param_hint="--out"
-        )
+        raise _option_error("--out", f"must end in one of {', '.join(FIGURE_FORMATS)}")
 
 
 def _policy_and_scenario(agent: str, scenario: Path | None):
@@ -167,9 +172,9 @@ def analyze_command(
 
     suffix = f".{figure_format.lower().lstrip('.')}"
     if suffix not in FIGURE_FORMATS:
-        raise typer.BadParameter("must be one of png, svg, pdf", param_hint="--format")
+        raise _option_error("--format", "must be one of png, svg, pdf")
     if out.exists() and not out.is_dir():
-        raise typer.BadParameter(f"{out} exists and is not a folder", param_hint="--out")
+        raise _option_error("--out", f"{out} exists and is not a folder")
     starts = [parse_start(text) for text in start or []]
     policy, chosen = _policy_and_scenario(agent, scenario)
     result = analyze(
@@ -214,11 +219,11 @@ def simulate_command(
     from lyapunav.rollout import checked_steps, simulate
 
     if not start:
-        raise typer.BadParameter("give at least one start X,Y,THETA", param_hint="--start")
+        raise _option_error("--start", "give at least one start X,Y,THETA")
     starts = [parse_start(text) for text in start]
     _figure_path(out)
     if values is not None and values.suffix.lower() not in (".png", ".svg", ".pdf"):
-        raise typer.BadParameter("must end in .png, .svg or .pdf", param_hint="--values")
+        raise _option_error("--values", "must end in .png, .svg or .pdf")
     steps = checked_steps(steps)
     policy, chosen = _policy_and_scenario(agent, scenario)
     trajectories = simulate(policy, starts, steps, chosen)
