@@ -1,0 +1,86 @@
+"""Counterexample search: a violating pocket between the grid points is caught."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import paper_data
+from lyapunav import LyapunavError, Scenario
+from lyapunav.falsify import falsify
+from lyapunav.lyapunov import analyze
+from lyapunav.policies import SteerToTarget
+
+
+@pytest.fixture(scope="module")
+def wall() -> Scenario:
+    """A bottom wall of obstacle points and a target above it."""
+    data = paper_data()
+    data["obstacles"] = {
+        "points": [],
+        "segment": [{"start": [0.0, 0.0], "end": [14.0, 0.0], "spacing": 0.5}],
+        "rectangle": [],
+    }
+    data["target"] = {"x": 7.0, "y": 10.0, "theta": 0.0}
+    return Scenario.from_dict(data, source="wall")
+
+
+class Pocket:
+    """Steers at the target, except from a start heading of exactly 0 in a strip 0.52 < y < 0.58
+    between the grid rows 0.5 and 0.6, where it steers into the wall: a violating pocket that no
+    grid start and no grid trajectory (its heading is never 0) reaches."""
+
+    actor_params = {"target": jnp.asarray([7.0, 10.0])}
+
+    @staticmethod
+    def actor_apply(params, observation):
+        target = params["target"]
+        bearing = jnp.arctan2(target[1] - observation[..., 1], target[0] - observation[..., 0])
+        pocket = (jnp.abs(observation[..., 1] - 0.55) < 0.03) & (
+            jnp.abs(observation[..., 2]) < 1e-3
+        )
+        return jnp.where(pocket, -jnp.pi / 2, bearing)
+
+
+def test_the_grid_calls_the_pocket_policy_stable(wall):
+    assert analyze(Pocket(), wall, grid_step=0.1, horizon=100).stable
+
+
+def test_the_search_catches_the_pocket(wall):
+    grid = analyze(Pocket(), wall, grid_step=0.5, horizon=100)
+    result = falsify(Pocket(), wall, horizon=100, budget=3000, theta=0.0, analysis=grid, seed=1)
+    assert result.found
+    assert 3000 - 16 < result.evaluated <= 3000
+    for counterexample in result.counterexamples:
+        x, y, theta = counterexample.start
+        assert 0.52 < y < 0.58 and theta == 0.0
+        assert counterexample.lyapunov_increment >= 0 and counterexample.lyapunov > 0
+        assert counterexample.outcome == "collision"
+    worst = result.counterexamples[0]
+    # the reported increment is that of a fresh rollout from the reported start
+    again = analyze_start(wall, worst.start)
+    assert worst.lyapunov_increment == pytest.approx(again, rel=1e-4)
+    assert result.trajectories.states.shape[0] == len(result.counterexamples)
+    assert "counterexample" in result.statement()
+
+
+def analyze_start(scenario, start) -> float:
+    from lyapunav import dynamics
+    from lyapunav.rollout import simulate
+
+    trajectories = simulate(Pocket(), np.array([start]), 100, scenario)
+    rewards = np.asarray(dynamics.reward(scenario, trajectories.states[0, [0, -1], :2]))
+    return float(rewards[0] - rewards[1])
+
+
+def test_no_counterexample_for_a_stable_policy(wall):
+    result = falsify(SteerToTarget(wall), wall, horizon=100, budget=1000)
+    assert not result.found
+    assert result.best_increment < 0
+    assert "No counterexample" in result.statement()
+
+
+def test_bad_budget(wall):
+    with pytest.raises(LyapunavError, match="budget"):
+        falsify(SteerToTarget(wall), wall, budget=10)
