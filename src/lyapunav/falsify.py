@@ -215,7 +215,7 @@ def falsify(
     analysis: LyapunovAnalysis | None = None,
     max_reward: float | None = None,
     seed: int = 0,
-    separation: float = 0.05,
+    separation: float = 0.1,
     limit: int = 20,
 ) -> Falsification:
     """Search the start space for counterexamples to Eq. 19 (L > 0 and Delta_n L >= 0).
