@@ -12,12 +12,14 @@ running: s_0, ..., s_{k-1} for a rollout that terminated at step k, s_0, ..., s_
 running at step n. A state reached by the terminating step (a collision or an exit) does not count.
 A start already in collision or outside the area terminates at step 0 (``collision`` or ``exit``).
 
-**Collision checks.** The check costs a minimum over every obstacle point (Eq. 11), once per step
-and start. The obstacle distance is 1-Lipschitz and the vehicle moves a known distance per step,
-so after a check at distance D no collision can happen until the vehicle has travelled
-D - collision_distance: only the starts whose clearance has run out are checked, gathered into a
-small batch (exactly, with the functions of :mod:`lyapunav.dynamics`; the result is the same as
-checking every start at every step).
+**Collision checks.** A check costs a minimum over every obstacle point (Eq. 11), per step and
+start: as much as the actor itself on the paper's map. The obstacle distance is 1-Lipschitz, so a
+vehicle whose distance D was measured at q is still at least D - |p - q| away at p. Every
+``_CHECK_BLOCK`` steps the starts that could come within the collision distance during the next
+block (each step moves the vehicle by V dt, Eqs. 4-5) are selected and gathered into a small
+batch, checked exactly at every step of the block with :func:`dynamics.obstacle_distance`; the
+others cannot collide and are not checked. The terminations are the same as checking every start
+at every step (tested against :class:`~lyapunav.env.NavigationFunctional`).
 """
 
 from __future__ import annotations
