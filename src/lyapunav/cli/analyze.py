@@ -155,17 +155,20 @@ def analyze_command(
     max_reward: Annotated[
         float | None, typer.Option(help="MaxReward of Eq. 19 (default: the scenario's).")
     ] = None,
-    start: StartOption = None,
+    start: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--start",
+            help="Start X,Y,THETA of a trajectory drawn in the figures (Figures 8, 9, 14); "
+            "repeat for more (default: a lattice of free starts).",
+        ),
+    ] = None,
     figure_format: Annotated[
         str, typer.Option("--format", help="Figure format: png, svg or pdf.")
     ] = "png",
     chunk_size: Annotated[int, typer.Option(help="Starts per compiled call.")] = 32768,
 ) -> None:
-    """The Lyapunov analysis (Sec. 2.3, Eq. 19) from every start of a grid over the area.
-
-    Writes OUT/analysis.json, OUT/analysis.npz and the figures (Figures 8-19 and the outcome
-    map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0.
-    """
+    """The Lyapunov analysis (Sec. 2.3, Eq. 19); see ANALYZE_HELP."""
     from lyapunav.lyapunov import analyze
     from lyapunav.plots import FIGURE_FORMATS, write_analysis_figures
     from lyapunav.rollout import simulate, trajectory_starts
@@ -214,7 +217,7 @@ def simulate_command(
     ] = None,
     scenario: ScenarioOption = None,
 ) -> None:
-    """Closed-loop trajectories from given starts (Figures 9 and 14), where each ended and why."""
+    """Closed-loop trajectories from given starts; see SIMULATE_HELP."""
     from lyapunav.plots import save_figure, trajectories_figure, trajectory_values_figure
     from lyapunav.rollout import checked_steps, simulate
 
@@ -255,6 +258,17 @@ def trajectories_table(trajectories) -> Table:
     return table
 
 
+ANALYZE_HELP = (
+    "The Lyapunov analysis (Sec. 2.3, Eq. 19) from every start of a grid over the area.\n\n"
+    "Writes OUT/analysis.json, OUT/analysis.npz and the figures (Figures 8-19 and the outcome "
+    "map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0."
+)
+SIMULATE_HELP = (
+    "Closed-loop trajectories from given starts (Figures 9 and 14), where each ended and why; "
+    "with --values also the reward and L along them (Figure 8)."
+)
+
+
 def register(root: typer.Typer) -> None:
-    root.command("analyze")(analyze_command)
-    root.command("simulate")(simulate_command)
+    root.command("analyze", help=ANALYZE_HELP)(analyze_command)
+    root.command("simulate", help=SIMULATE_HELP)(simulate_command)
