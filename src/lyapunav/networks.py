@@ -19,6 +19,7 @@ about [-1, 1] (see :func:`input_scaling`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -147,17 +148,16 @@ class Networks:
 
     @property
     def actor_apply(self) -> Callable[[Params, jnp.ndarray], jnp.ndarray]:
-        """Pure: (actor_params, observation (..., 4)) -> action (...,)."""
-        actor = self.actor
-        return lambda params, observation: actor.apply({"params": params}, observation)
+        """Pure: (actor_params, observation (..., 4)) -> action (...,).
+
+        The same function object for equal scalings, so that jit caches keyed on it are shared.
+        """
+        return _actor_apply(self.scaling)
 
     @property
     def critic_apply(self) -> Callable[[Params, jnp.ndarray, jnp.ndarray], jnp.ndarray]:
         """Pure: (critic_params, observation (..., 4), action (...,)) -> Q (...,)."""
-        critic = self.critic
-        return lambda params, observation, action: critic.apply(
-            {"params": params}, observation, action
-        )
+        return _critic_apply(self.scaling)
 
     def spec(self) -> dict[str, Any]:
         """The network description saved in ``agent.json`` (layers as in Tables 1-2)."""
@@ -188,6 +188,26 @@ class Networks:
             },
             "input_scaling": self.scaling.to_dict(),
         }
+
+
+@functools.cache
+def _actor_apply(scaling: InputScaling):
+    actor = Actor(scaling)
+
+    def actor_apply(params: Params, observation: jnp.ndarray) -> jnp.ndarray:
+        return actor.apply({"params": params}, observation)
+
+    return actor_apply
+
+
+@functools.cache
+def _critic_apply(scaling: InputScaling):
+    critic = Critic(scaling)
+
+    def critic_apply(params: Params, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+        return critic.apply({"params": params}, observation, action)
+
+    return critic_apply
 
 
 def parameter_count(params: Params) -> int:

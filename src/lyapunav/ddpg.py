@@ -1,0 +1,502 @@
+"""DDPG with the semantics of MATLAB's Reinforcement Learning Toolbox (Tables 3-4, SPEC.md),
+compiled into one program that trains a population of independent agents at once.
+
+One *agent step* (:meth:`DDPG.step`) is, as in MATLAB's ``train``:
+
+1. action = clip(actor(observation) + OU noise, -pi, pi); the noise's sigma then decays
+   (Table 3, :func:`ou_noise_step`);
+2. one environment step (Eqs. 4-13, :class:`lyapunav.env.NavigationFunctional`);
+3. the transition enters the ring buffer (Table 3's experience buffer, :func:`buffer_add`);
+4. once the buffer holds a mini-batch, one gradient step on a uniformly sampled mini-batch:
+   critic, then actor, then the soft target update (:meth:`DDPG.update`);
+5. episode bookkeeping: at an episode's end (collision, leaving the area, or
+   ``max_steps_per_episode`` steps) its return enters the score-averaging window, the stop
+   criterion is checked (Table 4) and a new episode starts from the scenario's start
+   distribution with the noise back at its mean.
+
+:meth:`DDPG.run` scans that step over a chunk of steps, vmapped over the population; Python only
+runs between chunks. An agent that has stopped (stop value, episode or step limit) keeps its state
+unchanged while the others continue.
+
+**Decisions** (where MATLAB's documentation leaves a choice open):
+
+- the critic's loss is 0.5 mean((y - Q)^2), y = r + gamma (1 - terminal) Q'(s', pi'(s')); the
+  actor's loss is -mean(Q(s, pi(s))) with the critic just updated; truncation (the step limit)
+  is not terminal, so its target bootstraps (Gymnasium's convention);
+- the gradient of each network is: loss gradient + L2 factor * weights (weights only, not biases),
+  then each tensor clipped to L2 norm <= threshold, then Adam (beta 0.9, 0.999, eps 1e-8);
+- mini-batches are drawn uniformly with replacement from the filled part of the buffer;
+- the moving average is over the last min(episodes, window) returns (MATLAB's running average);
+  the ``best`` agent is the one at the highest moving average over a full window;
+- the OU noise returns to its mean at each episode start; its sigma decays over all of training.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from lyapunav.env import EnvState, NavigationFunctional
+from lyapunav.networks import ACTION_BOUND, Networks, Params, input_scaling, weight_mask
+from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset
+from lyapunav.scenario import Scenario
+
+# -- the transition row of the replay buffer: observation (4), action, reward, next (4), terminal
+OBSERVATION = slice(0, 4)
+ACTION = 4
+REWARD = 5
+NEXT_OBSERVATION = slice(6, 10)
+TERMINAL = 10
+TRANSITION_WIDTH = 11
+
+#: Why an agent stopped training (``Record.stop_reason``); 0 while it trains.
+STOP_REASONS = {
+    0: "training",
+    1: "stop value reached",
+    2: "episode limit",
+    3: "step limit",
+}
+#: How an episode ended (``StepLog.outcome``).
+OUTCOMES = {0: "", 1: "collision", 2: "exit", 3: "truncated"}
+
+
+class Learner(NamedTuple):
+    """The networks, their targets and their optimizer states."""
+
+    actor: Params
+    critic: Params
+    target_actor: Params
+    target_critic: Params
+    actor_optimizer: optax.OptState
+    critic_optimizer: optax.OptState
+
+
+class ReplayBuffer(NamedTuple):
+    """A ring buffer of transitions (Table 3: experience buffer length), preallocated."""
+
+    data: jnp.ndarray  # (capacity, TRANSITION_WIDTH) float32
+    position: jnp.ndarray  # int32, where the next transition goes
+    size: jnp.ndarray  # int32, how many rows hold transitions
+
+
+class OUNoise(NamedTuple):
+    """The state of the Ornstein-Uhlenbeck noise: its value and its current sigma."""
+
+    value: jnp.ndarray
+    sigma: jnp.ndarray
+
+
+class Episode(NamedTuple):
+    """The running episode."""
+
+    env: EnvState
+    observation: jnp.ndarray  # (4,)
+    total_reward: jnp.ndarray  # the return so far (the scenario's reward, Eq. 13)
+    reached_goal: jnp.ndarray  # bool: came within the goal radius of the target
+
+
+class Record(NamedTuple):
+    """Counters and the score-averaging window (Table 4)."""
+
+    total_steps: jnp.ndarray  # int32, environment steps
+    episodes: jnp.ndarray  # int32, finished episodes
+    gradient_steps: jnp.ndarray  # int32
+    recent_returns: jnp.ndarray  # (window,) float32, ring of the last returns
+    average_return: jnp.ndarray  # moving average of the last min(episodes, window) returns
+    best_average_return: jnp.ndarray  # highest moving average over a full window; -inf if none
+    stop_reason: jnp.ndarray  # int32, STOP_REASONS
+
+
+class Limits(NamedTuple):
+    """When an agent stops (Table 4): data, not compiled constants, so that a run can be
+    resumed with higher limits and agents of one population can have their own."""
+
+    max_episodes: jnp.ndarray  # int32
+    max_total_steps: jnp.ndarray  # int32, 0: no limit
+    stop_value: jnp.ndarray  # float32, Table 4's stop training value
+
+
+class TrainState(NamedTuple):
+    """Everything one agent's training needs to continue (one leading axis per population)."""
+
+    learner: Learner
+    best_actor: Params
+    best_critic: Params
+    buffer: ReplayBuffer
+    noise: OUNoise
+    episode: Episode
+    record: Record
+    limits: Limits
+    key: jnp.ndarray  # uint32 (2,), raw PRNG key data
+
+
+class StepLog(NamedTuple):
+    """What one agent step reports to the host (stacked over a chunk by :meth:`DDPG.run`)."""
+
+    active: jnp.ndarray  # bool: the agent was training during this step
+    episode_done: jnp.ndarray  # bool
+    episode_return: jnp.ndarray  # the finished episode's return (when episode_done)
+    episode_steps: jnp.ndarray  # int32, its length
+    outcome: jnp.ndarray  # int32, OUTCOMES
+    reached_goal: jnp.ndarray  # bool
+    average_return: jnp.ndarray
+    sigma: jnp.ndarray
+    learned: jnp.ndarray  # bool: a gradient step was taken
+    critic_loss: jnp.ndarray
+    actor_loss: jnp.ndarray
+    q_value: jnp.ndarray  # mean Q(s, pi(s)) of the mini-batch
+
+
+# -- the semantics, each a small pure function -----------------------------------------------
+
+
+def ou_noise_step(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_time: float) -> OUNoise:
+    """One step of MATLAB's Ornstein-Uhlenbeck action noise (Table 3).
+
+    x <- x + mean_attraction (mean - x) Ts + sigma sqrt(Ts) N(0, 1) with the current sigma (MATLAB's
+    "Variance" is this standard deviation), then sigma <- max(sigma (1 - decay_rate), sigma_min).
+    """
+    gaussian = jax.random.normal(key, noise.value.shape, noise.value.dtype)
+    value = (
+        noise.value
+        + spec.mean_attraction_constant * (spec.mean - noise.value) * sample_time
+        + noise.sigma * math.sqrt(sample_time) * gaussian
+    )
+    sigma = jnp.maximum(noise.sigma * (1.0 - spec.variance_decay_rate), spec.variance_min)
+    return OUNoise(value, sigma)
+
+
+def clip_by_tensor_norm(threshold: float) -> optax.GradientTransformation:
+    """MATLAB's gradient threshold method "l2norm": each parameter tensor's gradient is rescaled
+    on its own to an L2 norm of at most ``threshold`` (Tables 1-2, gradient threshold)."""
+
+    def clip(gradient):
+        norm = jnp.sqrt(jnp.sum(gradient * gradient))
+        scale = jnp.where(norm > threshold, threshold / jnp.maximum(norm, 1e-30), 1.0)
+        return gradient * scale
+
+    def update(updates, state, params=None):
+        del params
+        return jax.tree_util.tree_map(clip, updates), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
+
+
+def regularize_and_clip(spec: NetworkTrainingSpec) -> optax.GradientTransformation:
+    """gradient + l2_regularization_factor * w (weights, not biases: MATLAB's L2 regularization,
+    coupled), then each tensor clipped to the gradient threshold (Tables 1-2)."""
+    return optax.chain(
+        optax.add_decayed_weights(spec.l2_regularization_factor, mask=weight_mask),
+        clip_by_tensor_norm(spec.gradient_threshold),
+    )
+
+
+def optimizer(spec: NetworkTrainingSpec) -> optax.GradientTransformation:
+    """A network's optimizer (Tables 1-2): :func:`regularize_and_clip`, then Adam (MATLAB's
+    defaults: gradient decay 0.9, squared gradient decay 0.999, epsilon 1e-8) with the learn rate.
+    """
+    return optax.chain(
+        regularize_and_clip(spec),
+        optax.scale_by_adam(b1=0.9, b2=0.999, eps=1e-8),
+        optax.scale(-spec.learn_rate),
+    )
+
+
+def soft_update(target: Params, online: Params, smooth_factor: float) -> Params:
+    """target <- tau online + (1 - tau) target (Table 3, target smooth factor)."""
+    return optax.incremental_update(online, target, smooth_factor)
+
+
+def empty_buffer(capacity: int) -> ReplayBuffer:
+    data = jnp.zeros((capacity, TRANSITION_WIDTH), jnp.float32)
+    return ReplayBuffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def buffer_add(buffer: ReplayBuffer, row: jnp.ndarray, write: jnp.ndarray) -> ReplayBuffer:
+    """Add one transition at the ring position when ``write``; else leave the buffer as it is.
+
+    Only one row is touched either way, so that an agent that has stopped costs no copy.
+    """
+    capacity = buffer.data.shape[0]
+    old = jax.lax.dynamic_index_in_dim(buffer.data, buffer.position, keepdims=False)
+    row = jnp.where(write, row, old)
+    data = jax.lax.dynamic_update_index_in_dim(buffer.data, row, buffer.position, 0)
+    position = jnp.where(write, (buffer.position + 1) % capacity, buffer.position)
+    size = jnp.where(write, jnp.minimum(buffer.size + 1, capacity), buffer.size)
+    return ReplayBuffer(data, position.astype(jnp.int32), size.astype(jnp.int32))
+
+
+def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> jnp.ndarray:
+    """A mini-batch of rows drawn uniformly, with replacement, from the filled part."""
+    indices = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
+    return jnp.take(buffer.data, indices, axis=0)
+
+
+def moving_average(recent_returns: jnp.ndarray, episodes: jnp.ndarray) -> jnp.ndarray:
+    """Mean of the last min(episodes, window) returns held in the ring ``recent_returns``."""
+    window = recent_returns.shape[0]
+    count = jnp.minimum(episodes, window)
+    filled = jnp.arange(window) < count
+    return jnp.sum(jnp.where(filled, recent_returns, 0.0)) / jnp.maximum(count, 1)
+
+
+def stop_reason(episodes, total_steps, criterion_met, limits: Limits) -> jnp.ndarray:
+    """Why an agent stops (:data:`STOP_REASONS`), 0 while it trains: the stop criterion first,
+    then the episode limit (Table 4), then the step limit."""
+    step_limit = (limits.max_total_steps > 0) & (total_steps >= limits.max_total_steps)
+    return jnp.select(
+        [criterion_met, episodes >= limits.max_episodes, step_limit], [1, 2, 3], 0
+    ).astype(jnp.int32)
+
+
+def _where(condition: jnp.ndarray, new, old):
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(condition, a, b), new, old)
+
+
+# -- the trainer -------------------------------------------------------------------------------
+
+
+class DDPG:
+    """The compiled DDPG trainer for one preset and one scenario.
+
+    ``init_population(seeds)`` makes the batched :class:`TrainState` of independent agents;
+    ``run(state, steps)`` advances each of them by ``steps`` agent steps (a compiled scan).
+    """
+
+    def __init__(self, preset: Preset, scenario: Scenario | str | None = None):
+        self.preset = preset
+        self.scenario = Scenario.resolve(scenario)
+        self.scaling = input_scaling(self.scenario, preset.inputs.observation_scaling)
+        self.networks = Networks(self.scaling)
+        self.env = NavigationFunctional(self.scenario, preset.training.max_steps_per_episode)
+        self.actor_optimizer = optimizer(preset.actor)
+        self.critic_optimizer = optimizer(preset.critic)
+        self._init_population = jax.jit(jax.vmap(self.init))
+        self.run = jax.jit(self._run, static_argnums=1, donate_argnums=0)
+
+    # -- state --------------------------------------------------------------------------------
+    def init(self, seed: jnp.ndarray) -> TrainState:
+        """A fresh agent for ``seed``: Glorot networks, targets equal to them, an empty buffer."""
+        network_key, reset_key, key = jax.random.split(jax.random.key(seed), 3)
+        actor, critic = self.networks.init(network_key)
+        learner = Learner(
+            actor,
+            critic,
+            actor,
+            critic,
+            self.actor_optimizer.init(actor),
+            self.critic_optimizer.init(critic),
+        )
+        env_state, observation = self.env.reset(reset_key)
+        window = self.preset.training.score_averaging_window_length
+        zero = jnp.zeros((), jnp.int32)
+        limits = self.limits()
+        return TrainState(
+            learner=learner,
+            best_actor=actor,
+            best_critic=critic,
+            buffer=empty_buffer(self.preset.agent.experience_buffer_length),
+            noise=OUNoise(
+                jnp.asarray(self.preset.agent.noise.mean, jnp.float32),
+                jnp.asarray(self.preset.agent.noise.variance, jnp.float32),
+            ),
+            episode=Episode(env_state, observation, jnp.zeros(()), jnp.zeros((), bool)),
+            record=Record(
+                total_steps=zero,
+                episodes=zero,
+                gradient_steps=zero,
+                recent_returns=jnp.zeros((window,), jnp.float32),
+                average_return=jnp.zeros((), jnp.float32),
+                best_average_return=jnp.asarray(-jnp.inf, jnp.float32),
+                stop_reason=stop_reason(zero, zero, jnp.asarray(False), limits),
+            ),
+            limits=limits,
+            key=jax.random.key_data(key),
+        )
+
+    def limits(self) -> Limits:
+        """The preset's limits for one agent (Table 4)."""
+        training = self.preset.training
+        return Limits(
+            jnp.asarray(training.max_episodes, jnp.int32),
+            jnp.asarray(training.max_total_steps, jnp.int32),
+            jnp.asarray(training.stop_training_value, jnp.float32),
+        )
+
+    def init_population(self, seeds: Sequence[int]) -> TrainState:
+        """Independent agents, one per seed, stacked along a leading axis."""
+        return self._init_population(jnp.asarray(np.asarray(seeds, np.uint32)))
+
+    # -- one gradient step --------------------------------------------------------------------
+    def update(self, learner: Learner, batch: jnp.ndarray) -> tuple[Learner, jnp.ndarray]:
+        """One DDPG gradient step on a mini-batch: critic, actor, then soft target update.
+
+        Returns the new learner and (critic loss, actor loss, mean Q(s, pi(s))).
+        """
+        agent = self.preset.agent
+        actor_apply, critic_apply = self.networks.actor_apply, self.networks.critic_apply
+        observation, action = batch[:, OBSERVATION], batch[:, ACTION]
+        reward, terminal = batch[:, REWARD], batch[:, TERMINAL]
+        next_observation = batch[:, NEXT_OBSERVATION]
+        next_value = critic_apply(
+            learner.target_critic,
+            next_observation,
+            actor_apply(learner.target_actor, next_observation),
+        )
+        target = reward + agent.discount_factor * (1.0 - terminal) * next_value
+
+        def critic_loss(critic):
+            return 0.5 * jnp.mean((critic_apply(critic, observation, action) - target) ** 2)
+
+        critic_value, gradient = jax.value_and_grad(critic_loss)(learner.critic)
+        step, critic_optimizer = self.critic_optimizer.update(
+            gradient, learner.critic_optimizer, learner.critic
+        )
+        critic = optax.apply_updates(learner.critic, step)
+
+        def actor_loss(actor):
+            return -jnp.mean(critic_apply(critic, observation, actor_apply(actor, observation)))
+
+        actor_value, gradient = jax.value_and_grad(actor_loss)(learner.actor)
+        step, actor_optimizer = self.actor_optimizer.update(
+            gradient, learner.actor_optimizer, learner.actor
+        )
+        actor = optax.apply_updates(learner.actor, step)
+        tau = agent.target_smooth_factor
+        new = Learner(
+            actor,
+            critic,
+            soft_update(learner.target_actor, actor, tau),
+            soft_update(learner.target_critic, critic, tau),
+            actor_optimizer,
+            critic_optimizer,
+        )
+        return new, jnp.stack([critic_value, actor_value, -actor_value])
+
+    # -- one agent step -----------------------------------------------------------------------
+    def stored_reward(self, reward: jnp.ndarray) -> jnp.ndarray:
+        """The reward as the critic sees it: scaled, then clipped (``agent.reward_*``)."""
+        agent = self.preset.agent
+        scaled = reward * agent.reward_scale
+        return jnp.minimum(scaled, agent.reward_clip) if agent.reward_clip > 0 else scaled
+
+    def _criterion(self, done, episode_return, average, episodes, value) -> jnp.ndarray:
+        """Table 4's stop criterion, checked at episode ends."""
+        met = {
+            "AverageReward": average >= value,
+            "EpisodeReward": episode_return >= value,
+            "EpisodeCount": episodes >= value,
+            "None": jnp.asarray(False),
+        }[self.preset.training.stop_training_criteria]
+        return done & met
+
+    def _finish_episode(
+        self, record: Record, limits: Limits, done, episode_return
+    ) -> tuple[Record, jnp.ndarray]:
+        window = record.recent_returns.shape[0]
+        slot = record.episodes % window
+        recent = jnp.where(
+            done, record.recent_returns.at[slot].set(episode_return), record.recent_returns
+        )
+        episodes = record.episodes + done.astype(jnp.int32)
+        average = jnp.where(done, moving_average(recent, episodes), record.average_return)
+        improved = done & (episodes >= window) & (average > record.best_average_return)
+        total_steps = record.total_steps + 1
+        met = self._criterion(done, episode_return, average, episodes, limits.stop_value)
+        new = Record(
+            total_steps=total_steps,
+            episodes=episodes,
+            gradient_steps=record.gradient_steps,
+            recent_returns=recent,
+            average_return=average,
+            best_average_return=jnp.where(improved, average, record.best_average_return),
+            stop_reason=stop_reason(episodes, total_steps, met, limits),
+        )
+        return new, improved
+
+    def step(self, state: TrainState) -> tuple[TrainState, StepLog]:
+        """One agent step of one agent (see the module docstring); a no-op once it has stopped."""
+        agent = self.preset.agent
+        key, noise_key, batch_key, reset_key = jax.random.split(
+            jax.random.wrap_key_data(state.key), 4
+        )
+        active = state.record.stop_reason == 0
+        episode = state.episode
+        learner = state.learner
+
+        noise = ou_noise_step(state.noise, noise_key, agent.noise, agent.sample_time)
+        greedy = self.networks.actor_apply(learner.actor, episode.observation)
+        action = jnp.clip(greedy + noise.value, -ACTION_BOUND, ACTION_BOUND)
+        result = self.env.step(episode.env, action)
+        transition = jnp.concatenate(
+            [
+                episode.observation,
+                jnp.stack([action, self.stored_reward(result.reward)]),
+                result.observation,
+                result.terminated.astype(jnp.float32)[None],
+            ]
+        )
+        buffer = buffer_add(state.buffer, transition, active)
+
+        learn = active & (buffer.size >= agent.mini_batch_size)
+        updated, losses = self.update(
+            learner, buffer_sample(buffer, batch_key, agent.mini_batch_size)
+        )
+        learner = _where(learn, updated, learner)
+
+        done = result.terminated | result.truncated
+        episode_return = episode.total_reward + result.reward
+        reached_goal = episode.reached_goal | result.info.goal
+        record, improved = self._finish_episode(state.record, state.limits, done, episode_return)
+        record = record._replace(gradient_steps=record.gradient_steps + learn.astype(jnp.int32))
+
+        start_env, start_observation = self.env.reset(reset_key)
+        next_episode = _where(
+            done,
+            Episode(start_env, start_observation, jnp.zeros(()), jnp.zeros((), bool)),
+            Episode(result.state, result.observation, episode_return, reached_goal),
+        )
+        noise = noise._replace(value=jnp.where(done, agent.noise.mean, noise.value))
+        new_state = TrainState(
+            learner=learner,
+            best_actor=_where(improved, learner.actor, state.best_actor),
+            best_critic=_where(improved, learner.critic, state.best_critic),
+            buffer=buffer,
+            noise=noise,
+            episode=next_episode,
+            record=record,
+            limits=state.limits,
+            key=jax.random.key_data(key),
+        )
+        small = _where(active, new_state._replace(buffer=state.buffer), state)
+        outcome = jnp.select(
+            [result.info.collision, result.info.exit, result.truncated], [1, 2, 3], 0
+        )
+        log = StepLog(
+            active=active,
+            episode_done=active & done,
+            episode_return=episode_return,
+            episode_steps=result.state.steps,
+            outcome=outcome.astype(jnp.int32),
+            reached_goal=reached_goal,
+            average_return=record.average_return,
+            sigma=noise.sigma,
+            learned=learn,
+            critic_loss=losses[0],
+            actor_loss=losses[1],
+            q_value=losses[2],
+        )
+        return small._replace(buffer=buffer), log
+
+    # -- a chunk of steps for the population --------------------------------------------------
+    def _run(self, state: TrainState, steps: int) -> tuple[TrainState, StepLog]:
+        def body(carry, _):
+            return jax.vmap(self.step)(carry)
+
+        return jax.lax.scan(body, state, None, length=steps)
