@@ -1,0 +1,78 @@
+"""``lyapunav reproduce``: the paper's whole experiment, from training to the report."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+console = Console(stderr=True)
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        seeds = []
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise typer.BadParameter(
+            f"{text!r} is not a list of distinct seeds A,B", param_hint="--seeds"
+        )
+    return seeds
+
+
+def reproduce_command(
+    quick: Annotated[
+        bool, typer.Option("--quick", help="Cap training so that the run takes minutes.")
+    ] = False,
+    preset: Annotated[str, typer.Option(help="'tuned', 'paper' or a preset TOML file.")] = "tuned",
+    seeds: Annotated[str, typer.Option(help="The seeds of the agents, A,B.")] = "0,1",
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Study folder (must not exist or be empty).")
+    ] = Path("reproduction"),
+    agent: Annotated[
+        str, typer.Option(help="Agent of each seed to judge: last (as MATLAB) or best.")
+    ] = "last",
+    grid_step: Annotated[float, typer.Option(help="Grid of the analysis, m.")] = 0.1,
+    horizon: Annotated[int, typer.Option(help="n of Eq. 19.")] = 200,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+) -> None:
+    """Train two agents on the paper's map, simulate, analyze, compare and write the report."""
+    from lyapunav.cli.train import CPU_XLA_FLAGS, _Display
+
+    os.environ.setdefault("XLA_FLAGS", CPU_XLA_FLAGS)
+    from lyapunav.cli.compare import comparison_table
+    from lyapunav.compare import compare_analyses
+    from lyapunav.lyapunov import load_analysis
+    from lyapunav.report import read_study
+    from lyapunav.reproduce import reproduce
+
+    chosen_seeds = _seeds(seeds)
+    log = (lambda message: None) if quiet else (lambda message: console.print(message))
+    with _Display(quiet) as display:
+        result = reproduce(
+            out,
+            preset=preset,
+            seeds=chosen_seeds,
+            quick=quick,
+            grid_step=grid_step,
+            horizon=horizon,
+            agent=agent,
+            progress=display,
+            log=log,
+        )
+    entries, _ = read_study(result.folder)
+    analyses = [load_analysis(result.folder / entry.analysis) for entry in entries]
+    comparison = compare_analyses(analyses, [entry.name for entry in entries])
+    output = Console()
+    output.print(comparison_table(comparison))
+    output.print(comparison.conclusion)
+    timings = ", ".join(f"{key[:-2]} {value:.0f} s" for key, value in result.timings.items())
+    output.print(f"wrote {result.report_html} and {result.report_md} ({timings})", soft_wrap=True)
+
+
+def register(root: typer.Typer) -> None:
+    root.command("reproduce")(reproduce_command)

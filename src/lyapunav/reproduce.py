@@ -1,0 +1,134 @@
+"""The paper's whole experiment in one call (Sec. 3): train, simulate, analyze, compare, report.
+
+Two agents are trained on the ``paper`` scenario from two seeds, in one population run (the
+paper's Agents K and J came from two trainings of the same setup); both are simulated from the
+same starts (Figures 9 and 14), analyzed on the paper's grid at n = 200 (Figures 10-19) and
+compared (Sec. 3.3), and the report is written. The result is a study folder
+(:mod:`lyapunav.report`) with the training run inside::
+
+    <out>/training/             the training run (lyapunav.training): run.json, seed-<k>/...
+    <out>/agents/seed-<k>/      each agent's analysis, figures and trajectories
+    <out>/comparison.*, report.html, report.md, study.json, reproduce.json
+
+``quick`` caps the training at ``QUICK_STEPS`` agent steps per agent, so that the whole run fits
+in minutes on a 2-core CPU and still yields trained agents (not random networks).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lyapunav.errors import LyapunavError
+from lyapunav.files import atomic_write
+from lyapunav.scenario import Scenario
+
+#: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
+QUICK_STEPS = 60_000
+#: The starts of the trajectory figures (Figures 9 and 14), per axis of a lattice.
+TRAJECTORY_STARTS_PER_AXIS = 4
+DEFAULT_SEEDS = (0, 1)
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """Where a reproduction wrote its results, and how long each stage took."""
+
+    folder: Path
+    report_html: Path
+    report_md: Path
+    timings: dict[str, float]
+    names: list[str]
+
+
+def quick_overrides() -> dict[str, Any]:
+    """The preset overrides of ``--quick``: a cap on the agent steps per agent."""
+    return {"training.max_total_steps": QUICK_STEPS}
+
+
+def reproduce(
+    out: str | Path,
+    *,
+    preset: str | Path = "tuned",
+    seeds: Sequence[int] = DEFAULT_SEEDS,
+    quick: bool = False,
+    scenario: Scenario | str | Path | None = "paper",
+    grid_step: float = 0.1,
+    horizon: int = 200,
+    agent: str = "last",
+    overrides: dict[str, Any] | None = None,
+    progress: Callable | None = None,
+    log: Callable[[str], None] = lambda message: None,
+) -> Reproduction:
+    """Train two (or more) agents, simulate, analyze, compare and report, into ``out``.
+
+    ``agent``: which saved agent of each seed to judge, ``last`` (what MATLAB's training
+    returns) or ``best`` (by moving-average return).
+    """
+    from lyapunav.agent import load_agent
+    from lyapunav.lyapunov import analyze
+    from lyapunav.report import save_study, write_report
+    from lyapunav.rollout import simulate, trajectory_starts
+    from lyapunav.training import train
+
+    if agent not in ("last", "best"):
+        raise LyapunavError(f"agent must be 'last' or 'best', got {agent!r}")
+    seeds = [int(seed) for seed in seeds]
+    if len(seeds) < 1 or len(set(seeds)) != len(seeds):
+        raise LyapunavError(f"seeds must be distinct, got {seeds}")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise LyapunavError(f"{out}: the output folder exists and is not empty")
+    chosen = Scenario.resolve(scenario)
+    all_overrides = {**(quick_overrides() if quick else {}), **(overrides or {})}
+    timings: dict[str, float] = {}
+
+    began = time.perf_counter()
+    log(f"training {len(seeds)} agents (preset {preset}, seeds {seeds})")
+    run = train(
+        preset,
+        chosen,
+        out=out / "training",
+        seeds=seeds,
+        overrides=all_overrides or None,
+        progress=progress,
+    )
+    timings["training_s"] = time.perf_counter() - began
+
+    names, analyses, trajectories, progress_files, agent_dirs = [], {}, {}, {}, {}
+    starts = trajectory_starts(chosen, 0.0, TRAJECTORY_STARTS_PER_AXIS)
+    began = time.perf_counter()
+    for seed in seeds:
+        name = f"seed-{seed}"
+        names.append(name)
+        folder = run.agent_dir(seed, agent)
+        trained = load_agent(folder)
+        log(f"simulating and analyzing {name} ({agent}) on the {grid_step:g} m grid, n = {horizon}")
+        trajectories[name] = simulate(trained, starts, horizon, chosen)
+        analyses[name] = analyze(trained, chosen, grid_step=grid_step, horizon=horizon)
+        progress_files[name] = run.run_dir / f"seed-{seed}" / "progress.csv"
+        agent_dirs[name] = folder.relative_to(out).as_posix()
+    timings["analysis_s"] = time.perf_counter() - began
+
+    parameters = {
+        "command": "reproduce",
+        "preset": str(preset),
+        "seeds": seeds,
+        "quick": quick,
+        "overrides": all_overrides,
+        "agent": agent,
+        "scenario": chosen.name,
+    }
+    save_study(out, analyses, parameters, trajectories, progress_files, agent_dirs)
+    began = time.perf_counter()
+    log("writing the report")
+    html_path, md_path = write_report(out)
+    timings["report_s"] = time.perf_counter() - began
+    atomic_write(
+        out / "reproduce.json", json.dumps({**parameters, "timings": timings}, indent=2) + "\n"
+    )
+    return Reproduction(out, html_path, md_path, timings, names)
