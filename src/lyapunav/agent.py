@@ -67,7 +67,9 @@ def _named_leaves(params: Params, prefix: str) -> list[tuple[str, Any]]:
 
 def flatten_params(params: Params, prefix: str) -> dict[str, np.ndarray]:
     """A nested parameter dict as ``{"prefix/layer/kernel": array}`` (float32 numpy)."""
-    return {name: np.asarray(leaf, np.float32) for name, leaf in _named_leaves(params, prefix)}
+    return {
+        name: np.ascontiguousarray(leaf, np.float32) for name, leaf in _named_leaves(params, prefix)
+    }
 
 
 def unflatten_params(flat: Mapping[str, np.ndarray], template: Params, prefix: str) -> Params:

@@ -44,7 +44,7 @@ import optax
 
 from lyapunav.env import EnvState, NavigationFunctional
 from lyapunav.networks import ACTION_BOUND, Networks, Params, input_scaling, weight_mask
-from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset
+from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset, TrainingSpec
 from lyapunav.scenario import Scenario
 
 # -- the transition row of the replay buffer: observation (4), action, reward, next (4), terminal
@@ -246,6 +246,15 @@ def moving_average(recent_returns: jnp.ndarray, episodes: jnp.ndarray) -> jnp.nd
     return jnp.sum(jnp.where(filled, recent_returns, 0.0)) / jnp.maximum(count, 1)
 
 
+def limits_of(training: TrainingSpec) -> Limits:
+    """One agent's limits from a preset's training options (Table 4)."""
+    return Limits(
+        jnp.asarray(training.max_episodes, jnp.int32),
+        jnp.asarray(training.max_total_steps, jnp.int32),
+        jnp.asarray(training.stop_training_value, jnp.float32),
+    )
+
+
 def stop_reason(episodes, total_steps, criterion_met, limits: Limits) -> jnp.ndarray:
     """Why an agent stops (:data:`STOP_REASONS`), 0 while it trains: the stop criterion first,
     then the episode limit (Table 4), then the step limit."""
@@ -322,12 +331,7 @@ class DDPG:
 
     def limits(self) -> Limits:
         """The preset's limits for one agent (Table 4)."""
-        training = self.preset.training
-        return Limits(
-            jnp.asarray(training.max_episodes, jnp.int32),
-            jnp.asarray(training.max_total_steps, jnp.int32),
-            jnp.asarray(training.stop_training_value, jnp.float32),
-        )
+        return limits_of(self.preset.training)
 
     def init_population(self, seeds: Sequence[int]) -> TrainState:
         """Independent agents, one per seed, stacked along a leading axis."""

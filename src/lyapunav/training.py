@@ -1,0 +1,666 @@
+"""Training runs: the run folder, progress logs, checkpoints, resuming and the saved agents.
+
+:func:`train` trains a population of independent DDPG agents (:mod:`lyapunav.ddpg`), one per
+seed, in one compiled program, and :func:`resume` continues a run from its checkpoint. Python runs
+only between chunks of ``chunk_steps`` agent steps: it writes the logs, shows progress and writes
+checkpoints.
+
+A run folder::
+
+    <out>/
+      run.json                  the resolved configuration: preset (overrides applied), scenario,
+                                seeds, chunking, package versions
+      checkpoint/
+        state.safetensors       everything needed to continue, every seed stacked: weights,
+                                targets, Adam states, replay buffers, noise, episodes, PRNG keys,
+                                counters, score windows, best weights
+        state.json              format, version, checksum, chunks done, elapsed time
+      seed-<k>/
+        progress.csv            one row per finished training episode
+        tensorboard/            TensorBoard event files (scalars as Stable-Baselines3 names them)
+        last/agent.json, last/agent.safetensors    the agent at the end (what MATLAB returns)
+        best/agent.json, best/agent.safetensors    the agent at the best moving-average return
+
+Checkpoints are written every ``checkpoint_every`` episodes, at the end, and on Ctrl-C (after the
+running chunk, then :class:`TrainingInterrupted` is raised); each file is written atomically and
+the JSON, written last, holds the checksum of the tensors. Resuming from a checkpoint with the
+same chunking gives the same weights as a run that was never interrupted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import datetime
+import functools
+import hashlib
+import json
+import math
+import signal
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import safetensors.numpy
+
+from lyapunav.agent import Agent, package_versions, save_agent, to_json
+from lyapunav.ddpg import (
+    DDPG,
+    OUTCOMES,
+    STOP_REASONS,
+    StepLog,
+    TrainState,
+    limits_of,
+    stop_reason,
+)
+from lyapunav.errors import CheckpointError, PresetError, located
+from lyapunav.files import atomic_write
+from lyapunav.presets import Preset
+from lyapunav.scenario import Scenario
+
+RUN_FORMAT = "lyapunav-run"
+CHECKPOINT_FORMAT = "lyapunav-checkpoint"
+FORMAT_VERSION = 1
+RUN_FILE = "run.json"
+CHECKPOINT_DIR = "checkpoint"
+STATE_TENSORS = "state.safetensors"
+STATE_JSON = "state.json"
+PROGRESS_COLUMNS = (
+    "episode",
+    "total_steps",
+    "episode_steps",
+    "return",
+    "average_return",
+    "sigma",
+    "outcome",
+    "reached_goal",
+    "wall_time",
+)
+#: Preset fields that may change when a run is resumed: the limits, to train longer.
+RESUMABLE_FIELDS = ("training.max_episodes", "training.max_total_steps")
+DEFAULT_CHUNK_STEPS = 1000
+DEFAULT_CHECKPOINT_EVERY = 100
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped on Ctrl-C after writing a checkpoint; ``run_dir`` can be resumed."""
+
+    def __init__(self, run_dir: Path):
+        super().__init__(f"interrupted; checkpoint written to {run_dir}")
+        self.run_dir = run_dir
+
+
+# -- what the host sees between chunks ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AgentStatus:
+    """One agent's counters after a chunk."""
+
+    seed: int
+    episodes: int
+    total_steps: int
+    average_return: float
+    best_average_return: float
+    sigma: float
+    stop_reason: str
+
+    @property
+    def training(self) -> bool:
+        return self.stop_reason == STOP_REASONS[0]
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What a progress display gets after every chunk."""
+
+    agents: tuple[AgentStatus, ...]
+    max_episodes: int
+    steps_per_second: float  # agent steps per second, summed over the population
+    elapsed: float  # seconds of training in this process and the ones it resumed
+    eta: float  # seconds until every agent reaches its episode or step limit (upper bound)
+
+    @property
+    def done(self) -> bool:
+        return not any(agent.training for agent in self.agents)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """The outcome of :func:`train` or :func:`resume`."""
+
+    run_dir: Path
+    agents: tuple[AgentStatus, ...]
+
+    def agent_dir(self, seed: int, kind: str = "last") -> Path:
+        return self.run_dir / f"seed-{seed}" / kind
+
+    def load(self, seed: int | None = None, kind: str = "last") -> Agent:
+        from lyapunav.agent import load_agent
+
+        return load_agent(self.agent_dir(self.agents[0].seed if seed is None else seed, kind))
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+# -- state <-> tensors --------------------------------------------------------------------------
+
+
+def _named(tree: Any) -> list[tuple[str, Any]]:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [(jax.tree_util.keystr(path, simple=True, separator="/"), leaf) for path, leaf in leaves]
+
+
+def state_tensors(state: TrainState) -> dict[str, np.ndarray]:
+    """The population's state as named numpy arrays; the buffers trimmed to their filled rows."""
+    tensors = {name: np.asarray(leaf) for name, leaf in _named(state)}
+    filled = int(np.max(np.asarray(state.buffer.size)))
+    tensors["buffer/data"] = np.ascontiguousarray(tensors["buffer/data"][:, :filled])
+    return tensors
+
+
+def restore_state(tensors: dict[str, np.ndarray], template: TrainState, source: Path) -> TrainState:
+    """The inverse of :func:`state_tensors`, checked against a template of the expected shapes."""
+    leaves = []
+    for name, expected in _named(template):
+        if name not in tensors:
+            raise CheckpointError(located(source, None, f"tensor '{name}' missing"))
+        array = tensors[name]
+        if name == "buffer/data":
+            capacity = expected.shape[1]
+            if array.ndim != 3 or array.shape[1] > capacity:
+                raise CheckpointError(located(source, None, f"tensor '{name}' too large"))
+            padding = np.zeros((array.shape[0], capacity - array.shape[1], array.shape[2]))
+            array = np.concatenate([array, padding.astype(array.dtype)], axis=1)
+        if array.shape != expected.shape or array.dtype != expected.dtype:
+            problem = (
+                f"tensor '{name}' is {array.dtype}{list(array.shape)}, "
+                f"expected {expected.dtype}{list(expected.shape)}"
+            )
+            raise CheckpointError(located(source, None, problem))
+        leaves.append(jax.numpy.asarray(array))
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
+
+
+#: Limits are data in the state (:class:`lyapunav.ddpg.Limits`), not part of the program.
+_LIMITS = ("max_episodes", "max_total_steps", "stop_training_value")
+
+
+def _trainer(preset: Preset, scenario: Scenario) -> DDPG:
+    """A trainer per configuration, kept, so that its compiled chunks are reused in a process.
+
+    Runs that differ only in their limits share one; the run sets its own limits in the state.
+    """
+    program = preset.to_dict()
+    for name in _LIMITS:
+        del program["training"][name]
+    return _cached_trainer(json.dumps(program, sort_keys=True), json.dumps(scenario.to_dict()))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_trainer(program_json: str, scenario_json: str) -> DDPG:
+    scenario = Scenario.from_dict(json.loads(scenario_json))
+    return DDPG(Preset.from_dict(json.loads(program_json)), scenario)
+
+
+def _agent_params(tree: Any, index: int) -> Any:
+    return jax.tree_util.tree_map(lambda leaf: leaf[index], tree)
+
+
+# -- the run ------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Logs:
+    """Per-seed progress.csv and TensorBoard writers, appended between chunks."""
+
+    run_dir: Path
+    seeds: Sequence[int]
+    tensorboard: bool
+    resume_steps: Sequence[int] | None = None
+    episodes: Sequence[int] | None = None
+    _files: list = field(default_factory=list)
+    _writers: list = field(default_factory=list)
+
+    def open(self) -> None:
+        for index, seed in enumerate(self.seeds):
+            folder = self.run_dir / f"seed-{seed}"
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / "progress.csv"
+            if self.episodes is not None:
+                _truncate_csv(path, self.episodes[index])
+            new = not path.exists()
+            handle = path.open("a", newline="", encoding="utf-8")
+            if new:
+                csv.writer(handle).writerow(PROGRESS_COLUMNS)
+            self._files.append(handle)
+            if self.tensorboard:
+                from tensorboardX import SummaryWriter
+
+                purge = None if self.resume_steps is None else int(self.resume_steps[index])
+                self._writers.append(
+                    SummaryWriter(str(folder / "tensorboard"), purge_step=purge, flush_secs=30)
+                )
+
+    def write(self, logs: dict[str, np.ndarray], totals: np.ndarray, wall: float) -> None:
+        """Rows and scalars for a chunk; ``totals`` are the step counters before it."""
+        steps = np.cumsum(logs["active"], axis=0) + totals[None]
+        for index in range(len(self.seeds)):
+            rows = np.flatnonzero(logs["episode_done"][:, index])
+            writer = csv.writer(self._files[index])
+            for row in rows:
+                writer.writerow(_csv_row(logs, row, index, int(steps[row, index]), wall))
+            self._files[index].flush()
+            if self._writers:
+                _scalars(self._writers[index], logs, rows, index, steps)
+
+    def close(self) -> None:
+        for handle in self._files:
+            handle.close()
+        for writer in self._writers:
+            writer.close()
+
+
+def _truncate_csv(path: Path, episodes: int) -> None:
+    """Keep the header and the first ``episodes`` rows (rows after the checkpoint go)."""
+    if not path.exists():
+        return
+    lines = path.read_text("utf-8").splitlines(keepends=True)
+    atomic_write(path, "".join(lines[: 1 + episodes]))
+
+
+def _csv_row(logs, row: int, index: int, total_steps: int, wall: float) -> list:
+    episode_number = int(logs["episodes"][row, index])
+    return [
+        episode_number,
+        total_steps,
+        int(logs["episode_steps"][row, index]),
+        f"{float(logs['episode_return'][row, index]):.6g}",
+        f"{float(logs['average_return'][row, index]):.6g}",
+        f"{float(logs['sigma'][row, index]):.6g}",
+        OUTCOMES[int(logs["outcome"][row, index])],
+        int(logs["reached_goal"][row, index]),
+        f"{wall:.2f}",
+    ]
+
+
+def _scalars(writer, logs, rows, index: int, steps: np.ndarray) -> None:
+    for row in rows:
+        step = int(steps[row, index])
+        writer.add_scalar("rollout/ep_rew", float(logs["episode_return"][row, index]), step)
+        writer.add_scalar("rollout/ep_rew_mean", float(logs["average_return"][row, index]), step)
+        writer.add_scalar("rollout/ep_len", int(logs["episode_steps"][row, index]), step)
+        writer.add_scalar("rollout/goal", int(logs["reached_goal"][row, index]), step)
+        writer.add_scalar("train/sigma", float(logs["sigma"][row, index]), step)
+    learned = logs["learned"][:, index]
+    if learned.any():
+        step = int(steps[-1, index])
+        for name in ("critic_loss", "actor_loss", "q_value"):
+            writer.add_scalar(f"train/{name}", float(logs[name][learned, index].mean()), step)
+
+
+class TrainingRun:
+    """A run folder with its trainer and population state; :meth:`loop` trains it."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        preset: Preset,
+        scenario: Scenario,
+        seeds: Sequence[int],
+        chunk_steps: int,
+        checkpoint_every: int,
+    ):
+        self.run_dir = run_dir
+        self.preset = preset
+        self.scenario = scenario
+        self.seeds = [int(seed) for seed in seeds]
+        self.chunk_steps = int(chunk_steps)
+        self.checkpoint_every = int(checkpoint_every)
+        self.trainer = _trainer(preset, scenario)
+        self.state: TrainState | None = None
+        self.chunks = 0
+        self.elapsed = 0.0
+        self._interrupted = False
+
+    # -- configuration ------------------------------------------------------------------------
+    def config(self) -> dict[str, Any]:
+        return {
+            "format": RUN_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "preset": self.preset.to_dict(),
+            "scenario": self.scenario.to_dict(),
+            "seeds": self.seeds,
+            "chunk_steps": self.chunk_steps,
+            "checkpoint_every": self.checkpoint_every,
+            "versions": package_versions(),
+        }
+
+    def write_config(self) -> None:
+        atomic_write(self.run_dir / RUN_FILE, to_json(self.config()))
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def save_checkpoint(self) -> None:
+        folder = self.run_dir / CHECKPOINT_DIR
+        data = safetensors.numpy.save(state_tensors(self.state))
+        atomic_write(folder / STATE_TENSORS, data)
+        document = {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "tensors": {"file": STATE_TENSORS, "sha256": hashlib.sha256(data).hexdigest()},
+            "chunks": self.chunks,
+            "elapsed_seconds": self.elapsed,
+            "episodes": np.asarray(self.state.record.episodes).tolist(),
+            "total_steps": np.asarray(self.state.record.total_steps).tolist(),
+            "written": _now(),
+        }
+        atomic_write(folder / STATE_JSON, to_json(document))
+
+    def load_checkpoint(self) -> None:
+        folder = self.run_dir / CHECKPOINT_DIR
+        document = _read_document(folder / STATE_JSON, CHECKPOINT_FORMAT, CheckpointError)
+        path = folder / str(document.get("tensors", {}).get("file", STATE_TENSORS))
+        try:
+            data = path.read_bytes()
+        except OSError:
+            raise CheckpointError(located(path, None, "missing")) from None
+        if hashlib.sha256(data).hexdigest() != document["tensors"].get("sha256"):
+            problem = "does not match the sha256 in state.json (changed or half-written)"
+            raise CheckpointError(located(path, None, problem))
+        try:
+            tensors = safetensors.numpy.load(data)
+        except Exception as exc:  # a damaged file
+            problem = f"not a valid safetensors file ({exc})"
+            raise CheckpointError(located(path, None, problem)) from None
+        template = jax.eval_shape(lambda: self.trainer.init_population(self.seeds))
+        self.state = restore_state(tensors, template, path)
+        self.state = self._with_preset_limits(self.state)
+        self.chunks = int(document.get("chunks", 0))
+        self.elapsed = float(document.get("elapsed_seconds", 0.0))
+
+    def _with_preset_limits(self, state: TrainState) -> TrainState:
+        """The preset's limits (raised on resume): agents stopped by a limit may train again."""
+        limits = jax.vmap(lambda _: limits_of(self.preset.training))(state.record.episodes)
+        record = state.record
+        limited = (record.stop_reason == 2) | (record.stop_reason == 3)
+        fresh = jax.vmap(stop_reason)(
+            record.episodes, record.total_steps, jax.numpy.zeros_like(limited), limits
+        )
+        reason = jax.numpy.where(limited, fresh, record.stop_reason)
+        return state._replace(record=record._replace(stop_reason=reason), limits=limits)
+
+    # -- agents -------------------------------------------------------------------------------
+    def save_agents(self) -> None:
+        state = self.state
+        record = jax.tree_util.tree_map(np.asarray, state.record)
+        for index, seed in enumerate(self.seeds):
+            folder = self.run_dir / f"seed-{seed}"
+            metadata = self._agent_metadata(record, index, seed)
+            actor = _agent_params(state.learner.actor, index)
+            critic = _agent_params(state.learner.critic, index)
+            save_agent(folder / "last", actor, critic, {**metadata, "kind": "last"})
+            if np.isfinite(record.best_average_return[index]):
+                actor = _agent_params(state.best_actor, index)
+                critic = _agent_params(state.best_critic, index)
+            save_agent(folder / "best", actor, critic, {**metadata, "kind": "best"})
+
+    def _agent_metadata(self, record, index: int, seed: int) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "input_scaling": self.trainer.scaling,
+            "preset": self.preset.to_dict(),
+            "seed": seed,
+            "episodes": int(record.episodes[index]),
+            "steps": int(record.total_steps[index]),
+            "gradient_steps": int(record.gradient_steps[index]),
+            "final_average_return": float(record.average_return[index]),
+            "best_average_return": float(record.best_average_return[index]),
+            "stop_reason": STOP_REASONS[int(record.stop_reason[index])],
+            "run": str(self.run_dir),
+        }
+
+    # -- the loop -----------------------------------------------------------------------------
+    def status(self) -> tuple[AgentStatus, ...]:
+        record = jax.tree_util.tree_map(np.asarray, self.state.record)
+        sigma = np.asarray(self.state.noise.sigma)
+        return tuple(
+            AgentStatus(
+                seed=seed,
+                episodes=int(record.episodes[i]),
+                total_steps=int(record.total_steps[i]),
+                average_return=float(record.average_return[i]),
+                best_average_return=float(record.best_average_return[i]),
+                sigma=float(sigma[i]),
+                stop_reason=STOP_REASONS[int(record.stop_reason[i])],
+            )
+            for i, seed in enumerate(self.seeds)
+        )
+
+    def _eta(self, agents: tuple[AgentStatus, ...], steps_per_second: float) -> float:
+        training = self.preset.training
+        remaining = []
+        for agent in agents:
+            if not agent.training:
+                continue
+            per_episode = agent.total_steps / max(agent.episodes, 1)
+            left = (training.max_episodes - agent.episodes) * max(per_episode, 1.0)
+            if training.max_total_steps:
+                left = min(left, training.max_total_steps - agent.total_steps)
+            remaining.append(left)
+        per_agent = steps_per_second / max(len(self.seeds), 1)
+        return max(remaining, default=0.0) / per_agent if per_agent > 0 else math.inf
+
+    def _progress(self, steps_per_second: float) -> Progress:
+        agents = self.status()
+        return Progress(
+            agents=agents,
+            max_episodes=self.preset.training.max_episodes,
+            steps_per_second=steps_per_second,
+            elapsed=self.elapsed,
+            eta=self._eta(agents, steps_per_second),
+        )
+
+    def _all_stopped(self) -> bool:
+        return bool(np.all(np.asarray(self.state.record.stop_reason) != 0))
+
+    def loop(self, logs: _Logs, progress: ProgressCallback | None = None) -> None:
+        """Train chunk by chunk until every agent has stopped; checkpoint as configured."""
+        last_checkpoint = int(np.max(np.asarray(self.state.record.episodes)))
+        if progress:
+            progress(self._progress(0.0))
+        with self._interrupt_flag():
+            while not self._all_stopped():
+                started = time.perf_counter()
+                totals = np.asarray(self.state.record.total_steps)
+                self.state, log = self.trainer.run(self.state, self.chunk_steps)
+                host = _host_logs(log, np.asarray(self.state.record.episodes))
+                seconds = time.perf_counter() - started
+                self.elapsed += seconds
+                self.chunks += 1
+                logs.write(host, totals, self.elapsed)
+                done_steps = float(host["active"].sum())
+                if progress:
+                    progress(self._progress(done_steps / seconds if seconds > 0 else 0.0))
+                episodes = int(np.max(np.asarray(self.state.record.episodes)))
+                if self._interrupted:
+                    self.save()
+                    raise TrainingInterrupted(self.run_dir)
+                if self.checkpoint_every and episodes - last_checkpoint >= self.checkpoint_every:
+                    self.save()
+                    last_checkpoint = episodes
+        self.save()
+
+    def save(self) -> None:
+        """The checkpoint and the last and best agents of every seed."""
+        self.save_checkpoint()
+        self.save_agents()
+
+    @contextlib.contextmanager
+    def _interrupt_flag(self) -> Iterator[None]:
+        """The first Ctrl-C finishes the chunk and checkpoints; a second one aborts at once."""
+
+        def handler(signum, frame):
+            if self._interrupted:
+                raise KeyboardInterrupt
+            self._interrupted = True
+
+        try:
+            previous = signal.signal(signal.SIGINT, handler)
+        except ValueError:  # not in the main thread: no graceful Ctrl-C
+            yield
+            return
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _host_logs(log: StepLog, episodes_after: np.ndarray) -> dict[str, np.ndarray]:
+    """A chunk's step logs as numpy, with the episode number of every finished episode."""
+    host = {name: np.asarray(value) for name, value in log._asdict().items()}
+    done = host["episode_done"].astype(np.int64)
+    # Episode numbers count up to the counter after the chunk.
+    host["episodes"] = episodes_after[None] - np.cumsum(done[::-1], axis=0)[::-1] + done
+    return host
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def _read_document(path: Path, expected_format: str, error: type[Exception]) -> dict[str, Any]:
+    if not path.exists():
+        raise error(located(path, None, "missing"))
+    try:
+        document = json.loads(path.read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(located(path, None, f"not valid JSON ({exc})")) from None
+    if not isinstance(document, dict) or document.get("format") != expected_format:
+        raise error(located(path, "format", f"not a {expected_format} file"))
+    if document.get("format_version") != FORMAT_VERSION:
+        problem = f"unsupported version {document.get('format_version')!r}"
+        raise error(located(path, "format_version", problem))
+    return document
+
+
+# -- the API ------------------------------------------------------------------------------------
+
+
+def _check_options(seeds: Sequence[int], chunk_steps: int, checkpoint_every: int) -> None:
+    if len(seeds) < 1:
+        raise PresetError(located("--seeds", None, "must be at least 1"))
+    if len(set(seeds)) != len(seeds):
+        raise PresetError(located("--seed", None, "seeds must be distinct"))
+    if any(seed < 0 or seed >= 2**32 for seed in seeds):
+        raise PresetError(located("--seed", None, "must be in 0 .. 2**32 - 1"))
+    if chunk_steps < 1:
+        raise PresetError(located("--chunk-steps", None, f"must be at least 1 (got {chunk_steps})"))
+    if checkpoint_every < 0:
+        problem = f"must be 0 (never) or more (got {checkpoint_every})"
+        raise PresetError(located("--checkpoint-every", None, problem))
+
+
+def _fresh_folder(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        problem = "already exists and is not empty (use --resume to continue it)"
+        raise PresetError(located(out, None, problem))
+
+
+def resolve_seeds(seeds: int | Sequence[int], seed: int = 0) -> list[int]:
+    """``seeds`` agents numbered from ``seed``, or an explicit list of seeds."""
+    if isinstance(seeds, int):
+        if seeds < 1:
+            raise PresetError(located("--seeds", None, f"must be at least 1 (got {seeds})"))
+        return list(range(seed, seed + seeds))
+    return [int(value) for value in seeds]
+
+
+def train(
+    preset: Preset | str | Path | None = "tuned",
+    scenario: Scenario | str | Path | None = "paper",
+    *,
+    out: str | Path,
+    seeds: int | Sequence[int] = 1,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+    chunk_steps: int = DEFAULT_CHUNK_STEPS,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    tensorboard: bool = True,
+    progress: ProgressCallback | None = None,
+) -> TrainResult:
+    """Train ``seeds`` independent agents (or one per seed of a list) and save each of them.
+
+    ``preset``: a :class:`~lyapunav.presets.Preset`, ``"paper"``, ``"tuned"`` or a TOML file;
+    ``overrides``: dotted preset keys (``{"actor.learn_rate": 1e-3}``). Everything is validated
+    before anything is written; ``out`` must not exist or be empty. Returns where the agents are.
+    """
+    resolved = Preset.resolve(preset)
+    if overrides:
+        resolved = resolved.with_overrides(overrides)
+    run = TrainingRun(
+        Path(out),
+        resolved,
+        Scenario.resolve(scenario),
+        resolve_seeds(seeds, seed),
+        chunk_steps,
+        checkpoint_every,
+    )
+    _check_options(run.seeds, chunk_steps, checkpoint_every)
+    _fresh_folder(run.run_dir)
+    run.state = run._with_preset_limits(run.trainer.init_population(run.seeds))
+    run.run_dir.mkdir(parents=True, exist_ok=True)
+    run.write_config()
+    return _train(run, _Logs(run.run_dir, run.seeds, tensorboard), progress)
+
+
+def resume(
+    run_dir: str | Path,
+    *,
+    overrides: dict[str, Any] | None = None,
+    tensorboard: bool = True,
+    progress: ProgressCallback | None = None,
+) -> TrainResult:
+    """Continue a run from its checkpoint; ``overrides`` may raise the limits only
+    (:data:`RESUMABLE_FIELDS`)."""
+    run_dir = Path(run_dir)
+    config = _read_document(run_dir / RUN_FILE, RUN_FORMAT, CheckpointError)
+    try:
+        preset = Preset.from_dict(config["preset"], source=f"{run_dir / RUN_FILE}: preset")
+        scenario = Scenario.from_dict(config["scenario"], source=f"{run_dir / RUN_FILE}: scenario")
+        seeds, chunk_steps = config["seeds"], int(config["chunk_steps"])
+        checkpoint_every = int(config["checkpoint_every"])
+    except (KeyError, TypeError, ValueError) as exc:
+        problem = f"invalid run configuration ({exc})"
+        raise CheckpointError(located(run_dir / RUN_FILE, None, problem)) from None
+    for key in overrides or {}:
+        if key not in RESUMABLE_FIELDS:
+            problem = f"cannot change when resuming (only {', '.join(RESUMABLE_FIELDS)})"
+            raise PresetError(located("--resume", key, problem))
+    if overrides:
+        preset = preset.with_overrides(overrides)
+    run = TrainingRun(run_dir, preset, scenario, seeds, chunk_steps, checkpoint_every)
+    run.load_checkpoint()
+    run.write_config()
+    record = run.state.record
+    logs = _Logs(
+        run.run_dir,
+        run.seeds,
+        tensorboard,
+        resume_steps=np.asarray(record.total_steps).tolist(),
+        episodes=np.asarray(record.episodes).tolist(),
+    )
+    return _train(run, logs, progress)
+
+
+def _train(run: TrainingRun, logs: _Logs, progress: ProgressCallback | None) -> TrainResult:
+    logs.open()
+    try:
+        run.loop(logs, progress)
+    finally:
+        logs.close()
+    return TrainResult(run.run_dir, run.status())
