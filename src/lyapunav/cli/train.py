@@ -1,0 +1,212 @@
+"""``lyapunav train``: train DDPG agents (Tables 1-4) for a population of seeds, or resume."""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn
+from rich.table import Table
+
+console = Console(stderr=True)
+
+#: XLA:CPU settings for these tiny networks: one thread per op and XLA's own dot emitter are
+#: faster than Eigen's thread pool and the YNNPACK fusions (benchmarks/train_throughput.py).
+#: Used only when XLA_FLAGS is not set and JAX has not started yet.
+CPU_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false --xla_cpu_experimental_ynn_fusion_type="
+
+
+def _format_seconds(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    minutes, secs = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}"
+
+
+class _Display:
+    """The rich progress display (MATLAB's "Verbose"): one row per agent and a total line."""
+
+    def __init__(self, quiet: bool):
+        self.progress = Progress(
+            TextColumn("{task.fields[label]}"),
+            BarColumn(bar_width=24),
+            TextColumn("{task.fields[info]}"),
+            console=console,
+            disable=quiet,
+        )
+        self.total: int | None = None
+        self.tasks: dict[int, int] = {}
+
+    def __enter__(self):
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self.progress.__exit__(*exc)
+
+    def _task(self, key, label: str, total: int) -> int:
+        if key not in self.tasks:
+            self.tasks[key] = self.progress.add_task("", total=total, label=label, info="")
+        return self.tasks[key]
+
+    def __call__(self, report) -> None:
+        total = self._task("all", "all     ", report.max_episodes)
+        for agent in report.agents:
+            status = "" if agent.training else f"  [green]{agent.stop_reason}[/green]"
+            self.progress.update(
+                self._task(agent.seed, f"seed {agent.seed:>3}", report.max_episodes),
+                completed=agent.episodes,
+                info=(
+                    f"episode {agent.episodes:>6}/{report.max_episodes}  "
+                    f"avg return {agent.average_return:>10.4g}  sigma {agent.sigma:.4f}{status}"
+                ),
+            )
+        steps = sum(agent.total_steps for agent in report.agents)
+        self.progress.update(
+            total,
+            completed=min(agent.episodes for agent in report.agents),
+            info=(
+                f"{report.steps_per_second:,.0f} steps/s  {steps:,} steps  "
+                f"elapsed {_format_seconds(report.elapsed)}  ETA {_format_seconds(report.eta)}"
+            ),
+        )
+
+
+def _summary(result) -> Table:
+    table = Table(title=f"Training run {result.run_dir}")
+    for column in ("seed", "episodes", "steps", "average return", "best average", "stopped by"):
+        table.add_column(column)
+    for agent in result.agents:
+        best = agent.best_average_return
+        table.add_row(
+            str(agent.seed),
+            str(agent.episodes),
+            f"{agent.total_steps:,}",
+            f"{agent.average_return:.4g}",
+            f"{best:.4g}" if math.isfinite(best) else "-",
+            agent.stop_reason,
+        )
+    return table
+
+
+def _overrides(
+    settings: list[str],
+    max_episodes: int | None,
+    max_steps_per_episode: int | None,
+    steps: int | None,
+    stop_value: float | None,
+) -> dict:
+    from lyapunav.presets import parse_override
+
+    overrides = dict(parse_override(text) for text in settings)
+    for key, value in (
+        ("training.max_episodes", max_episodes),
+        ("training.max_steps_per_episode", max_steps_per_episode),
+        ("training.max_total_steps", steps),
+        ("training.stop_training_value", stop_value),
+    ):
+        if value is not None:
+            overrides[key] = value
+    return overrides
+
+
+def train(
+    preset: Annotated[
+        str, typer.Option("--preset", "-p", help="'tuned', 'paper' or a preset TOML file.")
+    ] = "tuned",
+    scenario: Annotated[
+        str, typer.Option("--scenario", help="'paper' or a scenario TOML file.")
+    ] = "paper",
+    seeds: Annotated[int, typer.Option("--seeds", help="Number of agents trained at once.")] = 1,
+    seed: Annotated[int, typer.Option("--seed", help="First seed; agents get seed, seed+1...")] = 0,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Run folder (must not exist or be empty).")
+    ] = None,
+    resume: Annotated[
+        Path | None, typer.Option("--resume", help="Continue the run in this folder.")
+    ] = None,
+    max_episodes: Annotated[
+        int | None, typer.Option("--max-episodes", help="Episode limit (Table 4: 20,000).")
+    ] = None,
+    max_steps_per_episode: Annotated[
+        int | None,
+        typer.Option("--max-steps-per-episode", help="Truncation (Table 4: 1,000)."),
+    ] = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", help="Limit of environment steps per agent.")
+    ] = None,
+    stop_value: Annotated[
+        float | None, typer.Option("--stop-value", help="Stop training value (Table 4: 200).")
+    ] = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override any preset field: --set actor.learn_rate=1e-3."),
+    ] = None,
+    chunk_steps: Annotated[
+        int, typer.Option("--chunk-steps", help="Agent steps per compiled chunk.")
+    ] = 1000,
+    checkpoint_every: Annotated[
+        int, typer.Option("--checkpoint-every", help="Checkpoint every N episodes (0: at the end).")
+    ] = 100,
+    tensorboard: Annotated[
+        bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard events.")
+    ] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+) -> None:
+    """Train DDPG agents as in the paper (Tables 1-4), one per seed, in one compiled program.
+
+    Writes, per seed, progress.csv, TensorBoard events and the 'last' and 'best' agents under
+    OUT/seed-<k>/; Ctrl-C writes a checkpoint that --resume OUT continues.
+    """
+    os.environ.setdefault("XLA_FLAGS", CPU_XLA_FLAGS)
+    from lyapunav import training
+    from lyapunav.errors import PresetError
+    from lyapunav.presets import Preset, PresetWarning
+
+    overrides = _overrides(settings or [], max_episodes, max_steps_per_episode, steps, stop_value)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PresetWarning)
+        if resume is None:
+            resolved = Preset.resolve(preset).with_overrides(overrides)
+            resolved.warn()
+    for warning in caught:
+        console.print(f"[yellow]warning:[/yellow] {warning.message}", soft_wrap=True)
+    display = _Display(quiet)
+    try:
+        with display:
+            if resume is not None:
+                if out is not None:
+                    raise PresetError("--out: not with --resume (the run stays in its folder)")
+                result = training.resume(
+                    resume, overrides=overrides, tensorboard=tensorboard, progress=display
+                )
+            else:
+                result = training.train(
+                    resolved,
+                    scenario,
+                    out=out or Path("runs") / f"{resolved.name}-seed{seed}",
+                    seeds=seeds,
+                    seed=seed,
+                    chunk_steps=chunk_steps,
+                    checkpoint_every=checkpoint_every,
+                    tensorboard=tensorboard,
+                    progress=display,
+                )
+    except training.TrainingInterrupted as interrupted:
+        console.print(
+            f"checkpoint written; continue with: lyapunav train --resume {interrupted.run_dir}",
+            soft_wrap=True,
+        )
+        raise
+    Console().print(_summary(result))
+    Console().print(f"agents: {result.run_dir}/seed-<k>/last and best", soft_wrap=True)
+
+
+def register(root: typer.Typer) -> None:
+    root.command("train")(train)

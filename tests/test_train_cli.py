@@ -1,0 +1,119 @@
+"""``lyapunav train``: a small run, resume, warnings, and one-line errors with exit status 2."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+import lyapunav
+from lyapunav.cli import main
+
+#: The configuration of test_train_run.SMALL, so that both share one compiled trainer.
+SMALL = [
+    "--set",
+    "agent.experience_buffer_length=1000",
+    "--set",
+    "agent.mini_batch_size=16",
+    "--max-steps-per-episode",
+    "60",
+    "--chunk-steps",
+    "100",
+]
+
+
+@pytest.fixture(autouse=True)
+def _keep_xla_flags(monkeypatch):
+    """The command sets XLA_FLAGS when unset; keep the test process's environment as it was."""
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+
+
+def train(*args: str) -> int:
+    return main(["train", *args])
+
+
+def one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("lyapunav: error: ")
+    return err[-1]
+
+
+def test_train_then_resume(tmp_path, capsys):
+    out = tmp_path / "x"
+    status = train("--preset", "tuned", "--scenario", "paper", "--seeds", "2", "--steps", "200",
+                   *SMALL, "--out", str(out), "--quiet", "--no-tensorboard")  # fmt: skip
+    assert status == 0
+    printed = capsys.readouterr().out
+    assert "step limit" in printed and "seed-<k>/last" in printed
+    for seed in (0, 1):
+        agent = lyapunav.load_agent(out / f"seed-{seed}" / "last")
+        assert agent.metadata["steps"] == 200 and agent.metadata["seed"] == seed
+        assert (out / f"seed-{seed}" / "best" / "agent.json").exists()
+        assert (out / f"seed-{seed}" / "progress.csv").exists()
+    assert train("--resume", str(out), "--steps", "300", "--quiet", "--no-tensorboard") == 0
+    assert lyapunav.load_agent(out / "seed-1" / "last").metadata["steps"] == 300
+    config = json.loads((out / "run.json").read_text())
+    assert config["preset"]["training"]["max_total_steps"] == 300
+
+
+def test_progress_display_and_tensorboard(tmp_path, capsys):
+    out = tmp_path / "shown"
+    status = train("--seeds", "1", "--seed", "4", "--steps", "100", *SMALL, "--out", str(out))
+    assert status == 0
+    shown = capsys.readouterr().err
+    assert "seed" in shown and "steps/s" in shown and "ETA" in shown and "sigma" in shown
+    assert list((out / "seed-4" / "tensorboard").glob("events.out.tfevents.*"))
+
+
+def test_paper_preset_warns_about_its_learn_rate(tmp_path, capsys):
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "file").write_text("x")
+    assert train("--preset", "paper", "--out", str(used)) == 2
+    err = capsys.readouterr().err
+    assert "warning: actor.learn_rate = 1 is the value printed in the paper" in err
+    assert "already exists and is not empty" in err
+    assert [p.name for p in used.iterdir()] == ["file"]
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--set", "actor.learn_rate=-1"], "--set: key 'actor.learn_rate'"),
+        (["--set", "actor.lr=1"], "--set: key 'actor.lr': unknown key"),
+        (["--set", "nonsense"], "expected KEY=VALUE"),
+        (["--max-episodes", "0"], "key 'training.max_episodes'"),
+        (["--seeds", "0"], "--seeds: must be at least 1"),
+        (["--preset", "nowhere.toml"], "nowhere.toml: no such preset file"),
+        (["--scenario", "nowhere.toml"], "nowhere.toml"),
+        (["--chunk-steps", "0"], "--chunk-steps"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args, fragment):
+    out = tmp_path / "never"
+    assert train(*args, "--out", str(out), "--quiet") == 2
+    assert fragment in one_line_error(capsys)
+    assert not out.exists()
+
+
+def test_bad_preset_file(tmp_path, capsys):
+    preset = tmp_path / "bad.toml"
+    preset.write_text('name = "bad"\n[actor]\nlearn_rate = "fast"\n[critic]\nlearn_rate = 1e-3\n')
+    assert train("--preset", str(preset), "--out", str(tmp_path / "never")) == 2
+    line = one_line_error(capsys)
+    assert str(preset) in line and "key 'actor.learn_rate'" in line
+
+
+def test_resume_errors(tmp_path, capsys):
+    assert train("--resume", str(tmp_path / "nowhere")) == 2
+    assert "run.json: missing" in one_line_error(capsys)
+    assert train("--resume", str(tmp_path), "--out", str(tmp_path / "y")) == 2
+    assert "--out" in one_line_error(capsys)
+
+
+def test_help_lists_the_options(capsys):
+    assert main(["train", "--help"]) == 0
+    shown = capsys.readouterr().out
+    for option in ("--preset", "--seeds", "--resume", "--set", "--stop-value", "--steps"):
+        assert option in shown
