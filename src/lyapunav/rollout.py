@@ -16,9 +16,9 @@ A start already in collision or outside the area terminates at step 0 (``collisi
 start: as much as the actor itself on the paper's map. The obstacle distance is 1-Lipschitz, so a
 vehicle whose distance D was measured at q is still at least D - |p - q| away at p. Every
 ``_CHECK_BLOCK`` steps the starts that could come within the collision distance during the next
-block (each step moves the vehicle by V dt, Eqs. 4-5) are selected and gathered into a small
-batch, checked exactly at every step of the block with :func:`dynamics.obstacle_distance`; the
-others cannot collide and are not checked. The terminations are the same as checking every start
+block (each step moves the vehicle by V dt, Eqs. 4-5) are moved to the front of the batch and
+checked exactly, as one slice, at every step of the block with :func:`dynamics.obstacle_distance`;
+the others cannot collide and are not checked. The terminations are the same as checking every start
 at every step (tested against :class:`~lyapunav.env.NavigationFunctional`).
 """
 
@@ -60,13 +60,27 @@ class LoopSummary(NamedTuple):
 
 
 class _Loop(NamedTuple):
+    """The carry of the scan; the starts are kept in the order of ``slot_start``."""
+
     state: jax.Array  # (N, 3)
-    running: jax.Array  # (N,) bool
     checked_xy: jax.Array  # (N, 2) the position of the last exact obstacle distance
     checked_distance: jax.Array  # (N,) that distance (Eq. 11), m
     reached: jax.Array  # (N,) bool
     end_step: jax.Array  # (N,) int32
-    termination: jax.Array  # (N,) int8
+    termination: jax.Array  # (N,) int8: NONE while running
+    slot_start: jax.Array  # (N,) int32: the index, among the starts given, of each slot
+
+    @property
+    def running(self) -> jax.Array:
+        return self.termination == NONE
+
+    def permuted(self, source: jax.Array) -> _Loop:
+        """Slot i takes what slot ``source[i]`` held."""
+        return _Loop(*(jnp.take(array, source, axis=0) for array in self))
+
+    def in_start_order(self) -> _Loop:
+        """Back to the order of the starts given."""
+        return self.permuted(jnp.argsort(self.slot_start))
 
 
 def policy_action(actor_apply, actor_params, scenario: Scenario, state: jax.Array) -> jax.Array:
@@ -76,19 +90,20 @@ def policy_action(actor_apply, actor_params, scenario: Scenario, state: jax.Arra
 
 
 def _check_sizes(count: int) -> tuple[int, ...]:
-    """Batch sizes of the collision checks: none, a few gathered sizes, then every start."""
+    """Batch sizes of the collision checks: none, a few partial sizes, then every start."""
     sizes = {max(1, int(count * fraction)) for fraction in _CHECK_FRACTIONS}
     return (0, *sorted(size for size in sizes if size < count), count)
 
 
 class _Checks:
-    """The collision checks of one block of steps: which starts, in which batch size.
+    """The collision checks of one block of steps: which starts, how many.
 
     The obstacle distance is 1-Lipschitz: at a position p it is at least D - |p - q|, where D
     is the distance measured last, at q. A start whose bound exceeds collision_distance + slack +
     block_length * V dt cannot collide within the block (Eqs. 4-5 move the vehicle by V dt per
-    step); the others are gathered, in index order, into the smallest batch size that holds them
-    all and checked at every step of the block.
+    step). At the start of a block the others are moved to the front slots (a stable partition
+    of the whole carry), and the smallest batch size that holds them all is checked, as one
+    contiguous slice, at every step of the block; the rest are not checked.
     """
 
     def __init__(self, scenario: Scenario, count: int):
@@ -96,50 +111,35 @@ class _Checks:
         self.sizes = _check_sizes(count)
         self.reach = scenario.speed * scenario.dt
 
-    def select(self, loop: _Loop, block_length: int) -> tuple[jax.Array, jax.Array]:
+    def select(self, loop: _Loop, block_length: int) -> tuple[_Loop, jax.Array]:
+        """The carry with the starts due for checks first, and the batch size (its index)."""
         margin = self.scenario.collision_distance + _CLEARANCE_SLACK + block_length * self.reach
-        bound = loop.checked_distance - jnp.linalg.norm(
-            loop.state[:, :2] - loop.checked_xy, axis=-1
-        )
-        due = loop.running & (bound < margin)
-        # The due starts in index order, then ``count`` (out of range) in the free slots.
-        count = due.shape[0]
+        travelled = jnp.linalg.norm(loop.state[:, :2] - loop.checked_xy, axis=-1)
+        due = loop.running & (loop.checked_distance - travelled < margin)
         due_count = jnp.cumsum(due, dtype=jnp.int32)
-        slot = jnp.where(due, due_count - 1, count)
-        index = jnp.full(self.sizes[-2], count, jnp.int32)
-        index = index.at[slot].set(jnp.arange(count, dtype=jnp.int32), mode="drop")
-        return index, jnp.searchsorted(jnp.asarray(self.sizes), due_count[-1])
+        total = due_count[-1]
+        others = jnp.arange(1, due.shape[0] + 1, dtype=jnp.int32) - due_count
+        slot = jnp.where(due, due_count - 1, total + others - 1)
+        source = jnp.zeros_like(slot).at[slot].set(jnp.arange(due.shape[0], dtype=jnp.int32))
+        return loop.permuted(source), jnp.searchsorted(jnp.asarray(self.sizes), total)
 
-    def run(self, index, tier, moved, loop: _Loop):
-        """(collided, checked_xy, checked_distance) at the moved positions, exact where checked.
+    def run(self, size: int, moved, loop: _Loop):
+        """(collided, checked_xy, checked_distance) at the moved positions, exact in the first
+        ``size`` slots (the starts due for checks), unchanged after them.
 
         Collided is dist_obs < collision distance (Sec. 2.2, as :func:`dynamics.collided`), from
         the one obstacle distance computed (asking dynamics twice would compute it twice).
         """
-        scenario, count = self.scenario, moved.shape[0]
-        xy = moved[:, :2]
-
-        def gathered(size: int):
-            def check(xy, checked_xy, checked_distance):
-                if size == 0:
-                    return jnp.zeros(count, bool), checked_xy, checked_distance
-                rows = index[:size]
-                batch = xy.at[rows].get(mode="fill", fill_value=0.0)
-                distance = dynamics.obstacle_distance(scenario, batch).astype(jnp.float32)
-                return (
-                    jnp.zeros(count, bool).at[rows].set(self.collided(distance), mode="drop"),
-                    checked_xy.at[rows].set(batch, mode="drop"),
-                    checked_distance.at[rows].set(distance, mode="drop"),
-                )
-
-            return check
-
-        def everywhere(xy, checked_xy, checked_distance):
-            distance = dynamics.obstacle_distance(scenario, xy).astype(jnp.float32)
-            return self.collided(distance), xy, distance
-
-        branches = [gathered(size) for size in self.sizes[:-1]] + [everywhere]
-        return jax.lax.switch(tier, branches, xy, loop.checked_xy, loop.checked_distance)
+        count = moved.shape[0]
+        if size == 0:
+            return jnp.zeros(count, bool), loop.checked_xy, loop.checked_distance
+        batch = moved[:size, :2]
+        distance = dynamics.obstacle_distance(self.scenario, batch).astype(jnp.float32)
+        return (
+            jnp.zeros(count, bool).at[:size].set(self.collided(distance)),
+            loop.checked_xy.at[:size].set(batch),
+            loop.checked_distance.at[:size].set(distance),
+        )
 
     def collided(self, distance: jax.Array) -> jax.Array:
         return distance < self.scenario.collision_distance
@@ -153,12 +153,12 @@ def _start(scenario: Scenario, starts: jax.Array, steps: int) -> _Loop:
     running = termination == NONE
     return _Loop(
         state=starts,
-        running=running,
         checked_xy=starts[:, :2],
         checked_distance=dynamics.obstacle_distance(scenario, starts).astype(jnp.float32),
         reached=jnp.zeros(starts.shape[0], bool),
         end_step=jnp.where(running, steps, 0).astype(jnp.int32),
         termination=termination.astype(jnp.int8),
+        slot_start=jnp.arange(starts.shape[0], dtype=jnp.int32),
     )
 
 
@@ -179,18 +179,16 @@ def closed_loop(
     starts = jnp.asarray(starts, jnp.float32)
     checks = _Checks(scenario, starts.shape[0])
 
-    def advance(loop: _Loop, step_index, index, tier):
+    def advance(loop: _Loop, step_index, size: int):
         reached = loop.reached | (loop.running & dynamics.reached_goal(scenario, loop.state))
         action = policy_action(actor_apply, actor_params, scenario, loop.state)
-        # The barrier keeps XLA from fusing (and so repeating) the motion into the checks.
-        moved = jax.lax.optimization_barrier(dynamics.step(scenario, loop.state, action))
-        hit, checked_xy, checked_distance = checks.run(index, tier, moved, loop)
+        moved = dynamics.step(scenario, loop.state, action)
+        hit, checked_xy, checked_distance = checks.run(size, moved, loop)
         exited = dynamics.outside(scenario, moved) & ~hit
         stop = loop.running & (hit | exited)
         termination = jnp.where(stop, jnp.where(hit, COLLISION, EXIT), loop.termination)
-        loop = _Loop(
+        loop = loop._replace(
             state=jnp.where(loop.running[:, None], moved, loop.state),
-            running=loop.running & ~stop,
             checked_xy=checked_xy,
             checked_distance=checked_distance,
             reached=reached,
@@ -200,8 +198,17 @@ def closed_loop(
         return loop, (loop.state if record else None)
 
     def block(loop: _Loop, step_indices):
-        index, tier = checks.select(loop, step_indices.shape[0])
-        return jax.lax.scan(lambda c, k: advance(c, k, index, tier), loop, step_indices)
+        loop, tier = checks.select(loop, step_indices.shape[0])
+
+        def steps_checking(size: int):
+            return lambda loop: jax.lax.scan(lambda c, k: advance(c, k, size), loop, step_indices)
+
+        # One compiled copy of the block per batch size: no control flow inside the steps.
+        branches = [steps_checking(size) for size in checks.sizes]
+        loop, path = jax.lax.switch(tier, branches, loop)
+        if record:  # back to the order of the starts
+            path = jnp.zeros_like(path).at[:, loop.slot_start].set(path)
+        return loop, path
 
     step_indices = jnp.arange(1, steps + 1, dtype=jnp.int32)
     blocks, rest = divmod(steps, _CHECK_BLOCK)
@@ -214,6 +221,7 @@ def closed_loop(
     if rest:
         loop, path = block(loop, step_indices[blocks * _CHECK_BLOCK :])
         paths.append(path)
+    loop = loop.in_start_order()
     reached = loop.reached | (loop.running & dynamics.reached_goal(scenario, loop.state))
     path = jnp.concatenate(paths) if record else None
     return LoopSummary(loop.state, loop.end_step, loop.termination, reached, path)
