@@ -246,7 +246,7 @@ def violation_zones(
     relabel = np.zeros(count + 1, np.int32)
     relabel[order + 1] = np.arange(1, count + 1)
     labels = relabel[labels]
-    cell_area = _spacing(x) * _spacing(y)
+    cell_area = _cell_area(x, y)
     positions = ndimage.maximum_position(severity, labels, index)
     centres = ndimage.center_of_mass(violating, labels, index)
     boxes = ndimage.find_objects(labels)
@@ -263,7 +263,7 @@ def violation_zones(
             Zone(
                 id=int(zone_id),
                 cells=int(cells[order[zone_id - 1]]),
-                area_m2=float(cells[order[zone_id - 1]] * cell_area),
+                area_m2=round(float(cells[order[zone_id - 1]] * cell_area), 10),
                 bbox=(
                     float(x[columns.start]),
                     float(x[columns.stop - 1]),
@@ -281,6 +281,11 @@ def violation_zones(
 
 def _spacing(axis: np.ndarray) -> float:
     return float(axis[1] - axis[0]) if axis.size > 1 else 0.0
+
+
+def _cell_area(x: np.ndarray, y: np.ndarray) -> float:
+    """m^2 per grid cell (0.01 for a 0.1 m grid, not 0.010000000000000002)."""
+    return round(_spacing(x) * _spacing(y), 12)
 
 
 def _at(axis: np.ndarray, position: float) -> float:
@@ -403,7 +408,7 @@ class LyapunovAnalysis:
             "counted": counted_count,
             "violating": violating,
             "violating_fraction": violating / counted_count if counted_count else None,
-            "violating_area_m2": violating * _spacing(x) * _spacing(y),
+            "violating_area_m2": round(violating * _cell_area(x, y), 10),
             "zones": len(self.zones),
             "lyapunov": {
                 "max": _extreme(self.lyapunov, counted, x, y, largest=True),
