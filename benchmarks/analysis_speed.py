@@ -51,23 +51,22 @@ def bare_rollout(scenario: Scenario, actor_apply):
     return jax.jit(run)
 
 
-def timed(function, repeats: int) -> list[float]:
-    times = []
-    for _ in range(repeats):
-        began = time.perf_counter()
-        jax.block_until_ready(function())
-        times.append(time.perf_counter() - began)
-    return times
+def timed(function) -> tuple[float, float]:
+    """(wall, CPU) seconds of one call: CPU time (all threads of the process) is the work done,
+    less sensitive than wall time to other processes on a shared machine."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    jax.block_until_ready(function())
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
-def interleaved(functions: dict, repeats: int) -> dict[str, list[float]]:
+def interleaved(functions: dict, repeats: int) -> dict[str, list[tuple[float, float]]]:
     """Each function once per round, rounds repeated, so that load drifts hit them alike."""
     for function in functions.values():
         jax.block_until_ready(function())  # compile and warm up
-    times: dict[str, list[float]] = {name: [] for name in functions}
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in functions}
     for _ in range(repeats):
         for name, function in functions.items():
-            times[name] += timed(function, 1)
+            times[name].append(timed(function))
     return times
 
 
@@ -145,20 +144,23 @@ def main() -> None:
     print(f"device: {jax.devices()[0]}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"part 1: {x.size} x {y.size} starts, n = {HORIZON}, {args.repeats} rounds")
     times = interleaved(functions, args.repeats)
-    bare_min = min(times["bare actor + motion"])
-    bare_median = statistics.median(times["bare actor + motion"])
+    bare_wall = [wall for wall, _ in times["bare actor + motion"]]
+    bare_cpu = [cpu for _, cpu in times["bare actor + motion"]]
     report: dict = {"grid": [int(x.size), int(y.size)], "horizon": HORIZON, "part1": {}}
-    for name, values in times.items():
+    for name, pairs in times.items():
+        walls, cpus = [wall for wall, _ in pairs], [cpu for _, cpu in pairs]
         row = {
-            "min_s": min(values),
-            "median_s": statistics.median(values),
-            "ratio_min": min(values) / bare_min,
-            "ratio_median": statistics.median(values) / bare_median,
+            "wall_min_s": min(walls),
+            "wall_median_s": statistics.median(walls),
+            "ratio_wall_min": min(walls) / min(bare_wall),
+            "ratio_wall_median": statistics.median(walls) / statistics.median(bare_wall),
+            "ratio_cpu_min": min(cpus) / min(bare_cpu),
         }
         report["part1"][name] = row
         print(
-            f"  {name:26s} min {row['min_s']:.4f} s  median {row['median_s']:.4f} s  "
-            f"x bare: {row['ratio_min']:.3f} (min), {row['ratio_median']:.3f} (median)"
+            f"  {name:26s} wall min {row['wall_min_s']:.4f} s, median "
+            f"{row['wall_median_s']:.4f} s; x bare: wall {row['ratio_wall_min']:.3f} (min), "
+            f"{row['ratio_wall_median']:.3f} (median), CPU {row['ratio_cpu_min']:.3f} (min)"
         )
     result = analyze(policy, scenario, 0.1, HORIZON)
     mean_end = float(result.end_step[~result.infeasible].mean())
@@ -167,7 +169,7 @@ def main() -> None:
     sample = np.random.default_rng(args.seed).choice(len(starts), args.literal_starts, False)
     literal_s, literal_steps = literal_figure_4(scenario, policy, starts[sample])
     extrapolated = literal_s / args.literal_starts * len(starts)
-    ours = statistics.median(times["analyze(), end to end"])
+    ours = statistics.median(wall for wall, _ in times["analyze(), end to end"])
     report["part2"] = {
         "sample_starts": args.literal_starts,
         "seconds": literal_s,
