@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -41,16 +40,17 @@ def reproduce_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
     """Train two agents on the paper's map, simulate, analyze, compare and write the report."""
-    from lyapunav.cli.train import CPU_XLA_FLAGS, _Display
+    chosen_seeds = _seeds(seeds)
+    from lyapunav.ddpg import use_fast_cpu_settings
 
-    os.environ.setdefault("XLA_FLAGS", CPU_XLA_FLAGS)
+    use_fast_cpu_settings()
     from lyapunav.cli.compare import comparison_table
+    from lyapunav.cli.train import _Display
     from lyapunav.compare import compare_analyses
     from lyapunav.lyapunov import load_analysis
     from lyapunav.report import read_study
     from lyapunav.reproduce import reproduce
 
-    chosen_seeds = _seeds(seeds)
     log = (lambda message: None) if quiet else (lambda message: console.print(message))
     with _Display(quiet) as display:
         result = reproduce(

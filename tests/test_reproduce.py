@@ -1,0 +1,116 @@
+"""``lyapunav reproduce`` end to end at a tiny budget on a small scenario."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest import paper_data
+from lyapunav import LyapunavError, Scenario
+from lyapunav.cli import main
+from lyapunav.lyapunov import load_analysis
+from lyapunav.report import read_study
+from lyapunav.reproduce import reproduce
+
+TINY = {
+    "training.max_total_steps": 600,
+    "agent.experience_buffer_length": 2000,
+    "agent.mini_batch_size": 32,
+}
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> tuple[Scenario, str]:
+    data = paper_data()
+    data.update(name="small", area={"x": [0.0, 6.0], "y": [0.0, 6.0]})
+    data["target"] = {"x": 5.0, "y": 5.0, "theta": 0.0}
+    data["obstacles"] = {
+        "points": [[3.0, 3.0]],
+        "segment": [{"start": [0.0, 0.0], "end": [6.0, 0.0], "spacing": 0.5}],
+        "rectangle": [],
+    }
+    data["start"] = {"kind": "integer", "x": [1.0, 4.0], "y": [1.0, 4.0], "theta": [0.0, 6.28]}
+    path = tmp_path_factory.mktemp("scenario") / "small.toml"
+    from test_scenario import _toml
+
+    path.write_text(_toml(data))
+    return Scenario.from_toml(path), str(path)
+
+
+@pytest.fixture(scope="module")
+def reproduction(small, tmp_path_factory):
+    scenario, _ = small
+    out = tmp_path_factory.mktemp("repro") / "study"
+    return reproduce(
+        out, scenario=scenario, seeds=(3, 4), overrides=TINY, grid_step=0.5, horizon=60
+    )
+
+
+def test_every_file_is_produced(reproduction):
+    folder = reproduction.folder
+    for name in (
+        "report.html",
+        "report.md",
+        "comparison.json",
+        "comparison.md",
+        "study.json",
+        "reproduce.json",
+        "training_curves.png",
+        "comparison_sign_maps.png",
+        "comparison_outcome_maps.png",
+        "training/run.json",
+    ):
+        assert (folder / name).is_file(), name
+    for seed in (3, 4):
+        assert (folder / "training" / f"seed-{seed}" / "last" / "agent.json").is_file()
+        assert (folder / "training" / f"seed-{seed}" / "progress.csv").is_file()
+        agent = folder / "agents" / f"seed-{seed}"
+        for name in ("analysis.json", "analysis.npz", "trajectories.npz", "trajectories.png"):
+            assert (agent / name).is_file(), name
+    assert reproduction.names == ["seed-3", "seed-4"]
+
+
+def test_the_agents_are_trained_not_fresh(reproduction):
+    folder = reproduction.folder
+    for seed in (3, 4):
+        metadata = json.loads(
+            (folder / "training" / f"seed-{seed}" / "last" / "agent.json").read_text()
+        )
+        assert metadata["seed"] == seed
+        assert metadata["steps"] >= 600 - 1
+
+
+def test_comparison_matches_the_analyses(reproduction):
+    folder = reproduction.folder
+    comparison = json.loads((folder / "comparison.json").read_text())
+    entries, parameters = read_study(folder)
+    assert parameters["seeds"] == [3, 4]
+    for entry, row in zip(entries, comparison["agents"], strict=True):
+        result = load_analysis(folder / entry.analysis)
+        assert row["name"] == entry.name
+        assert row["verdict"] == result.verdict
+        assert row["violations"] == result.statistics["violating"]
+        assert row["counted"] == result.statistics["counted"]
+        assert row["min_increment"] == pytest.approx(
+            result.statistics["lyapunov_increment"]["min"]["value"]
+        )
+        assert result.parameters["horizon"] == 60 and result.parameters["grid_step"] == 0.5
+
+
+def test_report_command_rebuilds_from_saved_results(reproduction, capsys):
+    folder = reproduction.folder
+    (folder / "report.html").unlink()
+    assert main(["report", str(folder)]) == 0
+    assert (folder / "report.html").stat().st_size > 100_000
+
+
+def test_refuses_a_folder_that_is_not_empty(tmp_path):
+    (tmp_path / "something").write_text("x")
+    with pytest.raises(LyapunavError, match="not empty"):
+        reproduce(tmp_path, overrides=TINY)
+
+
+def test_cli_bad_seeds(tmp_path, capsys):
+    assert main(["reproduce", "--seeds", "1,1", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
