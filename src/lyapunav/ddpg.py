@@ -34,6 +34,7 @@ unchanged while the others continue.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -46,6 +47,21 @@ from lyapunav.env import EnvState, NavigationFunctional
 from lyapunav.networks import ACTION_BOUND, Networks, Params, input_scaling, weight_mask
 from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset, TrainingSpec
 from lyapunav.scenario import Scenario
+
+#: XLA:CPU settings for these tiny networks: one thread per operation and XLA's own dot emitter
+#: run a training step about 25% faster than Eigen's thread pool and the YNNPACK fusions
+#: (measured on 2 cores, benchmarks/train_throughput.py). Results differ in the last bits.
+CPU_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false --xla_cpu_experimental_ynn_fusion_type="
+
+
+def use_fast_cpu_settings() -> bool:
+    """Use :data:`CPU_XLA_FLAGS` unless ``XLA_FLAGS`` is set; it must run before JAX's first
+    computation in the process (``lyapunav train`` does). Returns whether the flags were set."""
+    if "XLA_FLAGS" in os.environ:
+        return False
+    os.environ["XLA_FLAGS"] = CPU_XLA_FLAGS
+    return True
+
 
 # -- the transition row of the replay buffer: observation (4), action, reward, next (4), terminal
 OBSERVATION = slice(0, 4)

@@ -41,7 +41,7 @@ CRITIC_HIDDEN = 10  # Table 1: all FC layers of the critic have 10 outputs, exce
 ACTOR_HIDDEN = 50  # Table 2: ActorFC1 and ActorFC2 have 50 outputs
 
 Params = Any  # a pytree of jax arrays
-ScalingKind = Literal["none", "area"]
+ScalingKind = Literal["none", "area", "target"]
 
 
 @dataclass(frozen=True)
@@ -65,17 +65,23 @@ class InputScaling:
 
 
 def input_scaling(scenario: Scenario, kind: ScalingKind) -> InputScaling:
-    """The input scaling of a preset: ``none`` (the paper) or ``area``.
+    """The input scaling of a preset: ``none`` (the paper), ``area`` or ``target``.
 
     ``area`` maps x and y from the navigation area to [-1, 1], theta by 1/pi, RelPos by the
-    area's diagonal (to about [0, 1]) and the critic's action input by 1/pi.
+    area's diagonal (to about [0, 1]) and the critic's action input by 1/pi. ``target`` scales
+    the same but centres x and y on the target: with zero initial biases (MATLAB's
+    initialization) every ReLU of the first layers then starts as a half-plane through the
+    target, the natural features of a bearing to it.
     """
     if kind == "none":
         return InputScaling()
     x_min, x_max, y_min, y_max = scenario.area
     diagonal = math.hypot(x_max - x_min, y_max - y_min)
+    centre = ((x_min + x_max) / 2, (y_min + y_max) / 2)
+    if kind == "target":
+        centre = scenario.target[:2]
     return InputScaling(
-        observation_offset=((x_min + x_max) / 2, (y_min + y_max) / 2, 0.0, 0.0),
+        observation_offset=(*centre, 0.0, 0.0),
         observation_scale=((x_max - x_min) / 2, (y_max - y_min) / 2, math.pi, diagonal),
         action_scale=ACTION_BOUND,
     )

@@ -87,7 +87,7 @@ class NetworkTrainingSpec(_Strict):
 class InputsSpec(_Strict):
     """Fixed input normalization of both networks (:func:`lyapunav.networks.input_scaling`)."""
 
-    observation_scaling: Literal["none", "area"] = "none"
+    observation_scaling: Literal["none", "area", "target"] = "none"
 
 
 class TrainingSpec(_Strict):

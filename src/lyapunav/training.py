@@ -476,7 +476,7 @@ class TrainingRun:
         with self._interrupt_flag():
             while not self._all_stopped():
                 started = time.perf_counter()
-                totals = np.asarray(self.state.record.total_steps)
+                totals = np.array(self.state.record.total_steps)  # a copy: run donates the state
                 self.state, log = self.trainer.run(self.state, self.chunk_steps)
                 host = _host_logs(log, np.asarray(self.state.record.episodes))
                 seconds = time.perf_counter() - started

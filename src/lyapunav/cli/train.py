@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from pathlib import Path
 from typing import Annotated
@@ -14,11 +13,6 @@ from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
 console = Console(stderr=True)
-
-#: XLA:CPU settings for these tiny networks: one thread per op and XLA's own dot emitter are
-#: faster than Eigen's thread pool and the YNNPACK fusions (benchmarks/train_throughput.py).
-#: Used only when XLA_FLAGS is not set and JAX has not started yet.
-CPU_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false --xla_cpu_experimental_ynn_fusion_type="
 
 
 def _format_seconds(seconds: float) -> str:
@@ -164,8 +158,10 @@ def train(
     Writes, per seed, progress.csv, TensorBoard events and the 'last' and 'best' agents under
     OUT/seed-<k>/; Ctrl-C writes a checkpoint that --resume OUT continues.
     """
-    os.environ.setdefault("XLA_FLAGS", CPU_XLA_FLAGS)
     from lyapunav import training
+    from lyapunav.ddpg import use_fast_cpu_settings
+
+    use_fast_cpu_settings()
     from lyapunav.errors import PresetError
     from lyapunav.presets import Preset, PresetWarning
 
