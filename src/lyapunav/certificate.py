@@ -4,13 +4,29 @@ The grid of Sec. 2.3 says nothing about the space between its points. Starts dra
 random over the feasible area are independent Bernoulli trials of "violates Eq. 19"; with k
 violations among N starts, the one-sided Clopper-Pearson bound gives, at confidence c, an upper
 bound on the violating share p of the feasible area: P(p <= bound) >= c.
+
+**Decisions.** The feasible area is what the analysis calls feasible: not in collision and inside
+the area (checked in float32, as the rollout sees the start); it is sampled by rejection from the
+uniform distribution over the area's rectangle. A start in the target peak (L <= 0) is feasible
+and does not violate Eq. 19 (the peak is not counted in the verdict, Sec. 3.1), so the bound is on
+the share of the whole feasible area. Over headings, theta is uniform in [-pi, pi) and the bound
+is on the share of the feasible start space (x, y, theta).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
+import numpy as np
 from scipy.stats import beta
+
+from lyapunav.errors import AnalysisError
+from lyapunav.scenario import Scenario
+
+#: Rejection rounds before giving up on a scenario with (almost) no feasible area.
+_MAX_ROUNDS = 64
 
 
 def clopper_pearson_upper(violations: int, trials: int, confidence: float) -> float:
@@ -43,10 +59,19 @@ class Certificate:
     upper_bound: float
     observed_share: float
     over_headings: bool = False
+    peak: int = 0  # random starts in the target peak (feasible, not violating)
+    seed: int | None = None
+    theta: float | None = None  # the start heading when not over headings
 
     @classmethod
     def from_counts(
-        cls, violations: int, trials: int, confidence: float, horizon: int, over_headings=False
+        cls,
+        violations: int,
+        trials: int,
+        confidence: float,
+        horizon: int,
+        over_headings=False,
+        **details,
     ) -> Certificate:
         return cls(
             trials=int(trials),
@@ -56,6 +81,19 @@ class Certificate:
             upper_bound=clopper_pearson_upper(int(violations), int(trials), confidence),
             observed_share=int(violations) / int(trials),
             over_headings=bool(over_headings),
+            **details,
+        )
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Certificate:
+        """The certificate of an analysis.json section (the bound recomputed from the counts)."""
+        keys = ("over_headings", "peak", "seed", "theta")
+        return cls.from_counts(
+            data["violations"],
+            data["trials"],
+            data["confidence"],
+            data["horizon"],
+            **{key: data[key] for key in keys if key in data},
         )
 
     def statement(self) -> str:
@@ -74,3 +112,73 @@ class Certificate:
 def _percent(share: float) -> str:
     """A share as a percentage with three significant digits (99%, 0.0461%, 12.5%)."""
     return f"{100.0 * share:.3g}%"
+
+
+def checked_confidence(confidence: Any) -> float:
+    """A confidence level in (0, 1)."""
+    if isinstance(confidence, bool) or not isinstance(confidence, int | float | np.number):
+        raise AnalysisError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    if not 0.0 < float(confidence) < 1.0:
+        raise AnalysisError(f"confidence must be in (0, 1), got {confidence!r}")
+    return float(confidence)
+
+
+def random_feasible_starts(
+    scenario: Scenario, count: int, rng: np.random.Generator, theta: float | None = None
+) -> np.ndarray:
+    """``count`` starts (x, y, theta) uniform over the feasible area (Decisions), float32.
+
+    ``theta``: the start heading; None draws it uniformly in [-pi, pi) too.
+    """
+    from lyapunav import dynamics
+
+    x_min, x_max, y_min, y_max = scenario.area
+    kept: list[np.ndarray] = []
+    have = 0
+    for _ in range(_MAX_ROUNDS):
+        wanted = count - have
+        if wanted <= 0:
+            break
+        draws = int(wanted * 1.25) + 16
+        xy = np.stack(
+            [rng.uniform(x_min, x_max, draws), rng.uniform(y_min, y_max, draws)], axis=-1
+        ).astype(np.float32)
+        headings = rng.uniform(-math.pi, math.pi, draws) if theta is None else np.full(draws, theta)
+        starts = np.concatenate([xy, headings[:, None].astype(np.float32)], axis=1)
+        free = ~np.asarray(dynamics.collided(scenario, xy) | dynamics.outside(scenario, xy))
+        kept.append(starts[free][:wanted])
+        have += kept[-1].shape[0]
+    if have < count:
+        raise AnalysisError(
+            f"scenario '{scenario.name}' has almost no feasible area: {have} of {count} random "
+            "starts found outside the obstacles' collision distance"
+        )
+    return np.concatenate(kept)
+
+
+@dataclass(frozen=True, eq=False)
+class RandomStartCheck:
+    """The random starts behind a :class:`Certificate` and what each gave (Eq. 19 at n)."""
+
+    certificate: Certificate
+    starts: np.ndarray  # (N, 3) float32
+    lyapunov_increment: np.ndarray  # (N,) Delta_n L
+    peak: np.ndarray  # (N,) bool: in the target peak (L <= 0)
+    violating: np.ndarray  # (N,) bool
+    grid_share: float | None = None  # the violating share of the feasible grid starts
+
+    def summary(self) -> dict[str, Any]:
+        """The ``certificate`` section of analysis.json."""
+        return {**self.certificate.to_dict(), "grid_violating_share": self.grid_share}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays saved in analysis.npz."""
+        return {
+            "certificate_starts": self.starts,
+            "certificate_increment": self.lyapunov_increment,
+            "certificate_peak": self.peak,
+            "certificate_violating": self.violating,
+        }
+
+    def statement(self) -> str:
+        return self.certificate.statement()

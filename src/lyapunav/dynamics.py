@@ -47,11 +47,30 @@ def reward_terms(scenario: Scenario, xy) -> tuple[jnp.ndarray, jnp.ndarray]:
     dist_target is floored at ``TARGET_DISTANCE_FLOOR``. A scenario without obstacles has no
     obstacle term (it is 0 there, where Eq. 11 would be infinite).
     """
-    dist_target = jnp.maximum(target_distance(scenario, xy), TARGET_DISTANCE_FLOOR)
+    if len(scenario.obstacles) == 0:
+        return distance_reward_terms(scenario, target_distance(scenario, xy), None)
+    return distance_reward_terms(
+        scenario, target_distance(scenario, xy), obstacle_distance(scenario, xy)
+    )
+
+
+def distance_reward_terms(
+    scenario: Scenario, dist_target, dist_obs
+) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The two terms of Eq. 13 from the distances of Eqs. 11-12 (``dist_obs`` is ignored, and may
+    be None, on a map without obstacles). The reward increases with dist_obs and decreases with
+    dist_target, so distance bounds give reward bounds (the horizon profile uses this)."""
+    dist_target = jnp.maximum(jnp.asarray(dist_target), TARGET_DISTANCE_FLOOR)
     target_term = scenario.lambda_1 / dist_target**2
     if len(scenario.obstacles) == 0:
         return target_term, jnp.zeros_like(target_term)
-    return target_term, scenario.lambda_2 * obstacle_distance(scenario, xy) ** 2
+    return target_term, scenario.lambda_2 * jnp.asarray(dist_obs) ** 2
+
+
+def distance_reward(scenario: Scenario, dist_target, dist_obs) -> jnp.ndarray:
+    """Eq. 13 from the distances dist_target (Eq. 12) and dist_obs (Eq. 11)."""
+    target_term, obstacle_term = distance_reward_terms(scenario, dist_target, dist_obs)
+    return target_term + obstacle_term
 
 
 def reward(scenario: Scenario, xy) -> jnp.ndarray:

@@ -13,7 +13,8 @@ The search, all of it batched through the compiled closed loop of :mod:`lyapunav
    lock-step, and each generation of all runs is one batched evaluation.
 
 Infeasible starts (in collision or outside the area) and starts in the target peak (L <= 0) are
-not counterexamples; the optimizer sees them as far below any feasible value.
+not counterexamples; the optimizer sees them as far below any feasible value. A start at which
+Delta_n L is undefined (a NaN of the critic) breaks Eq. 19 and is the worst counterexample.
 """
 
 from __future__ import annotations
@@ -27,12 +28,14 @@ import numpy as np
 
 from lyapunav.errors import AnalysisError
 from lyapunav.lyapunov import LyapunovAnalysis, evaluate_starts
-from lyapunav.policies import check_actions, compiled, resolve_scenario
+from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
 from lyapunav.rollout import OUTCOMES, Trajectories, checked_steps, outcome_codes, simulate
 from lyapunav.scenario import Scenario
 
 #: The objective of an infeasible or peak start, below any Delta L of a feasible one.
 _EXCLUDED = -1e9
+#: The objective of a start where Delta L or L is undefined (NaN): the worst violation.
+_UNDEFINED = 1e30
 #: Share of the budget spent on uniform random starts.
 RANDOM_SHARE = 0.5
 #: CMA-ES population per run and number of runs advanced together.
@@ -59,6 +62,26 @@ class Counterexample:
             "end_step": self.end_step,
         }
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Counterexample:
+        start = tuple(float(value) for value in data["start"])
+        if len(start) != 3:
+            raise ValueError(f"start must be (x, y, theta), got {data['start']!r}")
+        if data["outcome"] not in OUTCOMES:
+            raise ValueError(f"unknown outcome {data['outcome']!r}")
+        return cls(
+            start=start,
+            lyapunov=_float(data["L"]),
+            lyapunov_increment=_float(data["Delta L"]),
+            outcome=data["outcome"],
+            end_step=int(data["end_step"]),
+        )
+
+
+def _float(value) -> float:
+    """A JSON number (null stands for a NaN or an infinity, as analysis.json writes them)."""
+    return math.nan if value is None else float(value)
+
 
 @dataclass(frozen=True, eq=False)
 class Falsification:
@@ -77,6 +100,11 @@ class Falsification:
 
     def statement(self) -> str:
         horizon = self.parameters["horizon"]
+        if not self.found and self.best_increment <= _EXCLUDED:
+            return (
+                f"No counterexample among {self.evaluated:,} searched starts: none of them is "
+                "feasible and off the target peak."
+            )
         if not self.found:
             return (
                 f"No counterexample among {self.evaluated:,} searched starts: the largest "
@@ -95,11 +123,35 @@ class Falsification:
         return {
             "parameters": self.parameters,
             "evaluated": self.evaluated,
+            "found": len(self.counterexamples),
             "best_increment": self.best_increment,
             "best_start": list(self.best_start),
             "counterexamples": [c.to_dict() for c in self.counterexamples],
             "statement": self.statement(),
         }
+
+    @classmethod
+    def from_dict(
+        cls, data: dict[str, Any], trajectories: Trajectories | None = None
+    ) -> Falsification:
+        """The inverse of :meth:`to_dict` (the trajectories are kept apart, in arrays)."""
+        counterexamples = [Counterexample.from_dict(item) for item in data["counterexamples"]]
+        if trajectories is not None and trajectories.states.shape[0] != len(counterexamples):
+            raise ValueError(
+                f"{trajectories.states.shape[0]} trajectories for {len(counterexamples)} "
+                "counterexamples"
+            )
+        parameters = data["parameters"]
+        if not isinstance(parameters, dict) or "horizon" not in parameters:
+            raise ValueError("parameters.horizon is missing")
+        return cls(
+            counterexamples=counterexamples,
+            evaluated=int(data["evaluated"]),
+            best_increment=_float(data["best_increment"]),
+            best_start=tuple(float(value) for value in data["best_start"]),
+            parameters=parameters,
+            trajectories=trajectories,
+        )
 
 
 class _Evaluator:
@@ -108,21 +160,30 @@ class _Evaluator:
     def __init__(self, runner, scenario: Scenario, horizon: int, max_reward: float, batch: int):
         self.runner, self.scenario, self.horizon = runner, scenario, horizon
         self.max_reward, self.batch, self.evaluated = max_reward, batch, 0
+        self.critic = False
 
     def __call__(self, starts: np.ndarray) -> dict[str, np.ndarray]:
         starts = np.asarray(starts, np.float32)
         out = evaluate_starts(
-            self.runner, self.scenario, starts, self.horizon, False, self.batch, progress=False
+            self.runner,
+            self.scenario,
+            starts,
+            self.horizon,
+            self.critic,
+            self.batch,
+            progress=False,
         )
         self.evaluated += starts.shape[0]
         lyapunov = self.max_reward - out["value_start"].astype(np.float64)
         increment = out["value_start"].astype(np.float64) - out["value_end"].astype(np.float64)
-        excluded = out["infeasible"] | (lyapunov <= 0) | ~np.isfinite(increment)
+        excluded = out["infeasible"] | (lyapunov <= 0)
+        undefined = np.isnan(increment) | np.isnan(lyapunov)
+        objective = np.where(undefined, _UNDEFINED, increment)
         return {
             "starts": starts,
             "lyapunov": lyapunov,
             "increment": increment,
-            "objective": np.where(excluded, _EXCLUDED, increment),
+            "objective": np.where(excluded, _EXCLUDED, objective),
             "outcome": outcome_codes(out["termination"], out["reached_goal"]),
             "end_step": out["end_step"],
         }
@@ -136,12 +197,15 @@ def _bounds(scenario: Scenario, theta: float | None) -> tuple[np.ndarray, np.nda
 
 
 def _seeds_from_grid(analysis: LyapunovAnalysis, count: int) -> np.ndarray:
-    """The counted grid starts with the largest Delta L, as (x, y, theta0)."""
-    values = np.where(analysis.counted, analysis.lyapunov_increment, -np.inf)
+    """The counted grid starts with the largest Delta L, as (x, y, theta) at the heading of the
+    grid start (with a heading sweep, the worst heading of the position)."""
+    increment = np.where(np.isnan(analysis.lyapunov_increment), np.inf, analysis.lyapunov_increment)
+    values = np.where(analysis.counted, increment, -np.inf)
     flat = np.argsort(-values.ravel(), kind="stable")[:count]
+    flat = flat[np.isfinite(values.ravel()[flat]) | np.isposinf(values.ravel()[flat])]
     rows, columns = np.unravel_index(flat, values.shape)
-    theta0 = float(analysis.parameters["theta0"])
-    return np.stack([analysis.x[columns], analysis.y[rows], np.full(len(flat), theta0)], axis=-1)
+    theta = analysis.start_heading[rows, columns]
+    return np.stack([analysis.x[columns], analysis.y[rows], theta], axis=-1)
 
 
 def _cma_runs(evaluate, seeds, sigma, low, high, budget, rng, pool) -> None:
@@ -180,13 +244,23 @@ def _cma_runs(evaluate, seeds, sigma, low, high, budget, rng, pool) -> None:
 
 
 def _off_grid(starts: np.ndarray, analysis: LyapunovAnalysis | None) -> np.ndarray:
-    """Whether each start is not a start of the grid analysis (position and heading)."""
+    """Whether each start is not a start of the grid analysis (position and heading, any of
+    the headings of a sweep)."""
     if analysis is None:
         return np.ones(starts.shape[0], bool)
     on_x = np.min(np.abs(starts[:, :1] - analysis.x[None]), axis=1) < 1e-5
     on_y = np.min(np.abs(starts[:, 1:2] - analysis.y[None]), axis=1) < 1e-5
-    on_theta = np.abs(starts[:, 2] - float(analysis.parameters["theta0"])) < 1e-6
+    headings = analysis.grid_headings.astype(np.float32)
+    on_theta = np.min(np.abs(starts[:, 2:3] - headings[None]), axis=1) < 1e-6
     return ~(on_x & on_y & on_theta)
+
+
+def checked_budget(budget: Any) -> int:
+    """A budget of rollouts for the search: a whole number of at least two CMA-ES populations."""
+    budget = checked_steps(budget, "budget")
+    if budget < 2 * POPULATION:
+        raise AnalysisError(f"budget must be at least {2 * POPULATION} rollouts, got {budget}")
+    return budget
 
 
 def _distinct(
@@ -195,7 +269,7 @@ def _distinct(
     """Indices of counterexamples off the grid, the worst first, each ``separation`` m from
     the others."""
     candidates = np.nonzero((pool["objective"] >= 0) & _off_grid(pool["starts"], analysis))[0]
-    order = candidates[np.argsort(-pool["increment"][candidates], kind="stable")]
+    order = candidates[np.argsort(-pool["objective"][candidates], kind="stable")]
     picked: list[int] = []
     for index in order:
         xy = pool["starts"][index, :2]
@@ -217,25 +291,33 @@ def falsify(
     seed: int = 0,
     separation: float = 0.1,
     limit: int = 20,
+    value: str = "reward",
 ) -> Falsification:
     """Search the start space for counterexamples to Eq. 19 (L > 0 and Delta_n L >= 0).
 
-    ``budget``: closed-loop rollouts to spend; ``theta``: fix the start heading (default: search
-    it too, in [-pi, pi]); ``analysis``: a grid analysis whose worst cells seed the search;
-    ``separation``: the smallest distance (m) between two reported counterexamples.
+    ``budget``: closed-loop rollouts to spend (at most; a CMA-ES run that converges early leaves
+    some unspent); ``theta``: fix the start heading (default: search it too, in [-pi, pi]);
+    ``analysis``: a grid analysis whose worst cells seed the search; ``separation``: the smallest
+    distance (m) between two reported counterexamples; ``value``: ``"reward"`` (Sec. 2.3) or
+    ``"critic"`` (Figure 4), as in :func:`lyapunav.analyze`.
     """
     horizon = checked_steps(horizon, "horizon")
-    budget = checked_steps(budget, "budget")
-    if budget < 2 * POPULATION:
-        raise AnalysisError(f"budget must be at least {2 * POPULATION} rollouts, got {budget}")
+    budget = checked_budget(budget)
+    if theta is not None and (isinstance(theta, bool) or not math.isfinite(float(theta))):
+        raise AnalysisError(f"theta must be a finite angle in rad, got {theta!r}")
+    if value not in ("reward", "critic"):
+        raise AnalysisError(f"value must be one of reward, critic, got {value!r}")
     scenario = resolve_scenario(policy, scenario)
     runner = compiled(policy)
     check_actions(runner, scenario)
+    if value == "critic" and not has_critic(runner):
+        raise AnalysisError("value 'critic' needs a policy with a critic")
     peak = scenario.max_reward if max_reward is None else float(max_reward)
     rng = np.random.default_rng(seed)
     low, high = _bounds(scenario, theta)
     evaluate = _Evaluator(runner, scenario, horizon, peak, batch=POPULATION * RUNS)
-    random_count = max(POPULATION * RUNS, int(budget * RANDOM_SHARE))
+    evaluate.critic = value == "critic"
+    random_count = min(budget - POPULATION, max(POPULATION * RUNS, int(budget * RANDOM_SHARE)))
     pool = [evaluate(rng.uniform(low, high, size=(random_count, 3)))]
     seeds = [] if analysis is None else list(_seeds_from_grid(analysis, RUNS // 2))
     best_random = np.argsort(-pool[0]["objective"], kind="stable")[: RUNS - len(seeds)]
@@ -260,7 +342,9 @@ def falsify(
     return Falsification(
         counterexamples=counterexamples,
         evaluated=evaluate.evaluated,
-        best_increment=float(merged["objective"][best]),
+        best_increment=float(
+            merged["increment"][best] if merged["objective"][best] > _EXCLUDED else _EXCLUDED
+        ),
         best_start=tuple(float(v) for v in merged["starts"][best]),
         parameters={
             "horizon": horizon,
@@ -268,6 +352,7 @@ def falsify(
             "theta": theta,
             "max_reward": peak,
             "seed": seed,
+            "value": value,
             "optimizer": "random starts + CMA-ES (pycma)",
             "seeded_from_grid": analysis is not None,
         },

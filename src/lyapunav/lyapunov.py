@@ -24,12 +24,13 @@ Grids are arrays indexed ``[iy, ix]`` (rows are y, as in an image with the origi
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import functools
 import json
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,8 +41,16 @@ import numpy as np
 from scipy import ndimage
 
 from lyapunav import dynamics
+from lyapunav.certificate import (
+    Certificate,
+    RandomStartCheck,
+    checked_confidence,
+    random_feasible_starts,
+)
 from lyapunav.errors import AnalysisError, LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write
+from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
+from lyapunav.horizon import HorizonProfile
 from lyapunav.policies import (
     check_actions,
     compiled,
@@ -51,6 +60,7 @@ from lyapunav.policies import (
 )
 from lyapunav.rollout import (
     OUTCOMES,
+    Profile,
     checked_steps,
     closed_loop,
     outcome_codes,
@@ -70,7 +80,12 @@ MAX_STARTS = 16_000_000
 JSON_ZONES = 1000
 
 FORMAT = "lyapunav-analysis"
-FORMAT_VERSION = 1
+#: Version 2 added ``goal_step`` and the sections beyond the grid (headings, horizon_profile,
+#: certificate, counterexamples); version 1 files still load.
+FORMAT_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
+#: Prefix of the counterexample trajectories in analysis.npz.
+COUNTEREXAMPLE = "counterexample_"
 JSON_NAME = "analysis.json"
 GRIDS_NAME = "analysis.npz"
 
@@ -113,22 +128,66 @@ def state_value(scenario, actor_apply, critic_apply, actor_params, critic_params
     return jnp.asarray(values, jnp.float32)
 
 
-@functools.partial(jax.jit, static_argnames=("scenario", "actor_apply", "critic_apply", "horizon"))
-def _evaluate(actor_params, critic_params, starts, *, scenario, actor_apply, critic_apply, horizon):
-    """One chunk of starts: the rollout summary and the values at s_0 and s_n."""
-    summary = closed_loop(scenario, actor_apply, actor_params, starts, horizon)
+@functools.partial(
+    jax.jit, static_argnames=("scenario", "actor_apply", "critic_apply", "horizon", "profile")
+)
+def _evaluate(
+    actor_params,
+    critic_params,
+    starts,
+    valid=None,
+    peak_value=None,
+    *,
+    scenario,
+    actor_apply,
+    critic_apply,
+    horizon,
+    profile=False,
+):
+    """One chunk of starts: the rollout summary and the values at s_0 and s_n.
+
+    ``profile``: also the horizon profile (:mod:`lyapunav.horizon`) over the counted starts:
+    those marked ``valid`` (not padding), feasible, and with value(s_0) < ``peak_value`` (L > 0,
+    or undefined; ``peak_value`` is MaxReward as the smallest float32 at or above it).
+    """
     value = functools.partial(
         state_value, scenario, actor_apply, critic_apply, actor_params, critic_params
     )
-    return {
-        "value_start": value(starts),
-        "value_end": value(summary.final_state),
+    value_start = value(starts)
+    infeasible = dynamics.collided(scenario, starts) | dynamics.outside(scenario, starts)
+    request = None
+    if profile:
+        critic = None
+        if critic_apply is not None:
+
+            def critic(state, action):
+                return critic_apply(critic_params, dynamics.observe(scenario, state), action)
+
+        tracked = valid & ~infeasible & ~(value_start >= peak_value)
+        request = Profile(value_start, tracked, critic)
+    summary = closed_loop(scenario, actor_apply, actor_params, starts, horizon, profile=request)
+    out = {
+        "value_start": value_start,
+        "value_end": summary.value_end if profile else value(summary.final_state),
         "final_state": summary.final_state,
         "end_step": summary.end_step,
         "termination": summary.termination,
         "reached_goal": summary.reached_goal,
-        "infeasible": dynamics.collided(scenario, starts) | dynamics.outside(scenario, starts),
+        "goal_step": summary.goal_step,
+        "infeasible": infeasible,
     }
+    if profile:
+        out["last_break"] = summary.last_break
+        out["holding"] = summary.holding
+    return out
+
+
+def peak_value(max_reward: float) -> np.float32:
+    """The smallest float32 v with v >= MaxReward: value(s_0) >= it exactly when L <= 0."""
+    value = np.float32(max_reward)
+    if float(value) < max_reward:
+        value = np.nextafter(value, np.float32(np.inf))
+    return value
 
 
 def _progress(total: int, enabled: bool):
@@ -154,6 +213,13 @@ def _progress(total: int, enabled: bool):
     )
 
 
+def balanced_chunk(total: int, chunk: int) -> int:
+    """The chunk size that splits ``total`` starts into as few chunks of at most ``chunk`` as
+    possible, of equal size (the last padded by less than one start per chunk)."""
+    chunks = -(-total // chunk)
+    return -(-total // chunks)
+
+
 def evaluate_starts(
     runner,
     scenario: Scenario,
@@ -162,9 +228,16 @@ def evaluate_starts(
     critic: bool,
     chunk: int,
     progress: bool | None = None,
+    *,
+    profile: bool = False,
+    max_reward: float | None = None,
 ) -> dict[str, np.ndarray]:
     """Run :func:`_evaluate` over the starts chunk by chunk (the last chunk padded), so that the
-    memory is bounded by the chunk, not the grid; one compiled program serves every chunk."""
+    memory is bounded by the chunk, not the grid; one compiled program serves every chunk.
+
+    ``profile``: also the horizon profile over the counted starts (L > 0 for ``max_reward``):
+    ``last_break`` per start and ``holding`` (horizon,), summed over the chunks.
+    """
     total = starts.shape[0]
     size = min(chunk, total)
     pieces: dict[str, list[np.ndarray]] = {}
@@ -174,6 +247,11 @@ def evaluate_starts(
         "critic_apply": runner.critic_apply if critic else None,
         "horizon": horizon,
     }
+    extra: tuple = ()
+    if profile:
+        kwargs["profile"] = True
+        peak = jnp.asarray(peak_value(scenario.max_reward if max_reward is None else max_reward))
+    holding = np.zeros(horizon, np.int64)
     critic_params = runner.critic_params if critic else ()
     show = total > size if progress is None else progress
     with _progress(total, show) as bar:
@@ -183,11 +261,20 @@ def evaluate_starts(
             filled = piece.shape[0]
             if filled < size:
                 piece = np.concatenate([piece, np.repeat(piece[:1], size - filled, axis=0)])
-            out = _evaluate(runner.actor_params, critic_params, jnp.asarray(piece), **kwargs)
+            if profile:
+                extra = (jnp.arange(size) < filled, peak)
+            out = _evaluate(
+                runner.actor_params, critic_params, jnp.asarray(piece), *extra, **kwargs
+            )
+            if profile:
+                holding += np.asarray(out.pop("holding"), np.int64)
             for name, array in out.items():
                 pieces.setdefault(name, []).append(np.asarray(array)[:filled])
             bar.advance(task, filled)
-    return {name: np.concatenate(parts) for name, parts in pieces.items()}
+    result = {name: np.concatenate(parts) for name, parts in pieces.items()}
+    if profile:
+        result["holding"] = holding
+    return result
 
 
 # -- masks, statistics, zones, verdict -------------------------------------------------------
@@ -333,6 +420,14 @@ class LyapunovAnalysis:
     termination: np.ndarray  # how each rollout ended: NONE (running), EXIT or COLLISION
     infeasible: np.ndarray
     elapsed_s: float = 0.0
+    goal_step: np.ndarray | None = None  # first step within the goal radius, -1: never
+    # Beyond the grid (each None when not asked for): the heading sweep (the grids above are then
+    # the worst case over the headings), the horizon profile, the random-start certificate and
+    # the counterexample search.
+    headings: HeadingSweep | None = None
+    profile: HorizonProfile | None = None
+    certificate: RandomStartCheck | None = None
+    counterexamples: Any = None  # lyapunav.falsify.Falsification
 
     # -- Eq. 19 and the masks ------------------------------------------------------------
     @property
@@ -395,12 +490,56 @@ class LyapunovAnalysis:
             return "no counted starts"
         return "stable" if self.stable else "unstable"
 
+    @property
+    def start_heading(self) -> np.ndarray:
+        """(ny, nx): the start heading of each grid start (the worst heading with a sweep)."""
+        if self.headings is not None:
+            return self.headings.worst_theta
+        return np.full(self.infeasible.shape, float(self.parameters["theta0"]))
+
+    @property
+    def grid_headings(self) -> np.ndarray:
+        """The start headings the grid was analyzed at: theta0, or the sweep's."""
+        if self.headings is not None:
+            return self.headings.theta
+        return np.asarray([float(self.parameters["theta0"])])
+
+    def at_heading(self, index: int) -> LyapunovAnalysis:
+        """The analysis of one heading of the sweep, as if it had been run alone."""
+        if self.headings is None:
+            raise AnalysisError("this analysis has no heading sweep")
+        sweep = self.headings
+        parameters = {**self.parameters, "theta0": float(sweep.theta[index]), "headings": None}
+        return LyapunovAnalysis(
+            scenario=self.scenario,
+            parameters=parameters,
+            policy=self.policy,
+            x=self.x,
+            y=self.y,
+            **{name: getattr(sweep, name)[index] for name in SWEEP_ARRAYS},
+            infeasible=self.infeasible,
+        )
+
+    def mean_steps_to_goal(self) -> float | None:
+        """Mean first step within the goal radius over the feasible starts whose outcome is
+        goal (every heading of a sweep); None without such starts or without ``goal_step``."""
+        if self.headings is not None:
+            feasible = np.broadcast_to(~self.infeasible, self.headings.outcome.shape)
+            outcome, goal_step = self.headings.outcome, self.headings.goal_step
+        elif self.goal_step is not None:
+            feasible, outcome, goal_step = ~self.infeasible, self.outcome, self.goal_step
+        else:
+            return None
+        reached = feasible & (outcome == OUTCOMES.index("goal"))
+        return float(np.mean(goal_step[reached])) if reached.any() else None
+
     @functools.cached_property
     def statistics(self) -> dict[str, Any]:
         """Counts, extremes over the counted starts (the paper's max L, min Delta L), outcomes."""
         counted, x, y = self.counted, self.x, self.y
         counted_count = int(counted.sum())
         violating = int(self.violating.sum())
+        feasible = int((~self.infeasible).sum())
         return {
             "starts": int(self.infeasible.size),
             "infeasible": int(self.infeasible.sum()),
@@ -420,11 +559,24 @@ class LyapunovAnalysis:
             },
             "outcomes": _outcome_counts(self.outcome[counted]),
             "outcomes_all_feasible": _outcome_counts(self.outcome[~self.infeasible]),
+            "violating_share_of_feasible": violating / feasible if feasible else None,
+            "mean_steps_to_goal": self.mean_steps_to_goal(),
         }
 
     # -- saving and loading --------------------------------------------------------------
     def grids(self) -> dict[str, np.ndarray]:
-        """The arrays saved in analysis.npz."""
+        """The arrays saved in analysis.npz (the sections' after the grids)."""
+        grids = self._main_grids()
+        if self.goal_step is not None:
+            grids["goal_step"] = self.goal_step
+        for section in (self.headings, self.profile, self.certificate):
+            if section is not None:
+                grids.update(section.arrays())
+        if self.counterexamples is not None and self.counterexamples.trajectories is not None:
+            grids.update(self.counterexamples.trajectories.to_arrays(COUNTEREXAMPLE))
+        return grids
+
+    def _main_grids(self) -> dict[str, np.ndarray]:
         return {
             "x": self.x,
             "y": self.y,
@@ -459,6 +611,12 @@ class LyapunovAnalysis:
             "statistics": self.statistics,
             "zones": [zone.to_dict() for zone in zones[:JSON_ZONES]],
             "zones_listed": min(len(zones), JSON_ZONES),
+            "headings": None if self.headings is None else self.headings.summary(self.x, self.y),
+            "horizon_profile": None if self.profile is None else self.profile.summary(),
+            "certificate": None if self.certificate is None else self.certificate.summary(),
+            "counterexamples": None
+            if self.counterexamples is None
+            else self.counterexamples.to_dict(),
             "outcome_codes": list(OUTCOMES),
             "policy": self.policy,
             "scenario": self.scenario.to_dict(),
@@ -516,7 +674,8 @@ def load_analysis(folder: str | Path) -> LyapunovAnalysis:
     """Read ``analysis.json`` and ``analysis.npz`` from a folder (or either file's path).
 
     The grids are read with ``allow_pickle=False``; shapes, types and the consistency of the two
-    files (the verdict and counts recomputed from the grids) are checked.
+    files (the verdict and counts recomputed from the grids) are checked. Files of format
+    version 1 (before the sections beyond the grid and ``goal_step``) load too.
     """
     folder = Path(folder)
     if folder.name in (JSON_NAME, GRIDS_NAME):
@@ -530,6 +689,10 @@ def load_analysis(folder: str | Path) -> LyapunovAnalysis:
         raise AnalysisError(located(json_path, "scenario", f"invalid ({exc})")) from None
     parameters = _require(document, json_path, "parameters", dict)
     _require(parameters, json_path, "max_reward", float | int, "parameters.")
+    shape = (arrays["y"].size, arrays["x"].size)
+    goal_step = arrays.get("goal_step")
+    if goal_step is not None:
+        _check_array(grids_path, "goal_step", goal_step, shape, "i")
     result = LyapunovAnalysis(
         scenario=scenario,
         parameters=parameters,
@@ -544,9 +707,115 @@ def load_analysis(folder: str | Path) -> LyapunovAnalysis:
         termination=arrays["termination"].astype(np.int8),
         infeasible=arrays["infeasible"],
         elapsed_s=float(document.get("elapsed_s") or 0.0),
+        goal_step=goal_step,
     )
     _check_consistent(result, document, json_path)
-    return result
+    sections = _load_sections(result, document, arrays, json_path, grids_path)
+    return dataclasses.replace(result, **sections) if sections else result
+
+
+def _check_array(path: Path, name: str, array, shape: tuple, kind: str) -> None:
+    if array is None:
+        raise AnalysisError(located(path, name, "missing"))
+    if array.shape != shape:
+        raise AnalysisError(located(path, name, f"has shape {array.shape}, expected {shape}"))
+    if array.dtype.kind != kind and not (kind == "i" and array.dtype.kind == "u"):
+        problem = f"has dtype {array.dtype}, expected kind '{kind}'"
+        raise AnalysisError(located(path, name, problem))
+
+
+def _load_sections(result, document, arrays, json_path, grids_path) -> dict[str, Any]:
+    """The sections beyond the grid that the files hold, each checked against the grids."""
+    shape = result.infeasible.shape
+    sections: dict[str, Any] = {}
+    sweep = None
+    if "heading_theta" in arrays:
+        theta = arrays["heading_theta"]
+        if theta.ndim != 1 or theta.dtype.kind != "f" or theta.size == 0:
+            raise AnalysisError(located(grids_path, "heading_theta", "must be a 1-D float array"))
+        swept = (theta.size, *shape)
+        values = {}
+        for name in SWEEP_ARRAYS:
+            kind = _GRID_DTYPES.get(name, "i")
+            expected = (*swept, 3) if name == "final_state" else swept
+            _check_array(
+                grids_path, f"heading_{name}", arrays.get(f"heading_{name}"), expected, kind
+            )
+            values[name] = arrays[f"heading_{name}"]
+        sweep = HeadingSweep(
+            theta=theta, infeasible=result.infeasible, max_reward=result.max_reward, **values
+        )
+        if not np.array_equal(sweep.composite()["value_end"], result.value_end, equal_nan=True):
+            problem = "the grids are not the worst case of the heading sweep"
+            raise AnalysisError(located(grids_path, "heading_value_end", problem))
+        if not isinstance(document.get("headings"), dict):
+            raise AnalysisError(located(json_path, "headings", "missing for the heading sweep"))
+        sections["headings"] = sweep
+    if "profile_holding" in arrays:
+        horizon = int(result.parameters.get("horizon", 0))
+        holding = arrays["profile_holding"]
+        _check_array(grids_path, "profile_holding", holding, (horizon,), "i")
+        tracked = result.counted if sweep is None else sweep.counted
+        last_break = arrays.get("profile_last_break")
+        _check_array(grids_path, "profile_last_break", last_break, tracked.shape, "i")
+        profile = HorizonProfile(horizon, holding.astype(np.int64), last_break, tracked)
+        expected = int(tracked.sum()) - int(
+            (result.violating if sweep is None else sweep.violating).sum()
+        )
+        if int(holding[-1]) != expected:
+            problem = f"ends at {int(holding[-1])}, not the {expected} starts that satisfy Eq. 19"
+            raise AnalysisError(located(grids_path, "profile_holding", problem))
+        sections["profile"] = profile
+    if isinstance(document.get("certificate"), dict):
+        sections["certificate"] = _load_certificate(document["certificate"], arrays, json_path)
+    if isinstance(document.get("counterexamples"), dict):
+        sections["counterexamples"] = _load_counterexamples(
+            result.scenario, document["counterexamples"], arrays, json_path, grids_path
+        )
+    return sections
+
+
+def _load_certificate(data: dict, arrays, json_path: Path) -> RandomStartCheck:
+    try:
+        certificate = Certificate.from_dict(data)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise AnalysisError(located(json_path, "certificate", f"invalid ({exc})")) from None
+    count = certificate.trials
+    names = ("starts", "increment", "peak", "violating")
+    loaded = {name: arrays.get(f"certificate_{name}") for name in names}
+    if any(array is None for array in loaded.values()):
+        empty = np.zeros(0)
+        loaded = {"starts": np.zeros((0, 3)), "increment": empty}
+        loaded |= {"peak": empty.astype(bool), "violating": empty.astype(bool)}
+    elif loaded["starts"].shape != (count, 3) or int(loaded["violating"].sum()) != (
+        certificate.violations
+    ):
+        problem = f"does not match the {count} random starts of {GRIDS_NAME}"
+        raise AnalysisError(located(json_path, "certificate", problem))
+    return RandomStartCheck(
+        certificate,
+        loaded["starts"],
+        loaded["increment"],
+        loaded["peak"],
+        loaded["violating"],
+        data.get("grid_violating_share"),
+    )
+
+
+def _load_counterexamples(scenario, data: dict, arrays, json_path: Path, grids_path: Path):
+    from lyapunav.falsify import Falsification
+    from lyapunav.rollout import Trajectories
+
+    try:
+        trajectories = None
+        if f"{COUNTEREXAMPLE}states" in arrays:
+            trajectories = Trajectories.from_arrays(scenario, arrays, COUNTEREXAMPLE)
+    except ValueError as exc:
+        raise AnalysisError(located(grids_path, "counterexample", str(exc))) from None
+    try:
+        return Falsification.from_dict(data, trajectories)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise AnalysisError(located(json_path, "counterexamples", f"invalid ({exc})")) from None
 
 
 def _read_document(json_path: Path) -> dict[str, Any]:
@@ -558,8 +827,11 @@ def _read_document(json_path: Path) -> dict[str, Any]:
         raise AnalysisError(located(json_path, None, f"not valid JSON ({exc})")) from None
     if not isinstance(document, dict) or document.get("format") != FORMAT:
         raise AnalysisError(located(json_path, "format", f"not a {FORMAT} file"))
-    if document.get("format_version") != FORMAT_VERSION:
-        problem = f"unsupported version {document.get('format_version')!r}"
+    if document.get("format_version") not in SUPPORTED_VERSIONS:
+        problem = (
+            f"unsupported version {document.get('format_version')!r} (this lyapunav reads "
+            f"versions {', '.join(map(str, SUPPORTED_VERSIONS))})"
+        )
         raise AnalysisError(located(json_path, "format_version", problem))
     for key in ("scenario", "parameters", "statistics", "stable"):
         if key not in document:
@@ -591,15 +863,8 @@ def _read_grids(grids_path: Path) -> dict[str, np.ndarray]:
             raise AnalysisError(located(grids_path, name, "must be a 1-D float array"))
     shape = (arrays["y"].size, arrays["x"].size)
     for name, kind in _GRID_DTYPES.items():
-        if name not in arrays:
-            raise AnalysisError(located(grids_path, name, "missing"))
         expected = (*shape, 3) if name == "final_state" else shape
-        if arrays[name].shape != expected:
-            problem = f"has shape {arrays[name].shape}, expected {expected}"
-            raise AnalysisError(located(grids_path, name, problem))
-        if arrays[name].dtype.kind != kind:
-            problem = f"has dtype {arrays[name].dtype}, expected kind '{kind}'"
-            raise AnalysisError(located(grids_path, name, problem))
+        _check_array(grids_path, name, arrays.get(name), expected, kind)
     if arrays["outcome"].min(initial=0) < 0 or arrays["outcome"].max(initial=0) >= len(OUTCOMES):
         raise AnalysisError(located(grids_path, "outcome", "holds codes outside 0..3"))
     return arrays
@@ -642,6 +907,12 @@ def _checked_grid_step(grid_step: Any, scenario: Scenario) -> float:
     return step
 
 
+def _checked_count(count: Any, name: str) -> int:
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count <= 0:
+        raise AnalysisError(f"{name} must be a positive whole number, got {count!r}")
+    return int(count)
+
+
 def analyze(
     policy: Any,
     scenario: Scenario | str | Path | None = None,
@@ -651,6 +922,13 @@ def analyze(
     value: str = "reward",
     max_reward: float | None = None,
     *,
+    headings: int | Sequence[float] | None = None,
+    horizon_profile: bool = False,
+    random_starts: int | None = None,
+    confidence: float = 0.99,
+    random_headings: bool = False,
+    counterexamples: int | None = None,
+    seed: int = 0,
     chunk_size: int = DEFAULT_CHUNK,
     progress: bool | None = None,
 ) -> LyapunovAnalysis:
@@ -663,6 +941,21 @@ def analyze(
     Q(s, pi(s))); ``max_reward``: MaxReward (default the scenario's, 100). ``chunk_size``
     starts run per compiled call; ``progress`` shows a progress bar (default: when the grid
     takes more than one chunk). Bad arguments raise :class:`~lyapunav.errors.AnalysisError`.
+
+    Beyond the grid (each adds its section to the result and to analysis.json):
+
+    - ``headings``: a count K or a list of start headings (rad): the grid at every heading in one
+      compiled run, the grids of the result the worst case over them (:mod:`lyapunav.headings`);
+    - ``horizon_profile``: Eq. 19 at every n <= horizon from the same rollout
+      (:mod:`lyapunav.horizon`);
+    - ``random_starts``: N starts uniform over the feasible area (and over headings with
+      ``random_headings``) and the Clopper-Pearson bound at ``confidence`` on the violating
+      share (:mod:`lyapunav.certificate`);
+    - ``counterexamples``: a budget of rollouts for the counterexample search seeded from the
+      grid (:func:`lyapunav.falsify.falsify`), over headings when the grid or the random
+      starts cover headings, else at theta0.
+
+    ``seed`` seeds the random starts and the search.
     """
     began = time.perf_counter()
     scenario = resolve_scenario(policy, scenario)
@@ -673,42 +966,141 @@ def analyze(
         raise AnalysisError(f"value must be one of {', '.join(VALUES)}, got {value!r}")
     peak = scenario.max_reward if max_reward is None else _number(max_reward, "max reward")
     chunk = checked_steps(chunk_size, "chunk size")
+    thetas = checked_headings(headings, theta0)
+    if random_starts is not None:
+        random_starts = _checked_count(random_starts, "random starts")
+    confidence = checked_confidence(confidence)
+    if counterexamples is not None:
+        from lyapunav.falsify import checked_budget
+
+        counterexamples = checked_budget(counterexamples)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise AnalysisError(f"seed must be a whole number, got {seed!r}")
     runner = compiled(policy)
     check_actions(runner, scenario)
     if value == "critic":
         _check_critic(runner, scenario)
     x, y = start_grid(scenario, step)
-    if x.size * y.size > MAX_STARTS:
+    swept = [theta0] if thetas is None else list(thetas)
+    if x.size * y.size * len(swept) > MAX_STARTS:
         raise AnalysisError(
-            f"grid step {step:g} m gives {x.size} x {y.size} starts, more than {MAX_STARTS:,}; "
-            "choose a larger step"
+            f"grid step {step:g} m gives {x.size} x {y.size} starts"
+            + (f" x {len(swept)} headings" if thetas is not None else "")
+            + f", more than {MAX_STARTS:,}; choose a larger step"
         )
+    starts = np.concatenate([grid_starts(x, y, heading) for heading in swept])
     out = evaluate_starts(
-        runner, scenario, grid_starts(x, y, theta0), horizon, value == "critic", chunk, progress
+        runner,
+        scenario,
+        starts,
+        horizon,
+        value == "critic",
+        balanced_chunk(starts.shape[0], chunk),
+        progress,
+        profile=horizon_profile,
+        max_reward=peak,
     )
-    shape = (y.size, x.size)
-    return LyapunovAnalysis(
+    shape = (len(swept), y.size, x.size)
+    per_start = {
+        "value_start": out["value_start"].reshape(shape),
+        "value_end": out["value_end"].reshape(shape),
+        "final_state": out["final_state"].reshape(*shape, 3),
+        "end_step": out["end_step"].reshape(shape),
+        "outcome": outcome_codes(out["termination"], out["reached_goal"]).reshape(shape),
+        "termination": out["termination"].reshape(shape),
+        "goal_step": out["goal_step"].reshape(shape),
+    }
+    infeasible = out["infeasible"].reshape(shape)[0]
+    sweep = None
+    if thetas is None:
+        grids = {name: array[0] for name, array in per_start.items()}
+    else:
+        sweep = HeadingSweep(theta=thetas, infeasible=infeasible, max_reward=peak, **per_start)
+        grids = sweep.composite()
+    parameters = {
+        "grid_step": step,
+        "horizon": horizon,
+        "theta0": theta0,
+        "value": value,
+        "max_reward": peak,
+        "connectivity": CONNECTIVITY,
+        "headings": None if thetas is None else [float(theta) for theta in thetas],
+    }
+    result = LyapunovAnalysis(
         scenario=scenario,
-        parameters={
-            "grid_step": step,
-            "horizon": horizon,
-            "theta0": theta0,
-            "value": value,
-            "max_reward": peak,
-            "connectivity": CONNECTIVITY,
-        },
+        parameters=parameters,
         policy=describe(policy),
         x=x,
         y=y,
-        value_start=out["value_start"].reshape(shape),
-        value_end=out["value_end"].reshape(shape),
-        final_state=out["final_state"].reshape(*shape, 3),
-        end_step=out["end_step"].reshape(shape),
-        outcome=outcome_codes(out["termination"], out["reached_goal"]).reshape(shape),
-        termination=out["termination"].reshape(shape),
-        infeasible=out["infeasible"].reshape(shape),
-        elapsed_s=time.perf_counter() - began,
+        infeasible=infeasible,
+        headings=sweep,
+        **grids,
     )
+    sections: dict[str, Any] = {}
+    if horizon_profile:
+        last_break = out["last_break"].reshape(shape)
+        sections["profile"] = HorizonProfile(
+            horizon,
+            out["holding"],
+            last_break[0] if sweep is None else last_break,
+            result.counted if sweep is None else sweep.counted,
+        )
+    if random_starts is not None:
+        sections["certificate"] = _random_start_check(
+            runner, scenario, result, random_starts, confidence, random_headings, int(seed), chunk
+        )
+    if counterexamples is not None:
+        from lyapunav.falsify import falsify
+
+        over_headings = thetas is not None or (random_starts is not None and random_headings)
+        sections["counterexamples"] = falsify(
+            policy,
+            scenario,
+            horizon=horizon,
+            budget=counterexamples,
+            theta=None if over_headings else theta0,
+            analysis=result,
+            max_reward=peak,
+            seed=seed,
+            value=value,
+        )
+    return dataclasses.replace(result, **sections, elapsed_s=time.perf_counter() - began)
+
+
+def _random_start_check(
+    runner, scenario, result, count, confidence, over_headings, seed, chunk
+) -> RandomStartCheck:
+    """Eq. 19 at n from ``count`` starts uniform over the feasible area (and headings), and the
+    Clopper-Pearson bound on the violating share (:mod:`lyapunav.certificate`)."""
+    parameters = result.parameters
+    theta0 = None if over_headings else float(parameters["theta0"])
+    starts = random_feasible_starts(scenario, count, np.random.default_rng(seed), theta0)
+    out = evaluate_starts(
+        runner,
+        scenario,
+        starts,
+        parameters["horizon"],
+        parameters["value"] == "critic",
+        balanced_chunk(count, chunk),
+        progress=False,
+    )
+    lyapunov = result.max_reward - out["value_start"].astype(np.float64)
+    increment = out["value_start"].astype(np.float64) - out["value_end"].astype(np.float64)
+    peak = ~out["infeasible"] & (lyapunov <= 0)
+    holds = (lyapunov > 0) & (increment < 0)
+    violating = ~out["infeasible"] & ~peak & ~holds
+    certificate = Certificate.from_counts(
+        int(violating.sum()),
+        count,
+        confidence,
+        int(parameters["horizon"]),
+        over_headings=over_headings,
+        peak=int(peak.sum()),
+        seed=seed,
+        theta=theta0,
+    )
+    share = result.statistics["violating_share_of_feasible"]
+    return RandomStartCheck(certificate, starts, increment, peak, violating, share)
 
 
 def _check_critic(runner: Any, scenario: Scenario) -> None:
