@@ -35,6 +35,7 @@ SMALL = {
     "agent.mini_batch_size": 16,
     "training.max_steps_per_episode": 60,
     "training.score_averaging_window_length": 3,
+    "training.stop_training_criteria": "AverageReward",
     "training.stop_training_value": 1e30,
 }
 CHUNK = 100
