@@ -10,6 +10,13 @@ objectives, and which zones need more training, as Sec. 3.3 does for agents K an
 reach the target or leave the area (Sec. 2.2). An agent *meets the navigation objectives* when it
 reaches the goal or exits without collision from at least ``NAVIGATION_THRESHOLD`` (90%) of the
 feasible starts.
+
+Beyond the grid, when the analyses hold them: the Clopper-Pearson bound of the random-start
+certificate, the heading sweep (the verdict is then over all headings; the worst heading is the
+one with the most violating positions), the smallest n from which the verdict is stable (the
+horizon profile) and the counterexamples found between the grid points. Their rows appear only
+when some agent has the section. With a heading sweep, the navigation shares and the mean steps
+to goal are over every (position, heading) start.
 """
 
 from __future__ import annotations
@@ -57,6 +64,19 @@ class AgentRow:
     mean_steps_to_goal: float | None
     horizon: int
     zone_list: list[Zone] = field(default_factory=list, repr=False)
+    # beyond the grid (None where the analysis lacks the section)
+    certificate_bound: float | None = None
+    certificate_confidence: float | None = None
+    certificate_statement: str | None = None
+    headings: int | None = None
+    worst_heading: float | None = None
+    worst_heading_violating: int | None = None
+    profile: bool = False
+    stable_from_n: int | None = None
+    first_stable_n: int | None = None
+    counterexamples_found: int | None = None
+    counterexamples_searched: int | None = None
+    counterexample_worst: float | None = None
 
     @property
     def stable(self) -> bool:
@@ -87,6 +107,9 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
     counted = int(statistics["counted"])
     decreasing = int((result.counted & (result.lyapunov_increment < 0)).sum())
     feasible_outcomes = statistics["outcomes_all_feasible"]
+    headings = getattr(result, "headings", None)
+    if headings is not None:
+        feasible_outcomes = headings.outcomes()
     feasible = int(sum(feasible_outcomes.values()))
     zones = result.zones
     worst = zones[0] if zones else None
@@ -110,12 +133,43 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
         mean_steps_to_goal=mean_steps_to_goal(result),
         horizon=int(result.parameters["horizon"]),
         zone_list=list(zones),
+        **_beyond(result),
     )
+
+
+def _beyond(result: LyapunovAnalysis) -> dict[str, Any]:
+    """The row's values from the sections beyond the grid that the analysis holds."""
+    values: dict[str, Any] = {}
+    check = getattr(result, "certificate", None)
+    if check is not None:
+        values["certificate_bound"] = check.certificate.upper_bound
+        values["certificate_confidence"] = check.certificate.confidence
+        values["certificate_statement"] = check.statement()
+    sweep = getattr(result, "headings", None)
+    if sweep is not None:
+        worst = sweep.worst_heading
+        values["headings"] = sweep.count
+        values["worst_heading"] = float(sweep.theta[worst])
+        values["worst_heading_violating"] = int(sweep.violating[worst].sum())
+    profile = getattr(result, "profile", None)
+    if profile is not None:
+        values["profile"] = True
+        values["stable_from_n"] = profile.stable_from_n
+        values["first_stable_n"] = profile.first_stable_n
+    search = getattr(result, "counterexamples", None)
+    if search is not None:
+        values["counterexamples_found"] = len(search.counterexamples)
+        values["counterexamples_searched"] = search.evaluated
+        if search.found:
+            values["counterexample_worst"] = search.counterexamples[0].lyapunov_increment
+    return values
 
 
 def mean_steps_to_goal(result: LyapunovAnalysis) -> float | None:
     """Mean number of steps until the goal radius is first reached, over the feasible starts
     whose outcome is ``goal`` (None when no start reaches it)."""
+    if hasattr(result, "mean_steps_to_goal"):
+        return result.mean_steps_to_goal()
     goal_step = getattr(result, "goal_step", None)
     if goal_step is None:
         return None
@@ -151,8 +205,14 @@ class Comparison:
         }
 
     def table(self) -> list[tuple[str, list[str]]]:
-        """The table as (quantity, one cell per agent) rows, formatted for people."""
-        return [(label, [cell(row) for row in self.rows]) for label, cell in TABLE_COLUMNS]
+        """The table as (quantity, one cell per agent) rows, formatted for people; the rows
+        beyond the grid only when some agent has their section."""
+        columns = TABLE_COLUMNS + [
+            (label, cell)
+            for label, cell, present in BEYOND_COLUMNS
+            if any(present(row) for row in self.rows)
+        ]
+        return [(label, [cell(row) for row in self.rows]) for label, cell in columns]
 
     def to_markdown(self) -> str:
         header = "| quantity | " + " | ".join(row.name for row in self.rows) + " |"
@@ -182,17 +242,20 @@ def compare_analyses(
     for name, result in zip(names[1:], analyses[1:], strict=True):
         _check_comparable(reference, names[0], result, name)
     keys = ("grid_step", "horizon", "theta0", "value", "max_reward")
+    parameters = {key: reference.parameters[key] for key in keys}
+    if reference.parameters.get("headings") is not None:
+        parameters["headings"] = reference.parameters["headings"]
     return Comparison(
         rows=[agent_row(n, r) for n, r in zip(names, analyses, strict=True)],
         scenario_name=reference.scenario.name,
         area=reference.scenario.area,
-        parameters={key: reference.parameters[key] for key in keys},
+        parameters=parameters,
     )
 
 
 def _check_comparable(a: LyapunovAnalysis, a_name: str, b: LyapunovAnalysis, b_name: str) -> None:
-    for key in ("grid_step", "horizon", "theta0", "value", "max_reward"):
-        if a.parameters[key] != b.parameters[key]:
+    for key in ("grid_step", "horizon", "theta0", "value", "max_reward", "headings"):
+        if a.parameters.get(key) != b.parameters.get(key):
             raise LyapunavError(
                 f"{b_name}: parameter '{key}' is {b.parameters[key]!r} but {a_name} has "
                 f"{a.parameters[key]!r}: compare analyses made with the same parameters"
@@ -292,6 +355,50 @@ TABLE_COLUMNS = [
 ]
 
 
+def _bound(row: AgentRow) -> str:
+    if row.certificate_bound is None:
+        return "-"
+    confidence = 100 * (row.certificate_confidence or 0.0)
+    return f"≤ {100 * row.certificate_bound:.3g}% ({confidence:.3g}% conf.)"
+
+
+def _worst_heading(row: AgentRow) -> str:
+    if row.worst_heading is None:
+        return "-"
+    return f"{row.worst_heading:.4g} rad ({row.worst_heading_violating:,} violating)"
+
+
+def _stable_n(row: AgentRow) -> str:
+    if not row.profile:
+        return "-"
+    if row.stable_from_n is not None:
+        return f"n ≥ {row.stable_from_n}"
+    return "never" if row.first_stable_n is None else f"only at some n (first {row.first_stable_n})"
+
+
+def _found(row: AgentRow) -> str:
+    if row.counterexamples_found is None:
+        return "-"
+    text = f"{row.counterexamples_found} in {row.counterexamples_searched:,} searched"
+    if row.counterexample_worst is not None:
+        text += f" (worst Delta L {_number(row.counterexample_worst)})"
+    return text
+
+
+#: Rows beyond the grid: (label, cell, whether the row has the section).
+BEYOND_COLUMNS = [
+    ("violating share (certificate)", _bound, lambda r: r.certificate_bound is not None),
+    (
+        "start headings",
+        lambda r: "-" if r.headings is None else str(r.headings),
+        lambda r: bool(r.headings),
+    ),
+    ("worst heading", _worst_heading, lambda r: r.worst_heading is not None),
+    ("stable from horizon", _stable_n, lambda r: r.profile),
+    ("counterexamples found", _found, lambda r: r.counterexamples_found is not None),
+]
+
+
 def _finite(value: Any) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
@@ -323,10 +430,11 @@ def where_in_area(point: Sequence[float], area: tuple[float, float, float, float
 def _stability_sentence(row: AgentRow, area) -> str:
     if row.verdict == "no counted starts":
         return f"{row.name} has no counted starts, so its stability cannot be judged."
+    headings = f" at each of {row.headings} start headings" if row.headings else ""
     if row.stable:
         return (
             f"{row.name} is stable: the Lyapunov function decreases within n = {row.horizon} "
-            f"steps from every one of its {row.counted:,} counted starts "
+            f"steps from every one of its {row.counted:,} counted starts{headings} "
             f"(max L = {_number(row.max_lyapunov)}, min Delta L = {_number(row.min_increment)})."
         )
     zones = row.zone_list[:ZONES_IN_WORDS]
@@ -372,11 +480,45 @@ def _overall(rows: Sequence[AgentRow]) -> str:
     return "; ".join(parts) + "."
 
 
+def _beyond_sentences(row: AgentRow) -> list[str]:
+    """What the sections beyond the grid add, in words."""
+    sentences = []
+    if row.worst_heading is not None and not row.stable:
+        sentences.append(
+            f"Over its {row.headings} start headings the worst is theta0 = "
+            f"{row.worst_heading:.4g} rad ({row.worst_heading_violating:,} violating positions)."
+        )
+    if row.profile:
+        if row.stable_from_n is not None:
+            sentences.append(
+                f"{row.name}'s verdict is stable at every horizon from n = {row.stable_from_n} "
+                f"through n = {row.horizon}."
+            )
+        else:
+            sentences.append(f"{row.name}'s verdict is not stable at n = {row.horizon}.")
+    if row.certificate_statement is not None:
+        sentences.append(f"For {row.name}: {row.certificate_statement}")
+    if row.counterexamples_found is not None:
+        if row.counterexamples_found:
+            sentences.append(
+                f"The counterexample search found {row.counterexamples_found} starts between "
+                f"the grid points where {row.name} breaks Eq. 19 (the worst, Delta L = "
+                f"{_number(row.counterexample_worst)})."
+            )
+        else:
+            sentences.append(
+                f"The counterexample search found no start where {row.name} breaks Eq. 19 "
+                f"among {row.counterexamples_searched:,} searched."
+            )
+    return sentences
+
+
 def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]) -> str:
     """The comparison in words, in the spirit of Sec. 3.3; ``area`` names where zones lie."""
     sentences = []
     for row in rows:
         sentences.append(_stability_sentence(row, area))
+        sentences += _beyond_sentences(row)
         sentences.append(_navigation_sentence(row))
     sentences.append(_overall(rows))
     return " ".join(sentences)

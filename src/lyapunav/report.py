@@ -14,6 +14,7 @@ Layout of a study folder::
     comparison.json, .md         the comparison (lyapunav.compare)
     comparison_sign_maps.png     Delta L sign maps of the agents, side by side
     comparison_outcomes.png      navigation outcome maps of the agents, side by side
+    comparison_profiles.png      the horizon profiles of the agents (when analyzed with one)
     agents/NAME/analysis.json, analysis.npz, *.png     each agent's analysis and figures
     agents/NAME/trajectories.npz                        its trajectories (Figures 9, 14)
     report.html, report.md
@@ -152,14 +153,7 @@ def save_study(
 def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
     """Write trajectories as ``.npz`` (no pickles), atomically."""
     with atomic_path(path) as temporary, open(temporary, "wb") as handle:
-        np.savez_compressed(
-            handle,
-            states=trajectories.states,
-            outcome=np.asarray([OUTCOMES.index(name) for name in trajectories.outcome], np.int8),
-            end_step=trajectories.end_step,
-            termination=trajectories.termination,
-            reached_goal=trajectories.reached_goal,
-        )
+        np.savez_compressed(handle, **trajectories.to_arrays())
     return Path(path)
 
 
@@ -168,26 +162,11 @@ def load_trajectories(path: str | Path, scenario: Scenario) -> Trajectories:
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
-        states = arrays["states"]
-        count = states.shape[0]
-        if states.ndim != 3 or states.shape[2] != 3:
-            raise ValueError(f"states has shape {states.shape}, expected (N, steps+1, 3)")
-        for name in ("outcome", "end_step", "termination", "reached_goal"):
-            if arrays[name].shape != (count,):
-                raise ValueError(f"{name} has shape {arrays[name].shape}, expected ({count},)")
-        outcome = np.asarray(OUTCOMES)[arrays["outcome"].astype(int)]
+        return Trajectories.from_arrays(scenario, arrays)
     except FileNotFoundError:
         raise ReportError(located(path, None, "missing")) from None
     except (KeyError, ValueError, IndexError, OSError) as exc:
         raise ReportError(located(path, None, f"not a trajectories file ({exc})")) from None
-    return Trajectories(
-        scenario=scenario,
-        states=states,
-        outcome=outcome,
-        end_step=arrays["end_step"],
-        termination=arrays["termination"],
-        reached_goal=arrays["reached_goal"].astype(bool),
-    )
 
 
 # -- training curves -------------------------------------------------------------------------
@@ -377,6 +356,11 @@ def write_figures(folder: Path, agents: list[_Agent], comparison: Comparison) ->
     for kind in ("sign", "outcome"):
         path = folder / f"comparison_{kind}_maps.png"
         figures[f"comparison_{kind}"] = save_figure(comparison_figure(analyses, names, kind), path)
+    if any(result.profile is not None for result in analyses):
+        from lyapunav.plots.beyond import holding_share_figure
+
+        path = folder / "comparison_profiles.png"
+        figures["comparison_profiles"] = save_figure(holding_share_figure(analyses, names), path)
     for agent in agents:
         for path in write_analysis_figures(agent.analysis, agent.folder, agent.trajectories):
             figures[f"{agent.entry.name}/{path.stem}"] = path
@@ -467,6 +451,8 @@ def _html_page(folder, agents, comparison, figures, parameters) -> str:
         _image(figures["comparison_outcome"], "outcome maps"),
         "</div>",
     ]
+    if "comparison_profiles" in figures:
+        parts.append(_image(figures["comparison_profiles"], "horizon profiles"))
     for index, agent in enumerate(agents):
         parts += _html_agent(index, agent, figures)
     parts += [
@@ -504,7 +490,102 @@ def _html_agent(index: int, agent: _Agent, figures: dict[str, Path]) -> list[str
         parts.append(_image(figure("violations"), f"violating starts of {name}"))
     else:
         parts.append("<p>None: every counted start satisfies Eq. 19.</p>")
+    for section in beyond_sections(result):
+        parts.append(f"<h3 id='{section.anchor}-{index}'>{html.escape(section.title)}</h3>")
+        parts += [f"<p>{html.escape(text)}</p>" for text in section.text]
+        if section.table is not None:
+            parts.append(_html_table(*section.table))
+        for stem in section.figures:
+            if figure(stem):
+                parts.append(_image(figure(stem), f"{stem} of {name}"))
     return parts
+
+
+@dataclass
+class Section:
+    """A section of an agent's report beyond the grid: text, an optional table, figures."""
+
+    anchor: str
+    title: str
+    text: list[str]
+    table: tuple[list[str], list[list[Any]]] | None
+    figures: tuple[str, ...]
+
+
+def beyond_sections(result: LyapunovAnalysis) -> list[Section]:
+    """The report's sections for what the analysis holds beyond the grid, in a fixed order:
+    certificate, heading sweep, horizon profile, counterexamples."""
+    sections = []
+    if result.certificate is not None:
+        check = result.certificate
+        text = [check.statement()]
+        if check.grid_share is not None:
+            text.append(
+                f"For comparison, {100 * check.grid_share:.3g}% of the feasible grid starts "
+                "violate it."
+            )
+        sections.append(
+            Section("certificate", "Statistical certificate", text, None, ("certificate",))
+        )
+    if result.headings is not None:
+        sweep = result.headings
+        worst = sweep.worst_heading
+        text = [
+            f"Verdict over all {sweep.count} start headings: {sweep.verdict}. "
+            f"{int(result.violating.sum()):,} of {int(result.counted.sum()):,} counted positions "
+            f"break Eq. 19 at some heading; the worst heading is theta0 = "
+            f"{sweep.theta[worst]:.4g} rad ({int(sweep.violating[worst].sum()):,} violating)."
+        ]
+        rows = [
+            [
+                entry["theta"],
+                entry["verdict"],
+                entry["counted"],
+                entry["violating"],
+                "-" if entry["max_increment"] is None else entry["max_increment"]["value"],
+            ]
+            for entry in sweep.per_heading(result.x, result.y)
+        ]
+        header = ["theta0 (rad)", "verdict", "counted", "violating", "max Delta L"]
+        sections.append(
+            Section(
+                "headings", "Heading sweep", text, (header, rows), ("heading_worst", "heading_maps")
+            )
+        )
+    if result.profile is not None:
+        profile = result.profile
+        marks = sorted({1, profile.horizon // 4, profile.horizon // 2, profile.horizon} - {0})
+        rows = [[n, 100 * float(profile.share[n - 1])] for n in marks]
+        sections.append(
+            Section(
+                "profile",
+                "Horizon profile",
+                [profile.statement()],
+                (["n", "counted starts satisfying Eq. 19 (%)"], rows),
+                ("holding_share", "stable_horizon"),
+            )
+        )
+    if result.counterexamples is not None:
+        search = result.counterexamples
+        table = None
+        if search.found:
+            header = ["x", "y", "theta", "L", "Delta L", "outcome", "end step"]
+            rows = [
+                [*example.start, example.lyapunov, example.lyapunov_increment]
+                + [example.outcome, example.end_step]
+                for example in search.counterexamples[:VIOLATIONS_LISTED]
+            ]
+            table = (header, rows)
+        sections.append(
+            Section(
+                "counterexamples",
+                "Counterexamples",
+                [search.statement()],
+                table,
+                ("counterexamples",),
+            )
+        )
+    return sections
 
 
 def _relative(path: Path, folder: Path) -> str:
@@ -535,6 +616,8 @@ def _markdown(folder, agents, comparison, figures, parameters) -> str:
         f"![outcome maps]({_relative(figures['comparison_outcome'], folder)})",
         "",
     ]
+    if "comparison_profiles" in figures:
+        lines += [f"![horizon profiles]({_relative(figures['comparison_profiles'], folder)})", ""]
     for agent in agents:
         name, result = agent.entry.name, agent.analysis
         lines += [f"## {name}: {result.verdict}", ""]
@@ -560,6 +643,17 @@ def _markdown(folder, agents, comparison, figures, parameters) -> str:
             ]
         else:
             lines += ["No violating start: every counted start satisfies Eq. 19.", ""]
+        for section in beyond_sections(result):
+            lines += [f"### {section.title}", ""]
+            for text in section.text:
+                lines += [text, ""]
+            if section.table is not None:
+                lines += [_md_table(*section.table), ""]
+            for stem in section.figures:
+                path = figures.get(f"{name}/{stem}")
+                if path:
+                    lines.append(f"![{stem} of {name}]({_relative(path, folder)})")
+            lines.append("")
     lines += [
         "## Parameters",
         "",

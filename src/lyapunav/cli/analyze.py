@@ -119,8 +119,36 @@ def summary_table(result) -> Table:
     table.add_row("min Delta L", _value(statistics["lyapunov_increment"]["min"]))
     outcomes = statistics["outcomes"]
     table.add_row("outcomes (counted)", ", ".join(f"{k} {v}" for k, v in outcomes.items()))
+    if statistics.get("mean_steps_to_goal") is not None:
+        table.add_row("mean steps to goal", f"{statistics['mean_steps_to_goal']:.1f}")
+    for label, text in beyond_rows(result):
+        table.add_row(label, text)
     table.add_row("time", f"{result.elapsed_s:.2f} s")
     return table
+
+
+def beyond_rows(result) -> list[tuple[str, str]]:
+    """The rows of the summary for the sections beyond the grid that the result holds."""
+    rows = []
+    if result.headings is not None:
+        sweep = result.headings
+        worst = sweep.worst_heading
+        rows.append(
+            (
+                f"headings ({sweep.count})",
+                f"verdict over all headings: {sweep.verdict}; "
+                f"{int(result.violating.sum())} of {int(result.counted.sum())} positions "
+                f"violate at some heading; worst heading theta0 = {sweep.theta[worst]:.4g} rad "
+                f"({int(sweep.violating[worst].sum())} violating)",
+            )
+        )
+    if result.profile is not None:
+        rows.append(("horizon profile", result.profile.statement()))
+    if result.certificate is not None:
+        rows.append(("certificate", result.certificate.statement()))
+    if result.counterexamples is not None:
+        rows.append(("counterexamples", result.counterexamples.statement()))
+    return rows
 
 
 def zones_table(result, count: int = 5) -> Table:
@@ -167,6 +195,36 @@ def analyze_command(
         str, typer.Option("--format", help="Figure format: png, svg or pdf.")
     ] = "png",
     chunk_size: Annotated[int, typer.Option(help="Starts per compiled call.")] = 32768,
+    headings: Annotated[
+        str | None,
+        typer.Option(
+            help="Heading sweep: K (theta0 + 2 pi k / K) or a list of headings in rad, e.g. "
+            "0,1.5708,3.1416; the verdict is then over all headings."
+        ),
+    ] = None,
+    horizon_profile: Annotated[
+        bool,
+        typer.Option(
+            "--horizon-profile", help="Also Eq. 19 at every n <= horizon, from the same rollout."
+        ),
+    ] = False,
+    random_starts: Annotated[
+        int | None,
+        typer.Option(help="N random starts over the feasible area: a statistical certificate."),
+    ] = None,
+    confidence: Annotated[
+        float | None,
+        typer.Option(help="Confidence of the certificate, in (0, 1) (default 0.99)."),
+    ] = None,
+    random_headings: Annotated[
+        bool,
+        typer.Option("--random-headings", help="Random starts over the headings too."),
+    ] = False,
+    counterexamples: Annotated[
+        int | None,
+        typer.Option(help="Rollouts for a counterexample search seeded from the grid."),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the random starts and the search.")] = 0,
 ) -> None:
     """The Lyapunov analysis (Sec. 2.3, Eq. 19); see ANALYZE_HELP."""
     from lyapunav.lyapunov import analyze
@@ -179,6 +237,9 @@ def analyze_command(
     if out.exists() and not out.is_dir():
         raise _option_error("--out", f"{out} exists and is not a folder")
     starts = [parse_start(text) for text in start or []]
+    beyond = beyond_options(
+        headings, random_starts, confidence, random_headings, counterexamples, theta0
+    )
     policy, chosen = _policy_and_scenario(agent, scenario)
     result = analyze(
         policy,
@@ -190,6 +251,9 @@ def analyze_command(
         max_reward=max_reward,
         chunk_size=chunk_size,
         progress=True,
+        horizon_profile=horizon_profile,
+        seed=seed,
+        **beyond,
     )
     trajectories = simulate(
         policy, starts or trajectory_starts(result.scenario, theta0), horizon, result.scenario
@@ -199,9 +263,51 @@ def analyze_command(
     console.print(summary_table(result))
     if result.zones:
         console.print(zones_table(result))
+    if result.counterexamples is not None and result.counterexamples.found:
+        from lyapunav.cli.falsify import counterexample_table
+
+        console.print(counterexample_table(result.counterexamples))
     console.print(
         f"wrote {out}/analysis.json, analysis.npz and {len(written)} figures", soft_wrap=True
     )
+
+
+def beyond_options(
+    headings, random_starts, confidence, random_headings, counterexamples, theta0
+) -> dict:
+    """Check the options beyond the grid before any work; one-line errors (exit status 2)."""
+    from lyapunav.certificate import checked_confidence
+    from lyapunav.errors import LyapunavError
+    from lyapunav.falsify import checked_budget
+    from lyapunav.headings import checked_headings, parse_headings
+
+    options: dict = {}
+    try:
+        if headings is not None:
+            options["headings"] = parse_headings(headings)
+            checked_headings(options["headings"], theta0)
+    except LyapunavError as exc:
+        problem = str(exc).removeprefix("--headings: ").removeprefix("headings: ")
+        raise _option_error("--headings", problem) from None
+    if random_starts is not None:
+        if random_starts <= 0:
+            raise _option_error("--random-starts", f"N must be > 0, got {random_starts}")
+        options["random_starts"] = random_starts
+    elif confidence is not None or random_headings:
+        flag = "--confidence" if confidence is not None else "--random-headings"
+        raise _option_error(flag, "needs --random-starts N")
+    if confidence is not None:
+        try:
+            options["confidence"] = checked_confidence(confidence)
+        except LyapunavError as exc:
+            raise _option_error("--confidence", str(exc)) from None
+    options["random_headings"] = random_headings
+    if counterexamples is not None:
+        try:
+            options["counterexamples"] = checked_budget(counterexamples)
+        except LyapunavError as exc:
+            raise _option_error("--counterexamples", str(exc)) from None
+    return options
 
 
 def simulate_command(
@@ -261,7 +367,12 @@ def trajectories_table(trajectories) -> Table:
 ANALYZE_HELP = (
     "The Lyapunov analysis (Sec. 2.3, Eq. 19) from every start of a grid over the area.\n\n"
     "Writes OUT/analysis.json, OUT/analysis.npz and the figures (Figures 8-19 and the outcome "
-    "map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0."
+    "map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0.\n\n"
+    "Beyond the grid: --headings sweeps the start heading (one compiled run; the verdict is then "
+    "over all headings), --horizon-profile gives Eq. 19 at every n up to the horizon, "
+    "--random-starts N gives a Clopper-Pearson bound on the violating share of the feasible "
+    "area, and --counterexamples BUDGET searches between the grid points for starts that break "
+    "Eq. 19; each adds its section to analysis.json and its figures."
 )
 SIMULATE_HELP = (
     "Closed-loop trajectories from given starts (Figures 9 and 14), where each ended and why; "

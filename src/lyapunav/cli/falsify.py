@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -53,25 +52,45 @@ def falsify_command(
             help="Seed the search from the worst cells of a grid of this step (m); 0: no grid."
         ),
     ] = 0.5,
+    value: Annotated[
+        str, typer.Option(help="reward (Sec. 2.3) or critic (Q(s, pi(s)), Figure 4).")
+    ] = "reward",
     seed: Annotated[int, typer.Option(help="Seed of the random search.")] = 0,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Folder for falsify.json and figures.")
     ] = None,
 ) -> None:
     """Search (x, y, theta) for starts with L > 0 and Delta_n L >= 0 that a grid can miss."""
-    from lyapunav.falsify import falsify
-    from lyapunav.lyapunov import analyze
+    from lyapunav.cli.analyze import _option_error
+    from lyapunav.errors import LyapunavError
+    from lyapunav.falsify import checked_budget, falsify
+    from lyapunav.lyapunov import _to_json, analyze
     from lyapunav.plots import save_figure
     from lyapunav.plots.trajectories import trajectories_figure
 
     if out is not None and out.exists() and not out.is_dir():
-        raise typer.BadParameter(f"{out} exists and is not a folder", param_hint="--out")
+        raise _option_error("--out", f"{out} exists and is not a folder")
+    try:
+        checked_budget(budget)
+    except LyapunavError as exc:
+        raise _option_error("--budget", str(exc)) from None
+    if grid_step < 0:
+        raise _option_error("--grid-step", f"must be >= 0 m (0: no grid), got {grid_step:g}")
     policy, chosen = _policy_and_scenario(agent, scenario)
     grid = None
     if grid_step > 0:
-        grid = analyze(policy, chosen, grid_step=grid_step, horizon=horizon, theta0=theta0 or 0.0)
+        grid = analyze(
+            policy, chosen, grid_step=grid_step, horizon=horizon, theta0=theta0 or 0.0, value=value
+        )
     result = falsify(
-        policy, chosen, horizon=horizon, budget=budget, theta=theta0, analysis=grid, seed=seed
+        policy,
+        chosen,
+        horizon=horizon,
+        budget=budget,
+        theta=theta0,
+        analysis=grid,
+        seed=seed,
+        value=value,
     )
     if result.found:
         console.print(counterexample_table(result))
@@ -80,7 +99,7 @@ def falsify_command(
         return
     from lyapunav.files import atomic_write
 
-    atomic_write(out / "falsify.json", json.dumps(result.to_dict(), indent=2) + "\n")
+    atomic_write(out / "falsify.json", _to_json(result.to_dict()))
     if result.trajectories is not None:
         figure = trajectories_figure(result.trajectories, "Counterexamples to Eq. 19")
         save_figure(figure, out / "counterexamples.png")

@@ -283,13 +283,18 @@ def write_analysis_figures(
     result, folder: str | Path, trajectories=None, suffix: str = ".png"
 ) -> list[Path]:
     """Write every figure of :data:`ANALYSIS_FIGURES` to ``folder`` (and, given trajectories,
-    ``trajectories`` and ``trajectory_values``, Figures 9/14 and 8). Returns the paths."""
+    ``trajectories`` and ``trajectory_values``, Figures 9/14 and 8), and those of the sections
+    beyond the grid that the result holds (:mod:`lyapunav.plots.beyond`). Returns the paths."""
+    from lyapunav.plots.beyond import beyond_figures
+
     if suffix not in FIGURE_FORMATS:
         raise ValueError(f"figure format must be one of {', '.join(FIGURE_FORMATS)}")
     folder = Path(folder)
     written = []
     for stem, (function, kwargs) in ANALYSIS_FIGURES.items():
         written.append(save_figure(function(result, **kwargs), folder / f"{stem}{suffix}"))
+    for stem, draw in beyond_figures(result).items():
+        written.append(save_figure(draw(), folder / f"{stem}{suffix}"))
     if trajectories is not None:
         peak = result.max_reward
         written.append(
