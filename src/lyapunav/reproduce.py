@@ -10,8 +10,9 @@ compared (Sec. 3.3), and the report is written. The result is a study folder
     <out>/agents/seed-<k>/      each agent's analysis, figures and trajectories
     <out>/comparison.*, report.html, report.md, study.json, reproduce.json
 
-``quick`` caps the training at ``QUICK_STEPS`` agent steps per agent, so that the whole run fits
-in minutes on a 2-core CPU and still yields trained agents (not random networks).
+``quick`` caps the training at ``QUICK_STEPS`` agent steps per agent (where the preset allows
+more), so that the whole run fits in minutes on a 2-core CPU and still yields trained agents (the
+``tuned`` preset learns within that budget, see its file); without it the preset's limits apply.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from lyapunav.files import atomic_write
 from lyapunav.scenario import Scenario
 
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
-QUICK_STEPS = 60_000
+QUICK_STEPS = 150_000
 #: The starts of the trajectory figures (Figures 9 and 14), per axis of a lattice.
 TRAJECTORY_STARTS_PER_AXIS = 4
 DEFAULT_SEEDS = (0, 1)
@@ -45,9 +46,12 @@ class Reproduction:
     names: list[str]
 
 
-def quick_overrides() -> dict[str, Any]:
-    """The preset overrides of ``--quick``: a cap on the agent steps per agent."""
-    return {"training.max_total_steps": QUICK_STEPS}
+def quick_overrides(preset: str | Path) -> dict[str, Any]:
+    """The preset overrides of ``--quick``: at most ``QUICK_STEPS`` agent steps per agent."""
+    from lyapunav.presets import Preset
+
+    limit = Preset.resolve(preset).training.max_total_steps
+    return {} if 0 < limit <= QUICK_STEPS else {"training.max_total_steps": QUICK_STEPS}
 
 
 def reproduce(
@@ -84,7 +88,7 @@ def reproduce(
     if out.exists() and any(out.iterdir()):
         raise LyapunavError(f"{out}: the output folder exists and is not empty")
     chosen = Scenario.resolve(scenario)
-    all_overrides = {**(quick_overrides() if quick else {}), **(overrides or {})}
+    all_overrides = {**(quick_overrides(preset) if quick else {}), **(overrides or {})}
     timings: dict[str, float] = {}
 
     began = time.perf_counter()
