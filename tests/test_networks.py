@@ -94,6 +94,7 @@ def test_input_scaling_is_a_fixed_normalization(paper, params):
     assert scaling.observation_offset == (7.0, 7.0, 0.0, 0.0)
     assert scaling.observation_scale[:3] == (7.0, 7.0, math.pi)
     assert input_scaling(paper, "none") == InputScaling()
+    assert input_scaling(paper, "target").observation_offset == (12.0, 12.0, 0.0, 0.0)
     observation = jnp.array([14.0, 0.0, math.pi, 0.0])
     normalized = jnp.array([1.0, -1.0, 1.0, 0.0])
     scaled = Networks(scaling)

@@ -117,3 +117,25 @@ def test_help_lists_the_options(capsys):
     shown = capsys.readouterr().out
     for option in ("--preset", "--seeds", "--resume", "--set", "--stop-value", "--steps"):
         assert option in shown
+
+
+def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch):
+    import signal
+
+    from lyapunav.cli import train as command
+
+    show, reports = command._Display.__call__, []
+
+    def show_then_interrupt(self, report):
+        show(self, report)
+        reports.append(report)
+        if len(reports) == 2:  # after the first chunk
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(command._Display, "__call__", show_then_interrupt)
+    out = tmp_path / "stopped"
+    assert train("--steps", "100000", *SMALL, "--out", str(out), "--quiet") == 130
+    assert f"lyapunav train --resume {out}" in capsys.readouterr().err
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert state["total_steps"] == [100]
+    assert lyapunav.load_agent(out / "seed-0" / "last").metadata["steps"] == 100

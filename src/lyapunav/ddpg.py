@@ -16,7 +16,8 @@ One *agent step* (:meth:`DDPG.step`) is, as in MATLAB's ``train``:
 
 :meth:`DDPG.run` scans that step over a chunk of steps, vmapped over the population; Python only
 runs between chunks. An agent that has stopped (stop value, episode or step limit) keeps its state
-unchanged while the others continue.
+unchanged while the others continue. ``run`` donates its input state (the replay buffers are
+updated in place): use the state it returns.
 
 **Decisions** (where MATLAB's documentation leaves a choice open):
 
@@ -28,7 +29,10 @@ unchanged while the others continue.
 - mini-batches are drawn uniformly with replacement from the filled part of the buffer;
 - the moving average is over the last min(episodes, window) returns (MATLAB's running average);
   the ``best`` agent is the one at the highest moving average over a full window;
-- the OU noise returns to its mean at each episode start; its sigma decays over all of training.
+- the OU noise returns to its mean at each episode start; its sigma decays over all of training;
+- the buffer stores the action taken (noise added, clipped) and the reward as the critic learns
+  it, ``reward_scale`` * r clipped at ``reward_clip`` (1 and none in the paper); the returns that
+  are reported and stopped on are the scenario's own (Eq. 13).
 """
 
 from __future__ import annotations

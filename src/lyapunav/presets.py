@@ -7,8 +7,9 @@ Field names are MATLAB's option names in snake case (``TargetSmoothFactor`` ->
 - ``paper``: Tables 1-4 verbatim, the learn rate of 1 included. That is the printed value, almost
   surely not what trained the paper's agents: Adam with a step of 1 does not learn. Loading a
   preset whose learn rate is that large warns (:data:`LARGE_LEARN_RATE`).
-- ``tuned``: learn rates, noise and input scaling chosen by measurement so that agents learn
-  this task (see the file's comments).
+- ``tuned``: learn rates, noise, reward scaling and input scaling chosen by measurement
+  (``benchmarks/preset_outcomes.py``) so that agents learn this task; the file's comments give
+  each departure from the paper and its reason.
 
 Any field can be overridden with a dotted key (``actor.learn_rate=1e-3``); values are TOML values.
 """

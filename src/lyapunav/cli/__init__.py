@@ -57,7 +57,8 @@ _register_commands()
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``lyapunav`` console script; user errors exit with status 2."""
     try:
-        app(args=argv, prog_name="lyapunav", standalone_mode=False)
+        # Without standalone mode, typer returns the code of a typer.Exit raised by a command.
+        status = app(args=argv, prog_name="lyapunav", standalone_mode=False)
     except LyapunavError as exc:
         print(f"lyapunav: error: {exc}", file=sys.stderr)
         return 2
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"lyapunav: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 2)
-    return 0
+    return status if isinstance(status, int) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

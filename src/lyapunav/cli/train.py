@@ -196,10 +196,11 @@ def train(
                 )
     except training.TrainingInterrupted as interrupted:
         console.print(
-            f"checkpoint written; continue with: lyapunav train --resume {interrupted.run_dir}",
+            "lyapunav: interrupted; checkpoint written; continue with: "
+            f"lyapunav train --resume {interrupted.run_dir}",
             soft_wrap=True,
         )
-        raise
+        raise typer.Exit(130) from None
     Console().print(_summary(result))
     Console().print(f"agents: {result.run_dir}/seed-<k>/last and best", soft_wrap=True)
 
