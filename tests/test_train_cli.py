@@ -59,7 +59,7 @@ def test_train_then_resume(tmp_path, capsys):
 
 def test_progress_display_and_tensorboard(tmp_path, capsys):
     out = tmp_path / "shown"
-    status = train("--seeds", "1", "--seed", "4", "--steps", "100", *SMALL, "--out", str(out))
+    status = train("--seeds", "2", "--seed", "4", "--steps", "100", *SMALL, "--out", str(out))
     assert status == 0
     shown = capsys.readouterr().err
     assert "seed" in shown and "steps/s" in shown and "ETA" in shown and "sigma" in shown

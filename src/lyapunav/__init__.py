@@ -32,6 +32,7 @@ _register()
 
 #: Imported on first use, so that ``import lyapunav`` stays light (JAX networks, training).
 _LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent": "lyapunav.agent"}
+_LAZY |= {"train": "lyapunav.training", "Preset": "lyapunav.presets"}
 _LAZY |= {
     "simulate": "lyapunav.rollout",
     "analyze": "lyapunav.lyapunov",
@@ -51,6 +52,7 @@ __all__ = [
     "ENV_ID",
     "Agent",
     "LyapunavError",
+    "Preset",
     "Scenario",
     "ScenarioError",
     "__version__",
@@ -59,4 +61,5 @@ __all__ = [
     "load_analysis",
     "save_agent",
     "simulate",
+    "train",
 ]
