@@ -190,3 +190,13 @@ def test_bad_options(tmp_path, options, message):
     with pytest.raises(PresetError, match=message):
         run(tmp_path / "bad", **options)
     assert not (tmp_path / "bad").exists()
+
+
+def test_training_with_the_papers_learn_rate_warns(tmp_path):
+    from lyapunav.presets import PresetWarning
+
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "notes.txt").write_text("mine")
+    with pytest.warns(PresetWarning, match="printed in the paper"), pytest.raises(PresetError):
+        training.train("paper", "paper", out=used)

@@ -602,6 +602,7 @@ def train(
     resolved = Preset.resolve(preset)
     if overrides:
         resolved = resolved.with_overrides(overrides)
+    resolved.warn()
     run = TrainingRun(
         Path(out),
         resolved,

@@ -160,10 +160,10 @@ def train(
     """
     from lyapunav import training
     from lyapunav.ddpg import use_fast_cpu_settings
-
-    use_fast_cpu_settings()
     from lyapunav.errors import PresetError
     from lyapunav.presets import Preset, PresetWarning
+
+    use_fast_cpu_settings()  # before JAX's first computation
 
     overrides = _overrides(settings or [], max_episodes, max_steps_per_episode, steps, stop_value)
     with warnings.catch_warnings(record=True) as caught:
@@ -175,7 +175,8 @@ def train(
         console.print(f"[yellow]warning:[/yellow] {warning.message}", soft_wrap=True)
     display = _Display(quiet)
     try:
-        with display:
+        with display, warnings.catch_warnings():
+            warnings.simplefilter("ignore", PresetWarning)  # printed above
             if resume is not None:
                 if out is not None:
                     raise PresetError("--out: not with --resume (the run stays in its folder)")
