@@ -20,6 +20,15 @@ step that lies in the area (141 x 141 points for 0.1 m on [0, 14]); a step that 
 the area leaves the last row short of the upper edge rather than outside the area.
 
 Grids are arrays indexed ``[iy, ix]`` (rows are y, as in an image with the origin below).
+
+Each start also gets ``goal_step``, the first step j at which s_j was within the goal radius while
+running (-1: never), from which the comparison takes its mean steps to goal.
+
+**Beyond the grid** (issue 6), each on request and each its own section of the result and of
+analysis.json: the heading sweep (:mod:`lyapunav.headings`; the grids are then the worst case over
+the headings and the verdict is over all of them), the horizon profile (:mod:`lyapunav.horizon`,
+from the same rollout), the random-start certificate (:mod:`lyapunav.certificate`) and the
+counterexample search (:mod:`lyapunav.falsify`).
 """
 
 from __future__ import annotations
@@ -1099,8 +1108,18 @@ def _random_start_check(
         seed=seed,
         theta=theta0,
     )
-    share = result.statistics["violating_share_of_feasible"]
-    return RandomStartCheck(certificate, starts, increment, peak, violating, share)
+    return RandomStartCheck(
+        certificate, starts, increment, peak, violating, _grid_violating_share(result)
+    )
+
+
+def _grid_violating_share(result: LyapunovAnalysis) -> float | None:
+    """The violating share of the feasible grid starts, every (position, heading) of a sweep:
+    the grid's counterpart of the certificate's observed share."""
+    sweep = result.headings
+    feasible = int((~result.infeasible).sum()) * (1 if sweep is None else sweep.count)
+    violating = int((result.violating if sweep is None else sweep.violating).sum())
+    return violating / feasible if feasible else None
 
 
 def _check_critic(runner: Any, scenario: Scenario) -> None:

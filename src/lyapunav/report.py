@@ -520,9 +520,10 @@ def beyond_sections(result: LyapunovAnalysis) -> list[Section]:
         check = result.certificate
         text = [check.statement()]
         if check.grid_share is not None:
+            over = " (every position and heading)" if result.headings is not None else ""
             text.append(
-                f"For comparison, {100 * check.grid_share:.3g}% of the feasible grid starts "
-                "violate it."
+                f"For comparison, {100 * check.grid_share:.3g}% of the feasible grid "
+                f"starts{over} violate it."
             )
         sections.append(
             Section("certificate", "Statistical certificate", text, None, ("certificate",))
@@ -555,7 +556,7 @@ def beyond_sections(result: LyapunovAnalysis) -> list[Section]:
     if result.profile is not None:
         profile = result.profile
         marks = sorted({1, profile.horizon // 4, profile.horizon // 2, profile.horizon} - {0})
-        rows = [[n, 100 * float(profile.share[n - 1])] for n in marks]
+        rows = [[n, f"{100 * float(profile.share[n - 1]):.1f}"] for n in marks]
         sections.append(
             Section(
                 "profile",

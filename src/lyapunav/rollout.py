@@ -499,7 +499,9 @@ class Trajectories:
                 shape = None if array is None else array.shape
                 raise ValueError(f"{prefix}{name} has shape {shape}, expected ({count},)")
             loaded[name] = array
-        if loaded["outcome"].min(initial=0) < 0 or loaded["outcome"].max(initial=0) >= 4:
+        if loaded["outcome"].min(initial=0) < 0 or loaded["outcome"].max(initial=0) >= len(
+            OUTCOMES
+        ):
             raise ValueError(f"{prefix}outcome holds codes outside 0..3")
         return cls(
             scenario=scenario,

@@ -89,7 +89,8 @@ def summary_table(result) -> Table:
     table.add_column(style="bold")
     table.add_column()
     parameters = result.parameters
-    table.add_row("verdict", f"[{colour}]{result.verdict}[/{colour}]")
+    over = f" (over {result.headings.count} headings)" if result.headings is not None else ""
+    table.add_row("verdict", f"[{colour}]{result.verdict}[/{colour}]{over}")
     table.add_row("scenario", f"{result.scenario.name} ({result.scenario.source})")
     table.add_row(
         "grid",
@@ -139,7 +140,8 @@ def beyond_rows(result) -> list[tuple[str, str]]:
                 f"verdict over all headings: {sweep.verdict}; "
                 f"{int(result.violating.sum())} of {int(result.counted.sum())} positions "
                 f"violate at some heading; worst heading theta0 = {sweep.theta[worst]:.4g} rad "
-                f"({int(sweep.violating[worst].sum())} violating)",
+                f"({int(sweep.violating[worst].sum())} violating); outcomes over all "
+                f"headings: {', '.join(f'{k} {v}' for k, v in sweep.outcomes().items())}",
             )
         )
     if result.profile is not None:
