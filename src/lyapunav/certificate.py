@@ -102,7 +102,7 @@ class Certificate:
         return (
             f"With {_percent(self.confidence)} confidence, at most {_percent(self.upper_bound)} "
             f"of the {space} violates the decrease condition at n = {self.horizon} "
-            f"({self.violations} violations among {self.trials:,} random starts)."
+            f"({self.violations:,} violations among {self.trials:,} random starts)."
         )
 
     def to_dict(self) -> dict:

@@ -437,11 +437,11 @@ def _stability_sentence(row: AgentRow, area) -> str:
             f"steps from every one of its {row.counted:,} counted starts{headings} "
             f"(max L = {_number(row.max_lyapunov)}, min Delta L = {_number(row.min_increment)})."
         )
-    zones = row.zone_list[:ZONES_IN_WORDS]
+    zones = sorted(row.zone_list, key=lambda zone: -zone.cells)[:ZONES_IN_WORDS]
     places = "; ".join(
         f"{zone.area_m2:.2f} m² around ({zone.centroid[0]:.1f}, {zone.centroid[1]:.1f}) in "
         f"{where_in_area(zone.centroid, area)}"
-        for zone in sorted(zones, key=lambda z: -z.cells)
+        for zone in zones
     )
     share = 1 - (row.decreasing_share or 0.0)
     return (
@@ -449,8 +449,12 @@ def _stability_sentence(row: AgentRow, area) -> str:
         f"{row.counted:,} counted starts ({_percent(share)}, {row.violating_area_m2:.2f} m² in "
         f"{row.zones} zone{'s' if row.zones != 1 else ''}); the worst, Delta L = "
         f"{_number(row.worst_increment)} at {_point(row.worst_at)}. The zones that need more "
-        f"training: {places}{'; ...' if row.zones > ZONES_IN_WORDS else ''}."
+        f"training (the largest): {places}{_more(row.zones - ZONES_IN_WORDS)}."
     )
+
+
+def _more(count: int) -> str:
+    return f"; and {count} smaller zone{'s' if count != 1 else ''}" if count > 0 else ""
 
 
 def _navigation_sentence(row: AgentRow) -> str:

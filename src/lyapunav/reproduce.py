@@ -2,7 +2,8 @@
 
 Two agents are trained on the ``paper`` scenario from two seeds, in one population run (the
 paper's Agents K and J came from two trainings of the same setup); both are simulated from the
-same starts (Figures 9 and 14), analyzed on the paper's grid at n = 200 (Figures 10-19) and
+same starts (Figures 9 and 14), analyzed on the paper's grid at n = 200 (Figures 10-19), with
+the horizon profile, a random-start certificate and a counterexample search beyond it, and
 compared (Sec. 3.3), and the report is written. The result is a study folder
 (:mod:`lyapunav.report`) with the training run inside::
 
@@ -33,6 +34,9 @@ QUICK_STEPS = 150_000
 #: The starts of the trajectory figures (Figures 9 and 14), per axis of a lattice.
 TRAJECTORY_STARTS_PER_AXIS = 4
 DEFAULT_SEEDS = (0, 1)
+#: What each agent's analysis adds beyond the paper's grid (issue "beyond the grid"): the
+#: horizon profile, a certificate from random starts and a counterexample search.
+BEYOND_THE_GRID = {"horizon_profile": True, "random_starts": 20_000, "counterexamples": 10_000}
 
 
 @dataclass(frozen=True)
@@ -113,7 +117,9 @@ def reproduce(
         trained = load_agent(folder)
         log(f"simulating and analyzing {name} ({agent}) on the {grid_step:g} m grid, n = {horizon}")
         trajectories[name] = simulate(trained, starts, horizon, chosen)
-        analyses[name] = analyze(trained, chosen, grid_step=grid_step, horizon=horizon)
+        analyses[name] = analyze(
+            trained, chosen, grid_step=grid_step, horizon=horizon, seed=seed, **BEYOND_THE_GRID
+        )
         progress_files[name] = run.run_dir / f"seed-{seed}" / "progress.csv"
         agent_dirs[name] = folder.relative_to(out).as_posix()
     timings["analysis_s"] = time.perf_counter() - began
@@ -126,6 +132,7 @@ def reproduce(
         "overrides": all_overrides,
         "agent": agent,
         "scenario": chosen.name,
+        "analysis": {"grid_step": grid_step, "horizon": horizon, **BEYOND_THE_GRID},
     }
     save_study(out, analyses, parameters, trajectories, progress_files, agent_dirs)
     began = time.perf_counter()
