@@ -26,3 +26,16 @@ def open_field() -> Scenario:
     data["name"] = "open-field"
     data["obstacles"] = {"points": [], "segment": [], "rectangle": []}
     return Scenario.from_dict(data, source="open-field")
+
+
+@pytest.fixture(scope="session")
+def wall() -> Scenario:
+    """A bottom wall of obstacle points every 0.5 m and the target (7, 10) above it."""
+    data = paper_data()
+    data["obstacles"] = {
+        "points": [],
+        "segment": [{"start": [0.0, 0.0], "end": [14.0, 0.0], "spacing": 0.5}],
+        "rectangle": [],
+    }
+    data["target"] = {"x": 7.0, "y": 10.0, "theta": 0.0}
+    return Scenario.from_dict(data, source="wall")

@@ -6,24 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import paper_data
-from lyapunav import LyapunavError, Scenario
+from lyapunav import LyapunavError
 from lyapunav.falsify import falsify
 from lyapunav.lyapunov import analyze
 from lyapunav.policies import SteerToTarget
-
-
-@pytest.fixture(scope="module")
-def wall() -> Scenario:
-    """A bottom wall of obstacle points and a target above it."""
-    data = paper_data()
-    data["obstacles"] = {
-        "points": [],
-        "segment": [{"start": [0.0, 0.0], "end": [14.0, 0.0], "spacing": 0.5}],
-        "rectangle": [],
-    }
-    data["target"] = {"x": 7.0, "y": 10.0, "theta": 0.0}
-    return Scenario.from_dict(data, source="wall")
 
 
 class Pocket:

@@ -37,7 +37,7 @@ import numpy as np
 import safetensors.numpy
 
 from lyapunav.errors import AgentFileError, LyapunavError, located
-from lyapunav.files import atomic_write
+from lyapunav.files import atomic_write, read_document
 from lyapunav.networks import (
     ACTION_BOUND,
     OBSERVATION_NAMES,
@@ -248,22 +248,9 @@ def _locate(path: Path) -> Path:
 
 
 def _read_json(json_path: Path) -> dict[str, Any]:
-    if not json_path.exists():
-        raise AgentFileError(located(json_path, None, "missing: not an agent folder or file"))
-    try:
-        document = json.loads(json_path.read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        problem = f"not an agent file: not valid JSON ({exc})"
-        raise AgentFileError(located(json_path, None, problem)) from None
-    if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise AgentFileError(located(json_path, "format", f"not a {FORMAT} file"))
-    if document.get("format_version") != FORMAT_VERSION:
-        problem = (
-            f"unsupported version {document.get('format_version')!r} "
-            f"(this lyapunav reads version {FORMAT_VERSION})"
-        )
-        raise AgentFileError(located(json_path, "format_version", problem))
-    return document
+    return read_document(
+        json_path, FORMAT, {FORMAT_VERSION}, AgentFileError, "missing: not an agent folder or file"
+    )
 
 
 def _field(document: dict[str, Any], json_path: Path, *keys: str) -> Any:

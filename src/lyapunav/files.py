@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
+from typing import Any
+
+from lyapunav.errors import LyapunavError, located
 
 
 @contextlib.contextmanager
@@ -45,3 +49,31 @@ def atomic_write(path: str | Path, data: bytes | str) -> Path:
         else:
             temporary.write_bytes(data)
     return Path(path)
+
+
+def read_document(
+    path: str | Path,
+    expected_format: str,
+    versions: Collection[int],
+    error: type[LyapunavError],
+    missing: str = "missing",
+) -> dict[str, Any]:
+    """Read the JSON document of one of the project's file formats and check its ``format`` and
+    ``format_version``; any problem raises ``error`` with a one-line message naming the file."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text("utf-8"))
+    except FileNotFoundError:
+        raise error(located(path, None, missing)) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(located(path, None, f"not valid JSON ({exc})")) from None
+    if not isinstance(document, dict) or document.get("format") != expected_format:
+        raise error(located(path, "format", f"not a {expected_format} file"))
+    if document.get("format_version") not in versions:
+        readable = ", ".join(str(version) for version in sorted(versions))
+        problem = (
+            f"unsupported version {document.get('format_version')!r} "
+            f"(this lyapunav reads version {readable})"
+        )
+        raise error(located(path, "format_version", problem))
+    return document

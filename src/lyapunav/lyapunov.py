@@ -57,7 +57,7 @@ from lyapunav.certificate import (
     random_feasible_starts,
 )
 from lyapunav.errors import AnalysisError, LyapunavError, located
-from lyapunav.files import atomic_path, atomic_write
+from lyapunav.files import atomic_path, atomic_write, read_document
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
 from lyapunav.horizon import HorizonProfile
 from lyapunav.policies import (
@@ -828,20 +828,9 @@ def _load_counterexamples(scenario, data: dict, arrays, json_path: Path, grids_p
 
 
 def _read_document(json_path: Path) -> dict[str, Any]:
-    try:
-        document = json.loads(json_path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise AnalysisError(located(json_path, None, "missing: not an analysis folder")) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise AnalysisError(located(json_path, None, f"not valid JSON ({exc})")) from None
-    if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise AnalysisError(located(json_path, "format", f"not a {FORMAT} file"))
-    if document.get("format_version") not in SUPPORTED_VERSIONS:
-        problem = (
-            f"unsupported version {document.get('format_version')!r} (this lyapunav reads "
-            f"versions {', '.join(map(str, SUPPORTED_VERSIONS))})"
-        )
-        raise AnalysisError(located(json_path, "format_version", problem))
+    document = read_document(
+        json_path, FORMAT, SUPPORTED_VERSIONS, AnalysisError, "missing: not an analysis folder"
+    )
     for key in ("scenario", "parameters", "statistics", "stable"):
         if key not in document:
             raise AnalysisError(located(json_path, key, "missing"))

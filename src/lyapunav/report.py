@@ -35,7 +35,7 @@ import numpy as np
 
 from lyapunav.compare import Comparison, compare_analyses
 from lyapunav.errors import LyapunavError, located
-from lyapunav.files import atomic_path, atomic_write
+from lyapunav.files import atomic_path, atomic_write, read_document
 from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
 from lyapunav.rollout import OUTCOMES, Trajectories
 from lyapunav.scenario import Scenario
@@ -82,17 +82,9 @@ def write_study(folder: str | Path, agents: list[StudyAgent], parameters: dict[s
 def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
     """The agents and parameters of a study folder; problems raise :class:`ReportError`."""
     path = Path(folder) / STUDY_NAME
-    try:
-        document = json.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise ReportError(located(path, None, "missing: not a study folder")) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReportError(located(path, None, f"not valid JSON ({exc})")) from None
-    if not isinstance(document, dict) or document.get("format") != STUDY_FORMAT:
-        raise ReportError(located(path, "format", f"not a {STUDY_FORMAT} file"))
-    if document.get("format_version") != STUDY_VERSION:
-        version = document.get("format_version")
-        raise ReportError(located(path, "format_version", f"unsupported version {version!r}"))
+    document = read_document(
+        path, STUDY_FORMAT, {STUDY_VERSION}, ReportError, "missing: not a study folder"
+    )
     entries = document.get("agents")
     if not isinstance(entries, list) or not entries:
         raise ReportError(located(path, "agents", "must be a non-empty list"))

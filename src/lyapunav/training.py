@@ -57,8 +57,8 @@ from lyapunav.ddpg import (
     limits_of,
     stop_reason,
 )
-from lyapunav.errors import CheckpointError, PresetError, located
-from lyapunav.files import atomic_write
+from lyapunav.errors import CheckpointError, LyapunavError, PresetError, located
+from lyapunav.files import atomic_write, read_document
 from lyapunav.presets import Preset
 from lyapunav.scenario import Scenario
 
@@ -533,19 +533,8 @@ def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
-def _read_document(path: Path, expected_format: str, error: type[Exception]) -> dict[str, Any]:
-    if not path.exists():
-        raise error(located(path, None, "missing"))
-    try:
-        document = json.loads(path.read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise error(located(path, None, f"not valid JSON ({exc})")) from None
-    if not isinstance(document, dict) or document.get("format") != expected_format:
-        raise error(located(path, "format", f"not a {expected_format} file"))
-    if document.get("format_version") != FORMAT_VERSION:
-        problem = f"unsupported version {document.get('format_version')!r}"
-        raise error(located(path, "format_version", problem))
-    return document
+def _read_document(path: Path, expected_format: str, error: type[LyapunavError]) -> dict[str, Any]:
+    return read_document(path, expected_format, {FORMAT_VERSION}, error)
 
 
 # -- the API ------------------------------------------------------------------------------------
