@@ -209,7 +209,10 @@ def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
         if average is not None:
             axes.plot(episode, average, color=colour, linewidth=1.8, label=f"{name} (average)")
     axes.set_xlabel("episode")
-    axes.set_ylabel("episode return")
+    # Eq. 13 grows as 5 / dist^2 near the target: a few near passes reach 1e5 and more, so the
+    # axis is linear up to 100 and logarithmic beyond, to keep the ordinary episodes readable.
+    axes.set_yscale("symlog", linthresh=100.0)
+    axes.set_ylabel("episode return (symlog)")
     axes.set_title("Training: episode returns (light) and their moving average (50 episodes)")
     axes.grid(alpha=0.3)
     if axes.get_legend_handles_labels()[0]:
