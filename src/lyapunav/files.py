@@ -71,9 +71,10 @@ def read_document(
         raise error(located(path, "format", f"not a {expected_format} file"))
     if document.get("format_version") not in versions:
         readable = ", ".join(str(version) for version in sorted(versions))
+        plural = "s" if len(versions) > 1 else ""
         problem = (
             f"unsupported version {document.get('format_version')!r} "
-            f"(this lyapunav reads version {readable})"
+            f"(this lyapunav reads version{plural} {readable})"
         )
         raise error(located(path, "format_version", problem))
     return document
