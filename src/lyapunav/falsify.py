@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapunav.eq19 import lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
 from lyapunav.lyapunov import LyapunovAnalysis, evaluate_starts
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
@@ -174,8 +175,8 @@ class _Evaluator:
             progress=False,
         )
         self.evaluated += starts.shape[0]
-        lyapunov = self.max_reward - out["value_start"].astype(np.float64)
-        increment = out["value_start"].astype(np.float64) - out["value_end"].astype(np.float64)
+        lyapunov = lyapunov_function(self.max_reward, out["value_start"])
+        increment = lyapunov_increment(out["value_start"], out["value_end"])
         excluded = out["infeasible"] | (lyapunov <= 0)
         undefined = np.isnan(increment) | np.isnan(lyapunov)
         objective = np.where(undefined, _UNDEFINED, increment)

@@ -6,6 +6,7 @@ import contextlib
 import json
 import os
 import tempfile
+import tomllib
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
@@ -78,3 +79,21 @@ def read_document(
         )
         raise error(located(path, "format_version", problem))
     return document
+
+
+def read_toml(path: str | Path, error: type[LyapunavError]) -> dict[str, Any]:
+    """Read a TOML file; an unreadable file or invalid TOML raises ``error`` naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(located(path, None, f"cannot read file ({exc})")) from None
+    return parse_toml(text, str(path), error)
+
+
+def parse_toml(text: str, source: str, error: type[LyapunavError]) -> dict[str, Any]:
+    """Parse TOML text; invalid TOML raises ``error`` naming ``source``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(located(source, None, f"not valid TOML ({exc})")) from None

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
 
@@ -126,12 +127,12 @@ class HeadingSweep:
     @functools.cached_property
     def lyapunov(self) -> np.ndarray:
         """L = MaxReward - value(s_0) per heading (Eq. 19)."""
-        return self.max_reward - self.value_start.astype(np.float64)
+        return lyapunov_function(self.max_reward, self.value_start)
 
     @functools.cached_property
     def lyapunov_increment(self) -> np.ndarray:
         """Delta_n L = value(s_0) - value(s_n) per heading (Eq. 19)."""
-        return self.value_start.astype(np.float64) - self.value_end.astype(np.float64)
+        return lyapunov_increment(self.value_start, self.value_end)
 
     @functools.cached_property
     def counted(self) -> np.ndarray:
@@ -141,7 +142,7 @@ class HeadingSweep:
     @functools.cached_property
     def violating(self) -> np.ndarray:
         """(K, ny, nx): counted starts that break Eq. 19."""
-        holds = (self.lyapunov > 0) & (self.lyapunov_increment < 0)
+        holds = decreases(self.lyapunov, self.lyapunov_increment)
         return self.counted & ~holds
 
     @functools.cached_property

@@ -56,6 +56,7 @@ from lyapunav.certificate import (
     checked_confidence,
     random_feasible_starts,
 )
+from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, read_document
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
@@ -446,12 +447,12 @@ class LyapunovAnalysis:
     @functools.cached_property
     def lyapunov(self) -> np.ndarray:
         """L = MaxReward - value(s_0) (Eq. 19)."""
-        return self.max_reward - self.value_start.astype(np.float64)
+        return lyapunov_function(self.max_reward, self.value_start)
 
     @functools.cached_property
     def lyapunov_increment(self) -> np.ndarray:
         """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
-        return self.value_start.astype(np.float64) - self.value_end.astype(np.float64)
+        return lyapunov_increment(self.value_start, self.value_end)
 
     @functools.cached_property
     def peak(self) -> np.ndarray:
@@ -466,7 +467,7 @@ class LyapunovAnalysis:
     @functools.cached_property
     def violating(self) -> np.ndarray:
         """Counted starts that break Eq. 19: not (L > 0 and Delta_n L < 0); NaN breaks it."""
-        holds = (self.lyapunov > 0) & (self.lyapunov_increment < 0)
+        holds = decreases(self.lyapunov, self.lyapunov_increment)
         return self.counted & ~holds
 
     @property
@@ -1082,10 +1083,10 @@ def _random_start_check(
         balanced_chunk(count, chunk),
         progress=False,
     )
-    lyapunov = result.max_reward - out["value_start"].astype(np.float64)
-    increment = out["value_start"].astype(np.float64) - out["value_end"].astype(np.float64)
+    lyapunov = lyapunov_function(result.max_reward, out["value_start"])
+    increment = lyapunov_increment(out["value_start"], out["value_end"])
     peak = ~out["infeasible"] & (lyapunov <= 0)
-    holds = (lyapunov > 0) & (increment < 0)
+    holds = decreases(lyapunov, increment)
     violating = ~out["infeasible"] & ~peak & ~holds
     certificate = Certificate.from_counts(
         int(violating.sum()),

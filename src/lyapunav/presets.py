@@ -25,6 +25,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from lyapunav.errors import PresetError, located
+from lyapunav.files import parse_toml, read_toml
 from lyapunav.scenario import _describe
 
 Positive = Annotated[float, Field(gt=0)]
@@ -129,20 +130,11 @@ class Preset(_Strict):
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Preset:
-        path = Path(path)
-        try:
-            text = path.read_text("utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise PresetError(located(path, None, f"cannot read file ({exc})")) from None
-        return cls.from_toml_text(text, source=str(path))
+        return cls.from_dict(read_toml(path, PresetError), source=str(path))
 
     @classmethod
     def from_toml_text(cls, text: str, source: str = "<memory>") -> Preset:
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise PresetError(located(source, None, f"not valid TOML ({exc})")) from None
-        return cls.from_dict(data, source=source)
+        return cls.from_dict(parse_toml(text, source, PresetError), source=source)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<memory>") -> Preset:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from lyapunav.errors import ScenarioError, located
+from lyapunav.files import parse_toml, read_toml
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -184,20 +184,11 @@ class Scenario:
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
         """Read and validate a scenario file; any problem raises :class:`ScenarioError`."""
-        path = Path(path)
-        try:
-            text = path.read_text("utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ScenarioError(located(path, None, f"cannot read file ({exc})")) from None
-        return cls.from_toml_text(text, source=str(path))
+        return cls.from_dict(read_toml(path, ScenarioError), source=str(path))
 
     @classmethod
     def from_toml_text(cls, text: str, source: str = "<memory>") -> Scenario:
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(located(source, None, f"not valid TOML ({exc})")) from None
-        return cls.from_dict(data, source=source)
+        return cls.from_dict(parse_toml(text, source, ScenarioError), source=source)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<memory>") -> Scenario:
