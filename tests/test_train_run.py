@@ -40,7 +40,9 @@ def weights(folder) -> dict[str, np.ndarray]:
 
 def rows(path) -> list[list[str]]:
     with path.open() as handle:
-        return [row[:-1] for row in csv.reader(handle)]  # without wall_time
+        table = list(csv.reader(handle))
+    wall = table[0].index("wall_time")
+    return [row[:wall] + row[wall + 1 :] for row in table]  # without wall_time
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +70,7 @@ def test_run_folder_layout(finished):
 def test_progress_csv_has_a_row_per_episode(finished):
     result, out = finished
     table = rows(out / "seed-0" / "progress.csv")
-    assert tuple(table[0]) == training.PROGRESS_COLUMNS[:-1]
+    assert tuple(table[0]) == tuple(c for c in training.PROGRESS_COLUMNS if c != "wall_time")
     body = table[1:]
     assert len(body) == result.agents[0].episodes
     assert [int(row[0]) for row in body] == list(range(1, len(body) + 1))

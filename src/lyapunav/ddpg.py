@@ -12,7 +12,10 @@ One *agent step* (:meth:`DDPG.step`) is, as in MATLAB's ``train``:
 5. episode bookkeeping: at an episode's end (collision, leaving the area, or
    ``max_steps_per_episode`` steps) its return enters the score-averaging window, the stop
    criterion is checked (Table 4) and a new episode starts from the scenario's start
-   distribution with the noise back at its mean.
+   distribution, or for a share of the episodes from the focus starts of an analysis
+   (:mod:`lyapunav.focus`), with the noise back at its mean; at the first episode end at or after
+   ``Tracking.next_episode`` the weights are kept as a snapshot for the stability tracking that
+   runs between chunks (:mod:`lyapunav.tracking`).
 
 :meth:`DDPG.run` scans that step over a chunk of steps, vmapped over the population; Python only
 runs between chunks. An agent that has stopped (stop value, episode or step limit) keeps its state
@@ -48,6 +51,7 @@ import numpy as np
 import optax
 
 from lyapunav.env import EnvState, NavigationFunctional
+from lyapunav.focus import StartFocus, no_focus, training_start
 from lyapunav.networks import ACTION_BOUND, Networks, Params, input_scaling, weight_mask
 from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset, TrainingSpec
 from lyapunav.scenario import Scenario
@@ -142,6 +146,26 @@ class Limits(NamedTuple):
     stop_value: jnp.ndarray  # float32, Table 4's stop training value
 
 
+#: ``Tracking.next_episode`` when no snapshot is wanted (tracking off, or one waits for the host).
+NO_SNAPSHOT = np.iinfo(np.int32).max
+
+
+class Tracking(NamedTuple):
+    """Stability tracking (issue 7): the snapshot the host analyzes between chunks, and the
+    ``best-stable`` agent the host keeps (the program only takes snapshots)."""
+
+    next_episode: jnp.ndarray  # int32: snapshot at the first episode end with episodes >= this
+    actor: Params  # the snapshot: the weights at the end of episode ``episode``
+    critic: Params
+    episode: jnp.ndarray  # int32, -1: no snapshot waiting
+    total_steps: jnp.ndarray  # int32, the step counter at the snapshot
+    best_actor: Params  # best-stable: the fewest violating starts, then the most goal-or-exit
+    best_critic: Params
+    best_violating: jnp.ndarray  # int32 violating starts of best-stable (NO_SNAPSHOT: none yet)
+    best_navigating: jnp.ndarray  # int32 goal-or-exit starts of best-stable
+    best_episode: jnp.ndarray  # int32, -1: none yet
+
+
 class TrainState(NamedTuple):
     """Everything one agent's training needs to continue (one leading axis per population)."""
 
@@ -153,6 +177,8 @@ class TrainState(NamedTuple):
     episode: Episode
     record: Record
     limits: Limits
+    focus: StartFocus
+    tracking: Tracking
     key: jnp.ndarray  # uint32 (2,), raw PRNG key data
 
 
@@ -288,6 +314,40 @@ def _where(condition: jnp.ndarray, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(condition, a, b), new, old)
 
 
+def fresh_tracking(actor: Params, critic: Params) -> Tracking:
+    """No snapshot and no best-stable agent yet; tracking off until the host arms it."""
+    return Tracking(
+        next_episode=jnp.asarray(NO_SNAPSHOT, jnp.int32),
+        actor=actor,
+        critic=critic,
+        episode=jnp.asarray(-1, jnp.int32),
+        total_steps=jnp.asarray(0, jnp.int32),
+        best_actor=actor,
+        best_critic=critic,
+        best_violating=jnp.asarray(NO_SNAPSHOT, jnp.int32),
+        best_navigating=jnp.asarray(-1, jnp.int32),
+        best_episode=jnp.asarray(-1, jnp.int32),
+    )
+
+
+def take_snapshot(tracking: Tracking, learner: Learner, record: Record, done) -> Tracking:
+    """Keep the weights at the first episode end at or after ``next_episode``."""
+    take = done & (record.episodes >= tracking.next_episode)
+    return tracking._replace(
+        next_episode=jnp.where(take, NO_SNAPSHOT, tracking.next_episode),
+        actor=_where(take, learner.actor, tracking.actor),
+        critic=_where(take, learner.critic, tracking.critic),
+        episode=jnp.where(take, record.episodes, tracking.episode),
+        total_steps=jnp.where(take, record.total_steps, tracking.total_steps),
+    )
+
+
+def _stacked(tree, size: int):
+    return jax.tree_util.tree_map(
+        lambda leaf: jnp.broadcast_to(leaf, (size, *jnp.shape(leaf))), tree
+    )
+
+
 # -- the trainer -------------------------------------------------------------------------------
 
 
@@ -308,21 +368,17 @@ class DDPG:
         self.critic_optimizer = optimizer(preset.critic)
         self._init_population = jax.jit(jax.vmap(self.init))
         self.run = jax.jit(self._run, static_argnums=1, donate_argnums=0)
+        self._start_from = jax.jit(self._start_from_impl)
 
     # -- state --------------------------------------------------------------------------------
-    def init(self, seed: jnp.ndarray) -> TrainState:
-        """A fresh agent for ``seed``: Glorot networks, targets equal to them, an empty buffer."""
+    def init(self, seed: jnp.ndarray, focus: StartFocus | None = None) -> TrainState:
+        """A fresh agent for ``seed``: Glorot networks, targets equal to them, an empty buffer;
+        its episodes start from the scenario's start distribution unless ``focus`` says else."""
+        focus = no_focus() if focus is None else focus
         network_key, reset_key, key = jax.random.split(jax.random.key(seed), 3)
         actor, critic = self.networks.init(network_key)
-        learner = Learner(
-            actor,
-            critic,
-            actor,
-            critic,
-            self.actor_optimizer.init(actor),
-            self.critic_optimizer.init(critic),
-        )
-        env_state, observation = self.env.reset(reset_key)
+        learner = self.learner(actor, critic)
+        env_state, observation = self.env.reset_to(training_start(self.scenario, focus, reset_key))
         window = self.preset.training.score_averaging_window_length
         zero = jnp.zeros((), jnp.int32)
         limits = self.limits()
@@ -346,16 +402,47 @@ class DDPG:
                 stop_reason=stop_reason(zero, zero, jnp.asarray(False), limits),
             ),
             limits=limits,
+            focus=focus,
+            tracking=fresh_tracking(actor, critic),
             key=jax.random.key_data(key),
+        )
+
+    def learner(self, actor: Params, critic: Params) -> Learner:
+        """Networks with targets equal to them and fresh optimizer states."""
+        return Learner(
+            actor,
+            critic,
+            actor,
+            critic,
+            self.actor_optimizer.init(actor),
+            self.critic_optimizer.init(critic),
         )
 
     def limits(self) -> Limits:
         """The preset's limits for one agent (Table 4)."""
         return limits_of(self.preset.training)
 
-    def init_population(self, seeds: Sequence[int]) -> TrainState:
-        """Independent agents, one per seed, stacked along a leading axis."""
-        return self._init_population(jnp.asarray(np.asarray(seeds, np.uint32)))
+    def init_population(self, seeds: Sequence[int], focus: StartFocus | None = None) -> TrainState:
+        """Independent agents, one per seed, stacked along a leading axis (``focus`` for all)."""
+        focus = no_focus() if focus is None else focus
+        seeds = jnp.asarray(np.asarray(seeds, np.uint32))
+        return self._init_population(seeds, _stacked(focus, seeds.shape[0]))
+
+    def start_from(self, state: TrainState, actor: Params, critic: Params) -> TrainState:
+        """The population continuing one trained agent: every member starts from ``actor`` and
+        ``critic`` (targets equal to them, fresh optimizer states) and keeps its own noise,
+        buffer and episodes. Compiled, so that each copy of the weights is its own buffer (the
+        training chunk donates the state)."""
+        return self._start_from(state, actor, critic)
+
+    def _start_from_impl(self, state: TrainState, actor: Params, critic: Params) -> TrainState:
+        size = state.record.episodes.shape[0]
+        actor, critic = _stacked(actor, size), _stacked(critic, size)
+        learner = jax.vmap(self.learner)(actor, critic)
+        tracking = jax.vmap(fresh_tracking)(actor, critic)
+        return state._replace(
+            learner=learner, best_actor=actor, best_critic=critic, tracking=tracking
+        )
 
     # -- one gradient step --------------------------------------------------------------------
     def update(self, learner: Learner, batch: jnp.ndarray) -> tuple[Learner, jnp.ndarray]:
@@ -480,7 +567,9 @@ class DDPG:
         record, improved = self._finish_episode(state.record, state.limits, done, episode_return)
         record = record._replace(gradient_steps=record.gradient_steps + learn.astype(jnp.int32))
 
-        start_env, start_observation = self.env.reset(reset_key)
+        start_env, start_observation = self.env.reset_to(
+            training_start(self.scenario, state.focus, reset_key)
+        )
         next_episode = _where(
             done,
             Episode(start_env, start_observation, jnp.zeros(()), jnp.zeros((), bool)),
@@ -496,6 +585,8 @@ class DDPG:
             episode=next_episode,
             record=record,
             limits=state.limits,
+            focus=state.focus,
+            tracking=take_snapshot(state.tracking, learner, record, active & done),
             key=jax.random.key_data(key),
         )
         small = _where(active, new_state._replace(buffer=state.buffer), state)

@@ -20,6 +20,13 @@ A run folder::
         tensorboard/            TensorBoard event files (scalars as Stable-Baselines3 names them)
         last/agent.json, last/agent.safetensors    the agent at the end (what MATLAB returns)
         best/agent.json, best/agent.safetensors    the agent at the best moving-average return
+        best-stable/agent.json, ...                the tracked agent with the fewest violating
+                                                   starts (:mod:`lyapunav.tracking`)
+
+Every ``tracking.every`` episodes the stability of the agent is analyzed on a coarse grid and
+logged to progress.csv and TensorBoard (:mod:`lyapunav.tracking`). :func:`train_from` continues a
+trained agent, optionally with a share of the episodes started from the violation zones and the
+collision starts of an analysis (:mod:`lyapunav.focus`).
 
 Checkpoints are written every ``checkpoint_every`` episodes, at the end, and on Ctrl-C (after the
 running chunk, then :class:`TrainingInterrupted` is raised); each file is written atomically and
@@ -59,8 +66,11 @@ from lyapunav.ddpg import (
 )
 from lyapunav.errors import CheckpointError, LyapunavError, PresetError, located
 from lyapunav.files import atomic_write, read_document
+from lyapunav.focus import DEFAULT_SHARE, focus_from_analysis, no_focus
 from lyapunav.presets import Preset
 from lyapunav.scenario import Scenario
+from lyapunav.tracking import COLUMNS as STABILITY_COLUMNS
+from lyapunav.tracking import StabilityMetrics, TrackingSpec, arm, request_now, track
 
 RUN_FORMAT = "lyapunav-run"
 CHECKPOINT_FORMAT = "lyapunav-checkpoint"
@@ -69,6 +79,8 @@ RUN_FILE = "run.json"
 CHECKPOINT_DIR = "checkpoint"
 STATE_TENSORS = "state.safetensors"
 STATE_JSON = "state.json"
+#: The agents saved per seed: at the end, at the best moving average, at the best stability.
+AGENT_KINDS = ("last", "best", "best-stable")
 PROGRESS_COLUMNS = (
     "episode",
     "total_steps",
@@ -79,6 +91,7 @@ PROGRESS_COLUMNS = (
     "outcome",
     "reached_goal",
     "wall_time",
+    *STABILITY_COLUMNS,
 )
 #: Preset fields that may change when a run is resumed: the limits, to train longer.
 RESUMABLE_FIELDS = ("training.max_episodes", "training.max_total_steps")
@@ -247,17 +260,40 @@ class _Logs:
                     SummaryWriter(str(folder / "tensorboard"), purge_step=purge, flush_secs=30)
                 )
 
-    def write(self, logs: dict[str, np.ndarray], totals: np.ndarray, wall: float) -> None:
-        """Rows and scalars for a chunk; ``totals`` are the step counters before it."""
+    def write(
+        self,
+        logs: dict[str, np.ndarray],
+        totals: np.ndarray,
+        wall: float,
+        stability: dict[int, StabilityMetrics] | None = None,
+    ) -> None:
+        """Rows and scalars for a chunk; ``totals`` are the step counters before it;
+        ``stability``: the tracked metrics per member, on the row of their episode."""
         steps = np.cumsum(logs["active"], axis=0) + totals[None]
+        stability = stability or {}
         for index in range(len(self.seeds)):
             rows = np.flatnonzero(logs["episode_done"][:, index])
             writer = csv.writer(self._files[index])
+            tracked = stability.get(index)
             for row in rows:
-                writer.writerow(_csv_row(logs, row, index, int(steps[row, index]), wall))
+                cells = _csv_row(logs, row, index, int(steps[row, index]), wall)
+                if tracked is not None and int(logs["episodes"][row, index]) == tracked.episode:
+                    cells[-len(STABILITY_COLUMNS) :] = tracked.cells()
+                writer.writerow(cells)
             self._files[index].flush()
             if self._writers:
                 _scalars(self._writers[index], logs, rows, index, steps)
+                if tracked is not None:
+                    _stability_scalars(self._writers[index], tracked)
+
+    def write_start(self, stability: dict[int, StabilityMetrics], wall: float) -> None:
+        """Episode 0: the tracked metrics of the agent a run continues, before any training."""
+        for index, tracked in stability.items():
+            cells = [0, tracked.total_steps, "", "", "", "", "", "", f"{wall:.2f}"]
+            csv.writer(self._files[index]).writerow([*cells, *tracked.cells()])
+            self._files[index].flush()
+            if self._writers:
+                _stability_scalars(self._writers[index], tracked)
 
     def close(self) -> None:
         for handle in self._files:
@@ -267,11 +303,12 @@ class _Logs:
 
 
 def _truncate_csv(path: Path, episodes: int) -> None:
-    """Keep the header and the first ``episodes`` rows (rows after the checkpoint go)."""
+    """Keep the header and the rows up to episode ``episodes`` (rows after the checkpoint go)."""
     if not path.exists():
         return
     lines = path.read_text("utf-8").splitlines(keepends=True)
-    atomic_write(path, "".join(lines[: 1 + episodes]))
+    kept = lines[:1] + [line for line in lines[1:] if int(line.split(",", 1)[0]) <= episodes]
+    atomic_write(path, "".join(kept))
 
 
 def _csv_row(logs, row: int, index: int, total_steps: int, wall: float) -> list:
@@ -286,6 +323,7 @@ def _csv_row(logs, row: int, index: int, total_steps: int, wall: float) -> list:
         OUTCOMES[int(logs["outcome"][row, index])],
         int(logs["reached_goal"][row, index]),
         f"{wall:.2f}",
+        *[""] * len(STABILITY_COLUMNS),
     ]
 
 
@@ -304,6 +342,12 @@ def _scalars(writer, logs, rows, index: int, steps: np.ndarray) -> None:
             writer.add_scalar(f"train/{name}", float(logs[name][learned, index].mean()), step)
 
 
+def _stability_scalars(writer, tracked: StabilityMetrics) -> None:
+    for name, value in tracked.values().items():
+        if value is not None:
+            writer.add_scalar(f"stability/{name}", float(value), tracked.total_steps)
+
+
 class TrainingRun:
     """A run folder with its trainer and population state; :meth:`loop` trains it."""
 
@@ -315,6 +359,8 @@ class TrainingRun:
         seeds: Sequence[int],
         chunk_steps: int,
         checkpoint_every: int,
+        tracking: TrackingSpec | None = None,
+        origin: dict[str, Any] | None = None,
     ):
         self.run_dir = run_dir
         self.preset = preset
@@ -322,10 +368,14 @@ class TrainingRun:
         self.seeds = [int(seed) for seed in seeds]
         self.chunk_steps = int(chunk_steps)
         self.checkpoint_every = int(checkpoint_every)
+        self.tracking = TrackingSpec() if tracking is None else tracking
+        # where a continued run came from: the agent, and the analysis it focuses on
+        self.origin = origin or {}
         self.trainer = _trainer(preset, scenario)
         self.state: TrainState | None = None
         self.chunks = 0
         self.elapsed = 0.0
+        self.best_stable: dict[int, StabilityMetrics] = {}
         self._interrupted = False
 
     # -- configuration ------------------------------------------------------------------------
@@ -338,6 +388,8 @@ class TrainingRun:
             "seeds": self.seeds,
             "chunk_steps": self.chunk_steps,
             "checkpoint_every": self.checkpoint_every,
+            "tracking": self.tracking.to_dict(),
+            **self.origin,
             "versions": package_versions(),
         }
 
@@ -357,6 +409,10 @@ class TrainingRun:
             "elapsed_seconds": self.elapsed,
             "episodes": np.asarray(self.state.record.episodes).tolist(),
             "total_steps": np.asarray(self.state.record.total_steps).tolist(),
+            "best_stable": {
+                str(self.seeds[index]): metrics.to_dict()
+                for index, metrics in self.best_stable.items()
+            },
             "written": _now(),
         }
         atomic_write(folder / STATE_JSON, to_json(document))
@@ -377,11 +433,23 @@ class TrainingRun:
         except Exception as exc:  # a damaged file
             problem = f"not a valid safetensors file ({exc})"
             raise CheckpointError(located(path, None, problem)) from None
-        template = jax.eval_shape(lambda: self.trainer.init_population(self.seeds))
+        capacity = int(self.origin.get("focus", {}).get("capacity", 1))
+        template = jax.eval_shape(
+            lambda: self.trainer.init_population(self.seeds, no_focus(capacity))
+        )
         self.state = restore_state(tensors, template, path)
         self.state = self._with_preset_limits(self.state)
         self.chunks = int(document.get("chunks", 0))
         self.elapsed = float(document.get("elapsed_seconds", 0.0))
+        try:
+            best = document.get("best_stable", {})
+            self.best_stable = {
+                self.seeds.index(int(seed)): StabilityMetrics.from_dict(metrics)
+                for seed, metrics in best.items()
+            }
+        except (KeyError, TypeError, ValueError) as exc:
+            problem = f"invalid best_stable entry ({exc})"
+            raise CheckpointError(located(folder / STATE_JSON, None, problem)) from None
 
     def _with_preset_limits(self, state: TrainState) -> TrainState:
         """The preset's limits (raised on resume): agents stopped by a limit may train again."""
@@ -408,6 +476,12 @@ class TrainingRun:
                 actor = _agent_params(state.best_actor, index)
                 critic = _agent_params(state.best_critic, index)
             save_agent(folder / "best", actor, critic, {**metadata, "kind": "best"})
+            if index in self.best_stable:
+                actor = _agent_params(state.tracking.best_actor, index)
+                critic = _agent_params(state.tracking.best_critic, index)
+                stability = {**self.best_stable[index].to_dict(), **self.tracking.to_dict()}
+                kind = {"kind": "best-stable", "stability": stability}
+                save_agent(folder / "best-stable", actor, critic, {**metadata, **kind})
 
     def _agent_metadata(self, record, index: int, seed: int) -> dict[str, Any]:
         return {
@@ -422,6 +496,7 @@ class TrainingRun:
             "best_average_return": float(record.best_average_return[index]),
             "stop_reason": STOP_REASONS[int(record.stop_reason[index])],
             "run": str(self.run_dir),
+            **self.origin,
         }
 
     # -- the loop -----------------------------------------------------------------------------
@@ -468,9 +543,21 @@ class TrainingRun:
     def _all_stopped(self) -> bool:
         return bool(np.all(np.asarray(self.state.record.stop_reason) != 0))
 
+    def track(self) -> dict[int, StabilityMetrics]:
+        """Analyze the snapshots the last chunk took (:func:`lyapunav.tracking.track`)."""
+        tracking, metrics, improved = track(
+            self.state.tracking, self.trainer.networks, self.scenario, self.tracking
+        )
+        self.state = self.state._replace(tracking=tracking)
+        for index in improved:
+            self.best_stable[index] = metrics[index]
+        return metrics
+
     def loop(self, logs: _Logs, progress: ProgressCallback | None = None) -> None:
         """Train chunk by chunk until every agent has stopped; checkpoint as configured."""
         last_checkpoint = int(np.max(np.asarray(self.state.record.episodes)))
+        if self.tracking.enabled:
+            logs.write_start(self.track(), self.elapsed)  # a continued agent, before training
         if progress:
             progress(self._progress(0.0))
         with self._interrupt_flag():
@@ -480,9 +567,10 @@ class TrainingRun:
                 self.state, log = self.trainer.run(self.state, self.chunk_steps)
                 host = _host_logs(log, np.asarray(self.state.record.episodes))
                 seconds = time.perf_counter() - started
+                stability = self.track() if self.tracking.enabled else {}
                 self.elapsed += seconds
                 self.chunks += 1
-                logs.write(host, totals, self.elapsed)
+                logs.write(host, totals, self.elapsed, stability)
                 done_steps = float(host["active"].sum())
                 if progress:
                     progress(self._progress(done_steps / seconds if seconds > 0 else 0.0))
@@ -579,19 +667,19 @@ def train(
     overrides: dict[str, Any] | None = None,
     chunk_steps: int = DEFAULT_CHUNK_STEPS,
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    tracking: TrackingSpec | None = None,
     tensorboard: bool = True,
     progress: ProgressCallback | None = None,
 ) -> TrainResult:
     """Train ``seeds`` independent agents (or one per seed of a list) and save each of them.
 
     ``preset``: a :class:`~lyapunav.presets.Preset`, ``"paper"``, ``"tuned"`` or a TOML file;
-    ``overrides``: dotted preset keys (``{"actor.learn_rate": 1e-3}``). Everything is validated
-    before anything is written; ``out`` must not exist or be empty. Returns where the agents are.
+    ``overrides``: dotted preset keys (``{"actor.learn_rate": 1e-3}``); ``tracking``: how often
+    the stability is analyzed during training (default every 50 episodes on a 0.5 m grid,
+    ``TrackingSpec(every=0)`` for never). Everything is validated before anything is written;
+    ``out`` must not exist or be empty. Returns where the agents are.
     """
-    resolved = Preset.resolve(preset)
-    if overrides:
-        resolved = resolved.with_overrides(overrides)
-    resolved.warn()
+    resolved = _preset(preset, overrides)
     run = TrainingRun(
         Path(out),
         resolved,
@@ -599,10 +687,125 @@ def train(
         resolve_seeds(seeds, seed),
         chunk_steps,
         checkpoint_every,
+        tracking,
     )
     _check_options(run.seeds, chunk_steps, checkpoint_every)
     _fresh_folder(run.run_dir)
-    run.state = run._with_preset_limits(run.trainer.init_population(run.seeds))
+    state = run._with_preset_limits(run.trainer.init_population(run.seeds))
+    run.state = state._replace(tracking=arm(state.tracking, run.tracking, state.record.episodes))
+    return _start(run, tensorboard, progress)
+
+
+def train_from(
+    agent: Agent | str | Path,
+    *,
+    out: str | Path,
+    focus: Any = None,
+    focus_share: float = DEFAULT_SHARE,
+    preset: Preset | str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    seeds: int | Sequence[int] = 1,
+    seed: int = 0,
+    chunk_steps: int = DEFAULT_CHUNK_STEPS,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    tracking: TrackingSpec | None = None,
+    tensorboard: bool = True,
+    progress: ProgressCallback | None = None,
+) -> TrainResult:
+    """Continue training a trained agent, on its scenario, with its preset (or ``preset``).
+
+    Every seed's agent starts from the agent's actor and critic (targets equal to them, fresh Adam
+    states, an empty replay buffer, the preset's initial noise). ``focus``: an analysis
+    (:class:`~lyapunav.lyapunov.LyapunovAnalysis` or its folder); a share ``focus_share`` of the
+    episodes then starts in the cells of its violation zones and of its collision starts
+    (:mod:`lyapunav.focus`), the rest from the scenario's start distribution. The agent's own
+    stability is tracked at episode 0, so ``best-stable`` is never worse than the agent.
+    """
+    from lyapunav.agent import load_agent
+
+    agent = agent if isinstance(agent, Agent) else load_agent(agent)
+    source = agent.path / "agent.json" if agent.path else "--from"
+    if preset is None:
+        if "preset" not in agent.metadata:
+            problem = "has no training preset; give one (--preset)"
+            raise PresetError(located(source, "preset", problem))
+        preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
+    resolved = _preset(preset, overrides)
+    origin: dict[str, Any] = {"initial_agent": _agent_origin(agent)}
+    start_focus = None
+    if focus is not None:
+        analysis, where = _analysis(focus)
+        _check_same_scenario(analysis.scenario, agent.scenario, where)
+        start_focus = focus_from_analysis(analysis, focus_share)
+        origin["focus"] = {
+            "analysis": where,
+            "share": float(start_focus.share),
+            "requested_share": float(focus_share),
+            "starts": int(start_focus.count),
+            "capacity": int(start_focus.points.shape[0]),
+            "grid_step": float(analysis.parameters["grid_step"]),
+        }
+    run = TrainingRun(
+        Path(out),
+        resolved,
+        agent.scenario,
+        resolve_seeds(seeds, seed),
+        chunk_steps,
+        checkpoint_every,
+        tracking,
+        origin,
+    )
+    if run.trainer.scaling != agent.networks.scaling:
+        problem = "the agent's input scaling differs from the preset's inputs.observation_scaling"
+        raise PresetError(located(source, "networks.input_scaling", problem))
+    _check_options(run.seeds, chunk_steps, checkpoint_every)
+    _fresh_folder(run.run_dir)
+    state = run.trainer.init_population(run.seeds, start_focus)
+    state = run._with_preset_limits(
+        run.trainer.start_from(state, agent.actor_params, agent.critic_params)
+    )
+    tracking_state = arm(state.tracking, run.tracking, state.record.episodes)
+    if run.tracking.enabled:
+        tracking_state = request_now(
+            tracking_state, state.record.episodes, state.record.total_steps
+        )
+    run.state = state._replace(tracking=tracking_state)
+    return _start(run, tensorboard, progress)
+
+
+def _preset(preset: Preset | str | Path | None, overrides: dict[str, Any] | None) -> Preset:
+    resolved = Preset.resolve(preset)
+    if overrides:
+        resolved = resolved.with_overrides(overrides)
+    resolved.warn()
+    return resolved
+
+
+def _agent_origin(agent: Agent) -> dict[str, Any]:
+    weights = agent.metadata.get("weights", {})
+    return {
+        "path": None if agent.path is None else str(agent.path),
+        "sha256": weights.get("sha256") if isinstance(weights, dict) else None,
+        "seed": agent.metadata.get("seed"),
+        "steps": agent.metadata.get("steps"),
+    }
+
+
+def _analysis(focus: Any) -> tuple[Any, str | None]:
+    from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
+
+    if isinstance(focus, LyapunovAnalysis):
+        return focus, None
+    return load_analysis(focus), str(focus)
+
+
+def _check_same_scenario(analysis: Scenario, agent: Scenario, where: str | None) -> None:
+    if analysis.to_dict() != agent.to_dict():
+        problem = f"analyzes scenario '{analysis.name}', not the agent's scenario '{agent.name}'"
+        raise PresetError(located(where or "--focus", "scenario", problem))
+
+
+def _start(run: TrainingRun, tensorboard: bool, progress: ProgressCallback | None) -> TrainResult:
     run.run_dir.mkdir(parents=True, exist_ok=True)
     run.write_config()
     return _train(run, _Logs(run.run_dir, run.seeds, tensorboard), progress)
@@ -624,7 +827,9 @@ def resume(
         scenario = Scenario.from_dict(config["scenario"], source=f"{run_dir / RUN_FILE}: scenario")
         seeds, chunk_steps = config["seeds"], int(config["chunk_steps"])
         checkpoint_every = int(config["checkpoint_every"])
-    except (KeyError, TypeError, ValueError) as exc:
+        tracking = TrackingSpec.from_dict(config.get("tracking"))
+        origin = {key: config[key] for key in ("initial_agent", "focus") if key in config}
+    except (KeyError, TypeError, ValueError, LyapunavError) as exc:
         problem = f"invalid run configuration ({exc})"
         raise CheckpointError(located(run_dir / RUN_FILE, None, problem)) from None
     for key in overrides or {}:
@@ -633,7 +838,9 @@ def resume(
             raise PresetError(located("--resume", key, problem))
     if overrides:
         preset = preset.with_overrides(overrides)
-    run = TrainingRun(run_dir, preset, scenario, seeds, chunk_steps, checkpoint_every)
+    run = TrainingRun(
+        run_dir, preset, scenario, seeds, chunk_steps, checkpoint_every, tracking, origin
+    )
     run.load_checkpoint()
     run.write_config()
     record = run.state.record
