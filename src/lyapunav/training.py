@@ -121,6 +121,7 @@ class AgentStatus:
     best_average_return: float
     sigma: float
     stop_reason: str
+    best_stable: StabilityMetrics | None = None  # the tracked metrics of best-stable
 
     @property
     def training(self) -> bool:
@@ -512,6 +513,7 @@ class TrainingRun:
                 best_average_return=float(record.best_average_return[i]),
                 sigma=float(sigma[i]),
                 stop_reason=STOP_REASONS[int(record.stop_reason[i])],
+                best_stable=self.best_stable.get(i),
             )
             for i, seed in enumerate(self.seeds)
         )

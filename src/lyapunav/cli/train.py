@@ -74,7 +74,8 @@ class _Display:
 
 def _summary(result) -> Table:
     table = Table(title=f"Training run {result.run_dir}")
-    for column in ("seed", "episodes", "steps", "average return", "best average", "stopped by"):
+    columns = ("seed", "episodes", "steps", "average return", "best average", "best-stable")
+    for column in (*columns, "stopped by"):
         table.add_column(column)
     for agent in result.agents:
         best = agent.best_average_return
@@ -84,9 +85,26 @@ def _summary(result) -> Table:
             f"{agent.total_steps:,}",
             f"{agent.average_return:.4g}",
             f"{best:.4g}" if math.isfinite(best) else "-",
+            _stability(agent.best_stable),
             agent.stop_reason,
         )
     return table
+
+
+def _stability(metrics) -> str:
+    """The best-stable agent in words: its episode, violating and goal-or-exit shares."""
+    if metrics is None:
+        return "-"
+    violating = metrics.violating_share
+    navigating = metrics.share(metrics.navigating)
+    return (
+        f"episode {metrics.episode}: violating {_percent(violating)}, "
+        f"goal or exit {_percent(navigating)}"
+    )
+
+
+def _percent(value) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
 
 
 def _overrides(
@@ -125,6 +143,34 @@ def train(
     resume: Annotated[
         Path | None, typer.Option("--resume", help="Continue the run in this folder.")
     ] = None,
+    from_agent: Annotated[
+        Path | None,
+        typer.Option(
+            "--from",
+            help="Continue training this agent (its scenario; its preset unless --preset).",
+        ),
+    ] = None,
+    focus: Annotated[
+        Path | None,
+        typer.Option(
+            "--focus",
+            help="With --from: an analysis folder; episodes start, for --focus-share of them, "
+            "in its violation zones and collision starts.",
+        ),
+    ] = None,
+    focus_share: Annotated[
+        float, typer.Option("--focus-share", help="Share of episodes started from --focus.")
+    ] = 0.5,
+    track_every: Annotated[
+        int,
+        typer.Option("--track-every", help="Analyze the stability every K episodes (0: never)."),
+    ] = 50,
+    track_grid_step: Annotated[
+        float, typer.Option("--track-grid-step", help="Grid step of that analysis (m).")
+    ] = 0.5,
+    track_horizon: Annotated[
+        int, typer.Option("--track-horizon", help="Horizon n of that analysis (steps).")
+    ] = 200,
     max_episodes: Annotated[
         int | None, typer.Option("--max-episodes", help="Episode limit (Table 4: 20,000).")
     ] = None,
@@ -155,22 +201,33 @@ def train(
 ) -> None:
     """Train DDPG agents as in the paper (Tables 1-4), one per seed, in one compiled program.
 
-    Writes, per seed, progress.csv, TensorBoard events and the 'last' and 'best' agents under
-    OUT/seed-<k>/; Ctrl-C writes a checkpoint that --resume OUT continues.
+    Writes, per seed, progress.csv (with the stability tracked every --track-every episodes),
+    TensorBoard events and the 'last', 'best' and 'best-stable' agents under OUT/seed-<k>/;
+    Ctrl-C writes a checkpoint that --resume OUT continues. --from AGENT --focus ANALYSIS
+    retrains an agent where an analysis found it unstable or colliding.
     """
     from lyapunav import training
     from lyapunav.ddpg import use_fast_cpu_settings
     from lyapunav.errors import PresetError
     from lyapunav.presets import Preset, PresetWarning
+    from lyapunav.tracking import TrackingSpec
 
     use_fast_cpu_settings()  # before JAX's first computation
 
     overrides = _overrides(settings or [], max_episodes, max_steps_per_episode, steps, stop_value)
+    tracking = TrackingSpec(track_every, track_grid_step, track_horizon)
+    if focus is not None and from_agent is None:
+        raise PresetError("--focus: needs --from AGENT (the agent to retrain)")
+    if from_agent is not None and resume is not None:
+        raise PresetError("--from: not with --resume (a resumed run continues its own agents)")
+    explicit_preset = _preset_given()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PresetWarning)
-        if resume is None:
+        if resume is None and (from_agent is None or explicit_preset):
             resolved = Preset.resolve(preset).with_overrides(overrides)
             resolved.warn()
+        else:
+            resolved = None
     for warning in caught:
         console.print(f"[yellow]warning:[/yellow] {warning.message}", soft_wrap=True)
     display = _Display(quiet)
@@ -183,6 +240,22 @@ def train(
                 result = training.resume(
                     resume, overrides=overrides, tensorboard=tensorboard, progress=display
                 )
+            elif from_agent is not None:
+                result = training.train_from(
+                    from_agent,
+                    out=out or Path("runs") / f"{from_agent.name}-retrained-seed{seed}",
+                    focus=focus,
+                    focus_share=focus_share,
+                    preset=resolved,
+                    overrides=None if resolved is not None else overrides,
+                    seeds=seeds,
+                    seed=seed,
+                    chunk_steps=chunk_steps,
+                    checkpoint_every=checkpoint_every,
+                    tracking=tracking,
+                    tensorboard=tensorboard,
+                    progress=display,
+                )
             else:
                 result = training.train(
                     resolved,
@@ -192,6 +265,7 @@ def train(
                     seed=seed,
                     chunk_steps=chunk_steps,
                     checkpoint_every=checkpoint_every,
+                    tracking=tracking,
                     tensorboard=tensorboard,
                     progress=display,
                 )
@@ -203,7 +277,18 @@ def train(
         )
         raise typer.Exit(130) from None
     Console().print(_summary(result))
-    Console().print(f"agents: {result.run_dir}/seed-<k>/last and best", soft_wrap=True)
+    Console().print(f"agents: {result.run_dir}/seed-<k>/last, best and best-stable", soft_wrap=True)
+
+
+def _preset_given() -> bool:
+    """Whether --preset was given on the command line (not its default)."""
+    import click
+
+    context = click.get_current_context(silent=True)
+    if context is None:
+        return False
+    source = context.get_parameter_source("preset")
+    return source is not None and source.name == "COMMANDLINE"
 
 
 def register(root: typer.Typer) -> None:

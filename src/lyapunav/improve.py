@@ -1,0 +1,278 @@
+"""Stability-guided training: alternate the Lyapunov analysis and focused retraining (issue 7).
+
+The paper suggests directing further training to the zones where the Lyapunov function does not
+decrease (Sec. 4). :func:`improve` does it in rounds. Each round
+
+1. analyzes the current agent on the judging grid (default the paper's, 0.1 m, n = 200);
+2. stops if it is stable and meets the navigation objectives (goal or exit from at least 90% of
+   the feasible starts, :data:`lyapunav.compare.NAVIGATION_THRESHOLD`);
+3. otherwise retrains it (:func:`lyapunav.training.train_from`), a share of the episodes starting
+   in the violation zones and at the collision starts of that analysis, for ``steps`` agent
+   steps per seed, several seeds at once;
+4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
+   best agent seen so far: the fewest violating starts, then the most goal-or-exit starts
+   (the order of :mod:`lyapunav.tracking`), the agent it started from included.
+
+The next round continues the best agent. The result folder::
+
+    <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
+    <out>/round-<r>/training/       the retraining run (lyapunav.training)
+    <out>/round-<r>/candidates/<seed-k-kind>/    the candidates' analyses
+    <out>/best/agent.*              the best agent, with the history in its metadata
+    <out>/best/analysis/            its analysis on the judging grid
+    <out>/improve.json              every round, every candidate, the choice and the wall times
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lyapunav.agent import Agent, load_agent, save_agent, to_json
+from lyapunav.compare import NAVIGATION_THRESHOLD
+from lyapunav.errors import PresetError, located
+from lyapunav.files import atomic_write
+from lyapunav.focus import DEFAULT_SHARE, check_share, focus_mask
+from lyapunav.tracking import StabilityMetrics, TrackingSpec
+
+FORMAT = "lyapunav-improve"
+FORMAT_VERSION = 1
+DEFAULT_ROUNDS = 3
+DEFAULT_STEPS = 50_000
+DEFAULT_SEEDS = 2
+#: The candidates of a round, per seed.
+CANDIDATE_KINDS = ("best-stable", "last")
+
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class Judged:
+    """An agent and its analysis on the judging grid."""
+
+    name: str
+    agent: Agent
+    analysis: Any  # LyapunovAnalysis
+    metrics: StabilityMetrics
+
+    @property
+    def navigates(self) -> bool:
+        share = self.metrics.share(self.metrics.navigating)
+        return share is not None and share >= NAVIGATION_THRESHOLD
+
+    @property
+    def done(self) -> bool:
+        """Stable and meeting the navigation objectives: nothing left to improve."""
+        return self.analysis.stable and self.navigates
+
+    def better_than(self, other: Judged) -> bool:
+        """Fewer violating starts, then more goal-or-exit starts."""
+        mine, theirs = self.metrics, other.metrics
+        return mine.violating < theirs.violating or (
+            mine.violating == theirs.violating and mine.navigating > theirs.navigating
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        statistics = self.analysis.statistics
+        return {
+            "name": self.name,
+            "path": None if self.agent.path is None else str(self.agent.path),
+            "verdict": self.analysis.verdict,
+            "navigates": self.navigates,
+            "violating_area_m2": statistics["violating_area_m2"],
+            "zones": statistics["zones"],
+            **self.metrics.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class ImproveResult:
+    """What :func:`improve` reached."""
+
+    folder: Path
+    best: Judged
+    rounds: list[dict[str, Any]]
+    elapsed_s: float
+
+    @property
+    def agent_dir(self) -> Path:
+        return self.folder / "best"
+
+
+def judge(name: str, agent: Agent, grid_step: float, horizon: int, folder: Path) -> Judged:
+    """Analyze an agent on the judging grid and save the analysis in ``folder``."""
+    from lyapunav.lyapunov import analyze
+
+    analysis = analyze(agent, grid_step=grid_step, horizon=horizon, progress=False)
+    analysis.save(folder)
+    return Judged(name, agent, analysis, StabilityMetrics.of(analysis, 0, 0))
+
+
+def _check(rounds: int, steps: int, seeds: int) -> None:
+    for option, value in (("--rounds", rounds), ("--steps", steps), ("--seeds", seeds)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
+
+
+def _fresh(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise PresetError(located(out, None, "already exists and is not empty"))
+
+
+def improve(
+    agent: Agent | str | Path,
+    *,
+    out: str | Path,
+    rounds: int = DEFAULT_ROUNDS,
+    steps: int = DEFAULT_STEPS,
+    focus_share: float = DEFAULT_SHARE,
+    seeds: int = DEFAULT_SEEDS,
+    seed: int = 0,
+    grid_step: float = 0.1,
+    horizon: int = 200,
+    overrides: dict[str, Any] | None = None,
+    tracking: TrackingSpec | None = None,
+    progress: Callable | None = None,
+    log: Log | None = None,
+) -> ImproveResult:
+    """Alternate analysis and focused retraining until the agent is stable and navigates, or
+    ``rounds`` rounds pass; keep the best agent (see the module docstring).
+
+    ``steps``: agent steps per seed and round; ``seeds``: agents retrained per round (round r
+    uses seeds ``seed + r * seeds`` onwards); ``overrides``: preset keys for the retraining
+    (the agent's own preset otherwise); ``grid_step`` and ``horizon``: the judging analysis.
+    """
+    from lyapunav import training
+
+    began = time.perf_counter()
+    _check(rounds, steps, seeds)
+    check_share(focus_share)
+    out = Path(out)
+    _fresh(out)
+    say = log or (lambda message: None)
+    start = agent if isinstance(agent, Agent) else load_agent(agent)
+    best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis")
+    say(_line(best))
+    history: list[dict[str, Any]] = []
+    for round_number in range(1, rounds + 1):
+        folder = out / f"round-{round_number}"
+        if round_number > 1:
+            best.analysis.save(folder / "analysis")  # the analysis this round focuses on
+        if best.done:
+            say(f"round {round_number}: {best.name} is stable and navigates; done")
+            break
+        started = time.perf_counter()
+        overrides_round = {**(overrides or {}), "training.max_total_steps": steps}
+        result = training.train_from(
+            best.agent,
+            out=folder / "training",
+            focus=best.analysis,
+            focus_share=focus_share,
+            overrides=overrides_round,
+            seeds=seeds,
+            seed=seed + round_number * seeds,
+            tracking=tracking,
+            tensorboard=False,
+            progress=progress,
+        )
+        trained = time.perf_counter() - started
+        candidates = [
+            judge(
+                f"round-{round_number}/seed-{status.seed}/{kind}",
+                load_agent(result.agent_dir(status.seed, kind)),
+                grid_step,
+                horizon,
+                folder / "candidates" / f"seed-{status.seed}-{kind}",
+            )
+            for status in result.agents
+            for kind in CANDIDATE_KINDS
+            if _new_candidate(status, kind)
+        ]
+        chosen = best
+        for candidate in candidates:
+            say(_line(candidate))
+            if candidate.better_than(chosen):
+                chosen = candidate
+        history.append(
+            {
+                "round": round_number,
+                "continued": best.name,
+                "focus_starts": int(focus_mask(best.analysis).sum()),
+                "candidates": [candidate.to_dict() for candidate in candidates],
+                "best": chosen.name,
+                "training_s": trained,
+                "round_s": time.perf_counter() - started,
+            }
+        )
+        best = chosen
+        say(f"round {round_number}: best so far {best.name}")
+    elapsed = time.perf_counter() - began
+    settings = {
+        "rounds": rounds,
+        "steps_per_round": steps,
+        "focus_share": focus_share,
+        "seeds_per_round": seeds,
+        "seed": seed,
+        "overrides": overrides or {},
+    }
+    _save(out, best, history, elapsed, settings)
+    return ImproveResult(out, best, history, elapsed)
+
+
+def _new_candidate(status: Any, kind: str) -> bool:
+    """Whether a seed saved this kind of agent, other than the agent it started from (a
+    best-stable agent at episode 0 is the start: retraining never beat it on the coarse grid)."""
+    if kind == "best-stable":
+        return status.best_stable is not None and status.best_stable.episode > 0
+    return True
+
+
+def _line(judged: Judged) -> str:
+    metrics = judged.metrics
+    return (
+        f"{judged.name}: {judged.analysis.verdict}, {metrics.violating} of {metrics.counted} "
+        f"counted starts violating; goal {_percent(metrics.share(metrics.goal))}, exit "
+        f"{_percent(metrics.share(metrics.exit))}, collision "
+        f"{_percent(metrics.share(metrics.collision))}"
+    )
+
+
+def _percent(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def _save(out: Path, best: Judged, history, elapsed: float, settings: dict[str, Any]) -> None:
+    metadata = {
+        key: value
+        for key, value in best.agent.metadata.items()
+        if key not in ("format", "format_version", "weights", "networks", "versions", "created")
+    }
+    metadata.update(
+        {
+            "scenario": best.agent.scenario,
+            "input_scaling": best.agent.networks.scaling,
+            "kind": "improved",
+            "improved_from": best.name,
+            "judging": {**best.to_dict(), "grid_step": best.analysis.parameters["grid_step"]},
+        }
+    )
+    save_agent(out / "best", best.agent.actor_params, best.agent.critic_params, metadata)
+    best.analysis.save(out / "best" / "analysis")
+    document = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "settings": settings,
+        "judging": {
+            "grid_step": best.analysis.parameters["grid_step"],
+            "horizon": best.analysis.parameters["horizon"],
+        },
+        "rounds": history,
+        "best": best.to_dict(),
+        "stable": best.analysis.stable,
+        "navigates": best.navigates,
+        "elapsed_s": elapsed,
+    }
+    atomic_write(out / "improve.json", to_json(document))
