@@ -220,6 +220,44 @@ def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
     return figure
 
 
+def tracked(progress: dict[str, np.ndarray]) -> np.ndarray | None:
+    """The rows of a progress.csv where the stability was tracked (issue 7), or None."""
+    share = progress.get("violating_share")
+    if share is None or not np.isfinite(share).any():
+        return None
+    return np.isfinite(share)
+
+
+def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
+    """The stability tracked during training against the episodes: the violating share of the
+    counted starts and the goal-or-exit share of the feasible starts, on the tracking grid."""
+    import matplotlib.pyplot as plt
+
+    figure, (violating, navigating) = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    for index, (name, progress) in enumerate(curves.items()):
+        rows = tracked(progress)
+        if rows is None:
+            continue
+        episode = progress["episode"][rows]
+        colour = f"C{index}"
+        violating.plot(episode, progress["violating_share"][rows], "o-", color=colour, label=name)
+        navigation = progress["goal_share"][rows] + progress["exit_share"][rows]
+        navigating.plot(episode, navigation, "o-", color=colour, label=name)
+    violating.set_ylabel("violating share of the counted starts")
+    navigating.set_ylabel("goal or exit share of the feasible starts")
+    navigating.axhline(0.9, color="0.5", linestyle="--", linewidth=1)
+    for axes in (violating, navigating):
+        axes.set_xlabel("episode")
+        axes.set_ylim(-0.02, 1.02)
+        axes.grid(alpha=0.3)
+    violating.set_title("Eq. 19 broken (tracking grid)")
+    navigating.set_title("navigation objectives (dashed: 90%)")
+    if violating.get_legend_handles_labels()[0]:
+        violating.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
 # -- interactive surfaces -------------------------------------------------------------------
 
 
@@ -346,6 +384,13 @@ def write_figures(folder: Path, agents: list[_Agent], comparison: Comparison) ->
         figures["training"] = save_figure(
             training_curves_figure(curves), folder / "training_curves.png"
         )
+    stability = {
+        name: progress for name, progress in curves.items() if tracked(progress) is not None
+    }
+    if stability:
+        figures["stability"] = save_figure(
+            stability_curves_figure(stability), folder / "stability_curves.png"
+        )
     analyses = [agent.analysis for agent in agents]
     names = [agent.entry.name for agent in agents]
     for kind in ("sign", "outcome"):
@@ -435,6 +480,7 @@ def _html_page(folder, agents, comparison, figures, parameters) -> str:
         _image(figures["training"], "training curves")
         if "training" in figures
         else "<p>No training curves: the agents were not trained in this study.</p>",
+        _image(figures["stability"], "stability during training") if "stability" in figures else "",
         "<h2 id='comparison'>Comparison</h2>",
         _html_table(
             ["quantity", *[row.name for row in comparison.rows]],
@@ -604,6 +650,10 @@ def _markdown(folder, agents, comparison, figures, parameters) -> str:
         f"![training curves]({_relative(figures['training'], folder)})"
         if "training" in figures
         else "No training curves: the agents were not trained in this study.",
+        "",
+        f"![stability during training]({_relative(figures['stability'], folder)})"
+        if "stability" in figures
+        else "",
         "",
         "## Comparison",
         "",

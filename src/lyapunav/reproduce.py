@@ -75,16 +75,17 @@ def reproduce(
     """Train two (or more) agents, simulate, analyze, compare and report, into ``out``.
 
     ``agent``: which saved agent of each seed to judge, ``last`` (what MATLAB's training
-    returns) or ``best`` (by moving-average return).
+    returns), ``best`` (by moving-average return) or ``best-stable`` (by the stability tracked
+    during training, :mod:`lyapunav.tracking`).
     """
     from lyapunav.agent import load_agent
     from lyapunav.lyapunov import analyze
     from lyapunav.report import save_study, write_report
     from lyapunav.rollout import simulate, trajectory_starts
-    from lyapunav.training import train
+    from lyapunav.training import AGENT_KINDS, train
 
-    if agent not in ("last", "best"):
-        raise LyapunavError(f"agent must be 'last' or 'best', got {agent!r}")
+    if agent not in AGENT_KINDS:
+        raise LyapunavError(f"agent must be one of {', '.join(AGENT_KINDS)}, got {agent!r}")
     seeds = [int(seed) for seed in seeds]
     if len(seeds) < 1 or len(set(seeds)) != len(seeds):
         raise LyapunavError(f"seeds must be distinct, got {seeds}")

@@ -33,7 +33,8 @@ def reproduce_command(
         Path, typer.Option("--out", "-o", help="Study folder (must not exist or be empty).")
     ] = Path("reproduction"),
     agent: Annotated[
-        str, typer.Option(help="Agent of each seed to judge: last (as MATLAB) or best.")
+        str,
+        typer.Option(help="Agent of each seed to judge: last (as MATLAB), best or best-stable."),
     ] = "last",
     grid_step: Annotated[float, typer.Option(help="Grid of the analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19.")] = 200,
