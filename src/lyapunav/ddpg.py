@@ -7,8 +7,9 @@ One *agent step* (:meth:`DDPG.step`) is, as in MATLAB's ``train``:
    (Table 3, :func:`ou_noise_step`);
 2. one environment step (Eqs. 4-13, :class:`lyapunav.env.NavigationFunctional`);
 3. the transition enters the ring buffer (Table 3's experience buffer, :func:`buffer_add`);
-4. once the buffer holds a mini-batch, one gradient step on a uniformly sampled mini-batch:
-   critic, then actor, then the soft target update (:meth:`DDPG.update`);
+4. once the buffer holds a mini-batch (and ``warm_start_steps`` transitions), one gradient step
+   on a uniformly sampled mini-batch: critic, then actor, then the soft target update
+   (:meth:`DDPG.update`);
 5. episode bookkeeping: at an episode's end (collision, leaving the area, or
    ``max_steps_per_episode`` steps) its return enters the score-averaging window, the stop
    criterion is checked (Table 4) and a new episode starts from the scenario's start
@@ -555,7 +556,8 @@ class DDPG:
         )
         buffer = buffer_add(state.buffer, transition, active)
 
-        learn = active & (buffer.size >= agent.mini_batch_size)
+        warm_start = min(agent.warm_start_steps, agent.experience_buffer_length)
+        learn = active & (buffer.size >= max(agent.mini_batch_size, warm_start))
         updated, losses = self.update(
             learner, buffer_sample(buffer, batch_key, agent.mini_batch_size)
         )

@@ -76,6 +76,11 @@ class AgentSpec(_Strict):
     #: Stored rewards are clipped to at most this (after scaling); 0 means no clipping. Eq. 13
     #: grows without bound at the target (5 / dist^2), which a critic cannot fit.
     reward_clip: NonNegative = 0.0
+    #: Transitions collected before the first gradient step (MATLAB's NumWarmStartSteps); 0:
+    #: learning starts once the buffer holds one mini-batch, as in the paper. Retraining a trained
+    #: agent from an empty buffer (lyapunav.training.train_from) wants more: the first gradient
+    #: steps otherwise fit the critic to a few hundred correlated transitions.
+    warm_start_steps: Annotated[int, Field(ge=0)] = 0
 
 
 class NetworkTrainingSpec(_Strict):
