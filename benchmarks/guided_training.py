@@ -36,7 +36,7 @@ def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="tuned")
+    parser.add_argument("--preset", default="wide")
     parser.add_argument("--set", action="append", default=[], dest="settings")
     parser.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     parser.add_argument("--initial-steps", type=int, default=150_000)
@@ -45,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=50_000, help="per agent and round")
     parser.add_argument("--improve-seeds", type=int, default=2)
     parser.add_argument("--focus-share", type=float, default=0.5)
+    parser.add_argument(
+        "--improve-set", action="append", default=[], help="preset overrides of the retraining"
+    )
     parser.add_argument("--out", default="guided")
     args = parser.parse_args(argv)
     use_fast_cpu_settings()
@@ -76,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             focus_share=args.focus_share,
             seeds=args.improve_seeds,
             seed=1000 * (seed + 1),
+            overrides=dict(parse_override(text) for text in args.improve_set),
             log=print,
         )
         guided_wall = initial_wall + time.perf_counter() - began

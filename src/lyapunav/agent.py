@@ -137,8 +137,9 @@ def save_agent(
 ) -> Path:
     """Write ``folder/agent.safetensors`` and ``folder/agent.json``, each atomically.
 
-    ``metadata`` must hold ``scenario`` (a Scenario or its dict) and may hold ``input_scaling``
-    (an :class:`~lyapunav.networks.InputScaling` or its dict; default none) and anything
+    ``metadata`` must hold ``scenario`` (a Scenario or its dict) and may hold ``networks`` (a
+    :class:`~lyapunav.networks.Networks`: scaling and layer sizes) or ``input_scaling`` (an
+    :class:`~lyapunav.networks.InputScaling` or its dict; default none, paper sizes) and anything
     JSON-serializable (preset, seed, episodes, ...). Returns the folder.
     """
     folder = Path(folder)
@@ -150,7 +151,7 @@ def save_agent(
         scenario = Scenario.from_dict(dict(scenario))
     scenario = Scenario.resolve(scenario)
     scaling = _scaling(extra.pop("input_scaling", None))
-    networks = Networks(scaling)
+    networks = extra.pop("networks", None) or Networks(scaling)
     tensors = {**flatten_params(actor_params, "actor"), **flatten_params(critic_params, "critic")}
     expected = _expected_shapes(networks)
     got = {name: tuple(array.shape) for name, array in tensors.items()}
@@ -308,12 +309,12 @@ def load_agent(path: str | Path) -> Agent:
         scenario = Scenario.from_dict(
             _field(document, json_path, "scenario"), source=f"{json_path}: scenario"
         )
-        scaling = InputScaling.from_dict(_field(document, json_path, "networks", "input_scaling"))
+        _field(document, json_path, "networks", "input_scaling")
+        networks = Networks.from_spec(document["networks"])
     except (LyapunavError, KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, AgentFileError):
             raise
         raise AgentFileError(located(json_path, None, f"invalid metadata ({exc})")) from None
-    networks = Networks(scaling)
     tensors = _read_weights(json_path, document)
     weights_path = json_path.parent / str(document["weights"]["file"])
     _check_tensors(tensors, _expected_shapes(networks), weights_path)

@@ -53,7 +53,15 @@ import optax
 
 from lyapunav.env import EnvState, NavigationFunctional
 from lyapunav.focus import StartFocus, no_focus, training_start
-from lyapunav.networks import ACTION_BOUND, Networks, Params, input_scaling, weight_mask
+from lyapunav.networks import (
+    ACTION_BOUND,
+    ACTOR_HIDDEN,
+    CRITIC_HIDDEN,
+    Networks,
+    Params,
+    input_scaling,
+    weight_mask,
+)
 from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset, TrainingSpec
 from lyapunav.scenario import Scenario
 
@@ -363,7 +371,11 @@ class DDPG:
         self.preset = preset
         self.scenario = Scenario.resolve(scenario)
         self.scaling = input_scaling(self.scenario, preset.inputs.observation_scaling)
-        self.networks = Networks(self.scaling)
+        self.networks = Networks(
+            self.scaling,
+            preset.actor.hidden_units or ACTOR_HIDDEN,
+            preset.critic.hidden_units or CRITIC_HIDDEN,
+        )
         self.env = NavigationFunctional(self.scenario, preset.training.max_steps_per_episode)
         self.actor_optimizer = optimizer(preset.actor)
         self.critic_optimizer = optimizer(preset.critic)

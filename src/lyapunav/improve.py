@@ -253,7 +253,7 @@ def _save(out: Path, best: Judged, history, elapsed: float, settings: dict[str, 
     metadata.update(
         {
             "scenario": best.agent.scenario,
-            "input_scaling": best.agent.networks.scaling,
+            "networks": best.agent.networks,
             "kind": "improved",
             "improved_from": best.name,
             "judging": {**best.to_dict(), "grid_step": best.analysis.parameters["grid_step"]},

@@ -7,6 +7,10 @@ Layer names are the paper's, so the weights in an agent file read like MATLAB's 
 - actor (Figure 7b, Table 2): observation (4) -> ActorFC1 (50) -> ActorRelu1 -> ActorFC2 (50) ->
   ActorRelu2 -> ActorFC3 (1) -> ActorTanh -> ActorScaling (x pi). 2,851 parameters.
 
+**Layer sizes.** The hidden widths are the paper's by default; a preset may widen them
+(``actor.hidden_units``, ``critic.hidden_units``): the 10-unit critic is the bottleneck of
+learning to go around obstacles (measured, issue 7). The sizes are saved in the agent file.
+
 Weights are initialized as MATLAB's ``fullyConnectedLayer`` does by default: Glorot (Xavier)
 uniform weights and zero biases.
 
@@ -106,15 +110,16 @@ class Critic(nn.Module):
     """Q(observation, action), Table 1 and Figure 7a. Shapes: (..., 4), (...,) -> (...,)."""
 
     scaling: InputScaling = InputScaling()
+    hidden: int = CRITIC_HIDDEN
 
     @nn.compact
     def __call__(self, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
-        observation_path = _dense(CRITIC_HIDDEN, "fc1")(_normalized(observation, self.scaling))
-        observation_path = _dense(CRITIC_HIDDEN, "fc2")(nn.relu(observation_path))  # relu1
+        observation_path = _dense(self.hidden, "fc1")(_normalized(observation, self.scaling))
+        observation_path = _dense(self.hidden, "fc2")(nn.relu(observation_path))  # relu1
         action_input = jnp.asarray(action, jnp.float32)[..., None] / self.scaling.action_scale
-        action_path = _dense(CRITIC_HIDDEN, "fc5")(action_input)
+        action_path = _dense(self.hidden, "fc5")(action_input)
         hidden = nn.relu(observation_path + action_path)  # add, relu2
-        hidden = nn.relu(_dense(CRITIC_HIDDEN, "fc3")(hidden))  # relu3
+        hidden = nn.relu(_dense(self.hidden, "fc3")(hidden))  # relu3
         return _dense(1, "fc4")(hidden)[..., 0]
 
 
@@ -122,27 +127,41 @@ class Actor(nn.Module):
     """pi(observation), Table 2, Figure 7b: steering direction in [-pi, pi]; (..., 4) -> (...,)."""
 
     scaling: InputScaling = InputScaling()
+    hidden: int = ACTOR_HIDDEN
 
     @nn.compact
     def __call__(self, observation: jnp.ndarray) -> jnp.ndarray:
-        hidden = nn.relu(_dense(ACTOR_HIDDEN, "ActorFC1")(_normalized(observation, self.scaling)))
-        hidden = nn.relu(_dense(ACTOR_HIDDEN, "ActorFC2")(hidden))  # ActorRelu1, ActorRelu2
+        hidden = nn.relu(_dense(self.hidden, "ActorFC1")(_normalized(observation, self.scaling)))
+        hidden = nn.relu(_dense(self.hidden, "ActorFC2")(hidden))  # ActorRelu1, ActorRelu2
         return jnp.tanh(_dense(1, "ActorFC3")(hidden)[..., 0]) * ACTION_BOUND  # tanh, scaling
 
 
 @dataclass(frozen=True)
 class Networks:
-    """The pair of networks for one input scaling, with pure ``init`` and ``apply`` functions."""
+    """The pair of networks for one input scaling and layer sizes, with pure ``init`` and
+    ``apply`` functions. The defaults are the paper's (Tables 1-2)."""
 
     scaling: InputScaling = InputScaling()
+    actor_hidden: int = ACTOR_HIDDEN
+    critic_hidden: int = CRITIC_HIDDEN
 
     @property
     def actor(self) -> Actor:
-        return Actor(self.scaling)
+        return Actor(self.scaling, self.actor_hidden)
 
     @property
     def critic(self) -> Critic:
-        return Critic(self.scaling)
+        return Critic(self.scaling, self.critic_hidden)
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> Networks:
+        """The networks an ``agent.json`` describes (:meth:`spec`); sizes default to the paper's
+        (files written before the sizes were configurable)."""
+        return cls(
+            InputScaling.from_dict(spec["input_scaling"]),
+            int(spec["actor"]["layers"][0][1]),
+            int(spec["critic"]["observation_path"][0][1]),
+        )
 
     def init(self, key: jax.Array) -> tuple[Params, Params]:
         """Fresh (actor_params, critic_params), Glorot-uniform weights and zero biases."""
@@ -158,12 +177,12 @@ class Networks:
 
         The same function object for equal scalings, so that jit caches keyed on it are shared.
         """
-        return _actor_apply(self.scaling)
+        return _actor_apply(self.scaling, self.actor_hidden)
 
     @property
     def critic_apply(self) -> Callable[[Params, jnp.ndarray, jnp.ndarray], jnp.ndarray]:
         """Pure: (critic_params, observation (..., 4), action (...,)) -> Q (...,)."""
-        return _critic_apply(self.scaling)
+        return _critic_apply(self.scaling, self.critic_hidden)
 
     def spec(self) -> dict[str, Any]:
         """The network description saved in ``agent.json`` (layers as in Tables 1-2)."""
@@ -172,9 +191,9 @@ class Networks:
             "initialization": "glorot_uniform weights, zero biases",
             "actor": {
                 "layers": [
-                    ["ActorFC1", ACTOR_HIDDEN],
+                    ["ActorFC1", self.actor_hidden],
                     ["ActorRelu1"],
-                    ["ActorFC2", ACTOR_HIDDEN],
+                    ["ActorFC2", self.actor_hidden],
                     ["ActorRelu2"],
                     ["ActorFC3", 1],
                     ["ActorTanh"],
@@ -182,12 +201,16 @@ class Networks:
                 ],
             },
             "critic": {
-                "observation_path": [["fc1", CRITIC_HIDDEN], ["relu1"], ["fc2", CRITIC_HIDDEN]],
-                "action_path": [["fc5", CRITIC_HIDDEN]],
+                "observation_path": [
+                    ["fc1", self.critic_hidden],
+                    ["relu1"],
+                    ["fc2", self.critic_hidden],
+                ],
+                "action_path": [["fc5", self.critic_hidden]],
                 "common_path": [
                     ["add"],
                     ["relu2"],
-                    ["fc3", CRITIC_HIDDEN],
+                    ["fc3", self.critic_hidden],
                     ["relu3"],
                     ["fc4", 1],
                 ],
@@ -197,8 +220,8 @@ class Networks:
 
 
 @functools.cache
-def _actor_apply(scaling: InputScaling):
-    actor = Actor(scaling)
+def _actor_apply(scaling: InputScaling, hidden: int):
+    actor = Actor(scaling, hidden)
 
     def actor_apply(params: Params, observation: jnp.ndarray) -> jnp.ndarray:
         return actor.apply({"params": params}, observation)
@@ -207,8 +230,8 @@ def _actor_apply(scaling: InputScaling):
 
 
 @functools.cache
-def _critic_apply(scaling: InputScaling):
-    critic = Critic(scaling)
+def _critic_apply(scaling: InputScaling, hidden: int):
+    critic = Critic(scaling, hidden)
 
     def critic_apply(params: Params, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         return critic.apply({"params": params}, observation, action)

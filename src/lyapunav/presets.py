@@ -33,7 +33,7 @@ NonNegative = Annotated[float, Field(ge=0)]
 Fraction = Annotated[float, Field(ge=0, le=1)]
 Count = Annotated[int, Field(ge=1)]
 
-SHIPPED = ("paper", "tuned")
+SHIPPED = ("paper", "tuned", "wide")
 #: A learn rate at or above this is the paper's printed value or close to it: warn.
 LARGE_LEARN_RATE = 0.1
 
@@ -89,6 +89,8 @@ class NetworkTrainingSpec(_Strict):
     learn_rate: Positive
     gradient_threshold: Positive = 1.0
     l2_regularization_factor: NonNegative = 0.01
+    #: The width of the hidden layers; none: the paper's (Table 2: actor 50, Table 1: critic 10).
+    hidden_units: Count | None = None
 
 
 class InputsSpec(_Strict):

@@ -487,7 +487,7 @@ class TrainingRun:
     def _agent_metadata(self, record, index: int, seed: int) -> dict[str, Any]:
         return {
             "scenario": self.scenario,
-            "input_scaling": self.trainer.scaling,
+            "networks": self.trainer.networks,
             "preset": self.preset.to_dict(),
             "seed": seed,
             "episodes": int(record.episodes[index]),
@@ -757,9 +757,12 @@ def train_from(
         tracking,
         origin,
     )
-    if run.trainer.scaling != agent.networks.scaling:
-        problem = "the agent's input scaling differs from the preset's inputs.observation_scaling"
-        raise PresetError(located(source, "networks.input_scaling", problem))
+    if run.trainer.networks != agent.networks:
+        problem = (
+            "the agent's networks (input scaling, layer sizes) differ from the preset's "
+            "(inputs.observation_scaling, actor/critic.hidden_units)"
+        )
+        raise PresetError(located(source, "networks", problem))
     _check_options(run.seeds, chunk_steps, checkpoint_every)
     _fresh_folder(run.run_dir)
     state = run.trainer.init_population(run.seeds, start_focus)
