@@ -108,7 +108,8 @@ def judge(name: str, agent: Agent, grid_step: float, horizon: int, folder: Path)
 
     analysis = analyze(agent, grid_step=grid_step, horizon=horizon, progress=False)
     analysis.save(folder)
-    return Judged(name, agent, analysis, StabilityMetrics.of(analysis, 0, 0))
+    episodes, steps = agent.metadata.get("episodes", 0), agent.metadata.get("steps", 0)
+    return Judged(name, agent, analysis, StabilityMetrics.of(analysis, episodes, steps))
 
 
 def _check(rounds: int, steps: int, seeds: int) -> None:

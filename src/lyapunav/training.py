@@ -480,8 +480,14 @@ class TrainingRun:
             if index in self.best_stable:
                 actor = _agent_params(state.tracking.best_actor, index)
                 critic = _agent_params(state.tracking.best_critic, index)
-                stability = {**self.best_stable[index].to_dict(), **self.tracking.to_dict()}
-                kind = {"kind": "best-stable", "stability": stability}
+                tracked = self.best_stable[index]
+                stability = {**tracked.to_dict(), **self.tracking.to_dict()}
+                kind = {
+                    "kind": "best-stable",
+                    "episodes": tracked.episode,  # the weights are those of this episode's end
+                    "steps": tracked.total_steps,
+                    "stability": stability,
+                }
                 save_agent(folder / "best-stable", actor, critic, {**metadata, **kind})
 
     def _agent_metadata(self, record, index: int, seed: int) -> dict[str, Any]:
