@@ -159,19 +159,29 @@ def expand_obstacles(spec: ObstaclesSpec) -> np.ndarray:
 class Scenario:
     """A navigation scenario: area, obstacle points, target, vehicle and reward constants.
 
-    Build it with :meth:`paper`, :meth:`from_toml` or :meth:`from_dict`. Instances are immutable
-    and hash by identity, so they can be static arguments of ``jax.jit``.
+    Build it with :meth:`paper`, :meth:`from_toml` or :meth:`from_dict`. Instances are immutable;
+    they compare and hash by content (not by ``source``, which only names them in messages), so
+    they can be static arguments of ``jax.jit`` and equal scenarios share compiled programs (an
+    agent loaded twice, or every agent of one scenario, compiles its rollout once).
     """
 
     spec: ScenarioSpec
     source: str = "<memory>"
     obstacles: np.ndarray = field(init=False, repr=False)
+    _key: str = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         points = expand_obstacles(self.spec.obstacles)
         points.setflags(write=False)
         object.__setattr__(self, "obstacles", points)
+        object.__setattr__(self, "_key", self.spec.model_dump_json())
         _check_geometry(self)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Scenario) and other._key == self._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
