@@ -8,12 +8,25 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    the feasible starts, :data:`lyapunav.compare.NAVIGATION_THRESHOLD`);
 3. otherwise retrains it (:func:`lyapunav.training.train_from`), a share of the episodes starting
    in the violation zones and at the collision starts of that analysis, for ``steps`` agent
-   steps per seed, several seeds at once;
+   steps per seed, several seeds at once, tracking the stability every 10 episodes on a 0.25 m
+   grid (:data:`DEFAULT_TRACKING`);
 4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
    best agent seen so far: the fewest violating starts, then the most goal-or-exit starts
    (the order of :mod:`lyapunav.tracking`), the agent it started from included.
 
-The next round continues the best agent. The result folder::
+The next round continues the best agent.
+
+**Decisions (retraining, measured on the paper's map, issue 7).** Episodes of the retraining are
+cut at the judging horizon plus 50 steps (``training.max_steps_per_episode``; 1,000 in Table 4):
+an agent that reaches the target hovers there until the cut, so 1,000-step episodes spend most of
+the budget hovering and start few episodes in the zones that need them (about 100 episodes in
+50,000 steps). Learning waits for 10,000 transitions (``agent.warm_start_steps``), so that the
+trained critic is not first fitted to a few hundred transitions. Both are overrides of the
+agent's preset, and ``overrides`` can set them otherwise. From an agent with 1,031 violating
+starts of 16,422 (0.1 m grid; goal from 93.4%), one round of 2 x 50,000 steps gave 296 and 255
+with these settings (two runs), and none better than the start with 1,000-step episodes.
+
+The result folder::
 
     <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
     <out>/round-<r>/training/       the retraining run (lyapunav.training)
@@ -43,6 +56,12 @@ FORMAT_VERSION = 1
 DEFAULT_ROUNDS = 3
 DEFAULT_STEPS = 50_000
 DEFAULT_SEEDS = 2
+#: The stability tracking of the retraining (see the module docstring).
+DEFAULT_TRACKING = TrackingSpec(every=10, grid_step=0.25)
+#: Steps after the judging horizon at which retraining episodes are cut.
+EPISODE_MARGIN = 50
+#: Transitions collected before the first gradient step of a retraining.
+WARM_START_STEPS = 10_000
 #: The candidates of a round, per seed.
 CANDIDATE_KINDS = ("best-stable", "last")
 
@@ -151,6 +170,8 @@ def improve(
     began = time.perf_counter()
     _check(rounds, steps, seeds)
     check_share(focus_share)
+    if tracking is None:  # every 10 episodes on a 0.25 m grid, at the judging horizon
+        tracking = TrackingSpec(DEFAULT_TRACKING.every, DEFAULT_TRACKING.grid_step, horizon)
     out = Path(out)
     _fresh(out)
     say = log or (lambda message: None)
@@ -166,7 +187,11 @@ def improve(
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
         started = time.perf_counter()
-        overrides_round = {**(overrides or {}), "training.max_total_steps": steps}
+        overrides_round = {
+            **retraining_overrides(horizon),
+            **(overrides or {}),
+            "training.max_total_steps": steps,
+        }
         result = training.train_from(
             best.agent,
             out=folder / "training",
@@ -217,10 +242,19 @@ def improve(
         "focus_share": focus_share,
         "seeds_per_round": seeds,
         "seed": seed,
-        "overrides": overrides or {},
+        "overrides": {**retraining_overrides(horizon), **(overrides or {})},
+        "tracking": tracking.to_dict(),
     }
     _save(out, best, history, elapsed, settings)
     return ImproveResult(out, best, history, elapsed)
+
+
+def retraining_overrides(horizon: int) -> dict[str, Any]:
+    """The preset overrides of every retraining (the module's Decisions)."""
+    return {
+        "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
+        "agent.warm_start_steps": WARM_START_STEPS,
+    }
 
 
 def _new_candidate(status: Any, kind: str) -> bool:

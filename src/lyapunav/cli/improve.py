@@ -30,8 +30,12 @@ def improve_command(
     grid_step: Annotated[float, typer.Option(help="Grid of the judging analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19 in the judging analysis.")] = 200,
     track_every: Annotated[
-        int, typer.Option("--track-every", help="Stability tracking during retraining (0: off).")
-    ] = 50,
+        int,
+        typer.Option("--track-every", help="Track the stability every K episodes (0: off)."),
+    ] = 10,
+    track_grid_step: Annotated[
+        float, typer.Option("--track-grid-step", help="Grid step of the tracking analysis (m).")
+    ] = 0.25,
     settings: Annotated[
         list[str] | None,
         typer.Option("--set", help="Override a preset field of the retraining: --set k=v."),
@@ -65,7 +69,7 @@ def improve_command(
             grid_step=grid_step,
             horizon=horizon,
             overrides=overrides,
-            tracking=TrackingSpec(every=track_every),
+            tracking=TrackingSpec(track_every, track_grid_step, horizon),
             progress=display,
             log=log,
         )
