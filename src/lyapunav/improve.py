@@ -20,11 +20,12 @@ The next round continues the best agent.
 cut at the judging horizon plus 50 steps (``training.max_steps_per_episode``; 1,000 in Table 4):
 an agent that reaches the target hovers there until the cut, so 1,000-step episodes spend most of
 the budget hovering and start few episodes in the zones that need them (about 100 episodes in
-50,000 steps). Learning waits for 10,000 transitions (``agent.warm_start_steps``), so that the
-trained critic is not first fitted to a few hundred transitions. Both are overrides of the
-agent's preset, and ``overrides`` can set them otherwise. From an agent with 1,031 violating
-starts of 16,422 (0.1 m grid; goal from 93.4%), one round of 2 x 50,000 steps gave 296 and 255
-with these settings (two runs), and none better than the start with 1,000-step episodes.
+50,000 steps). Learning waits for 10,000 transitions (``agent.warm_start_steps``; at most a
+fifth of the round's steps), so that the trained critic is not first fitted to a few hundred
+transitions. Both are overrides of the agent's preset, and ``overrides`` can set them otherwise.
+From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%), one round of
+2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
+with 1,000-step episodes.
 
 The result folder::
 
@@ -188,7 +189,7 @@ def improve(
             break
         started = time.perf_counter()
         overrides_round = {
-            **retraining_overrides(horizon),
+            **retraining_overrides(horizon, steps),
             **(overrides or {}),
             "training.max_total_steps": steps,
         }
@@ -242,18 +243,19 @@ def improve(
         "focus_share": focus_share,
         "seeds_per_round": seeds,
         "seed": seed,
-        "overrides": {**retraining_overrides(horizon), **(overrides or {})},
+        "overrides": {**retraining_overrides(horizon, steps), **(overrides or {})},
         "tracking": tracking.to_dict(),
     }
     _save(out, best, history, elapsed, settings)
     return ImproveResult(out, best, history, elapsed)
 
 
-def retraining_overrides(horizon: int) -> dict[str, Any]:
-    """The preset overrides of every retraining (the module's Decisions)."""
+def retraining_overrides(horizon: int, steps: int) -> dict[str, Any]:
+    """The preset overrides of every retraining (the module's Decisions); the warm start is at
+    most a fifth of the retraining's steps."""
     return {
         "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
-        "agent.warm_start_steps": WARM_START_STEPS,
+        "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
     }
 
 
