@@ -240,35 +240,33 @@ def train(
                 result = training.resume(
                     resume, overrides=overrides, tensorboard=tensorboard, progress=display
                 )
-            elif from_agent is not None:
-                result = training.train_from(
-                    from_agent,
-                    out=out or Path("runs") / f"{from_agent.name}-retrained-seed{seed}",
-                    focus=focus,
-                    focus_share=focus_share,
-                    preset=resolved,
-                    overrides=None if resolved is not None else overrides,
-                    seeds=seeds,
-                    seed=seed,
-                    chunk_steps=chunk_steps,
-                    checkpoint_every=checkpoint_every,
-                    tracking=tracking,
-                    tensorboard=tensorboard,
-                    progress=display,
-                )
             else:
-                result = training.train(
-                    resolved,
-                    scenario,
-                    out=out or Path("runs") / f"{resolved.name}-seed{seed}",
-                    seeds=seeds,
-                    seed=seed,
-                    chunk_steps=chunk_steps,
-                    checkpoint_every=checkpoint_every,
-                    tracking=tracking,
-                    tensorboard=tensorboard,
-                    progress=display,
-                )
+                common = {
+                    "seeds": seeds,
+                    "seed": seed,
+                    "chunk_steps": chunk_steps,
+                    "checkpoint_every": checkpoint_every,
+                    "tracking": tracking,
+                    "tensorboard": tensorboard,
+                    "progress": display,
+                }
+                if from_agent is not None:
+                    result = training.train_from(
+                        from_agent,
+                        out=out or Path("runs") / f"{from_agent.name}-retrained-seed{seed}",
+                        focus=focus,
+                        focus_share=focus_share,
+                        preset=resolved,
+                        overrides=None if resolved is not None else overrides,
+                        **common,
+                    )
+                else:
+                    result = training.train(
+                        resolved,
+                        scenario,
+                        out=out or Path("runs") / f"{resolved.name}-seed{seed}",
+                        **common,
+                    )
     except training.TrainingInterrupted as interrupted:
         console.print(
             "lyapunav: interrupted; checkpoint written; continue with: "
