@@ -38,8 +38,11 @@ def study(tmp_path_factory):
         save_trajectories(simulate(policy, starts, 120, scenario), path)
         progress = folder / "agents" / name / "progress.csv"
         episodes = np.arange(1, 61)
-        rows = ["episode,episode_return,average_return"]
-        rows += [f"{e},{np.sin(e)},{e / 10}" for e in episodes]
+        rows = ["episode,episode_return,average_return,violating_share,goal_share,exit_share"]
+        for e in episodes:  # the stability tracked every 10 episodes, for "steer" only
+            tracked = name == "steer" and e % 10 == 0
+            cells = f"{1 / e},{0.5},{0.1}" if tracked else ",,"
+            rows.append(f"{e},{np.sin(e)},{e / 10},{cells}")
         progress.write_text("\n".join(rows) + "\n")
         agents.append(
             StudyAgent(
@@ -52,6 +55,16 @@ def study(tmp_path_factory):
     write_study(folder, agents, {"seeds": [0, 1]})
     write_report(folder)
     return folder
+
+
+def test_the_stability_tracked_in_training_is_plotted(study):
+    from lyapunav.report import read_progress, tracked
+
+    assert (study / "stability_curves.png").stat().st_size > 10_000
+    assert "![stability during training](stability_curves.png)" in (study / "report.md").read_text()
+    rows = tracked(read_progress(study / "agents" / "steer" / "progress.csv"))
+    assert rows is not None and rows.sum() == 6
+    assert tracked(read_progress(study / "agents" / "random" / "progress.csv")) is None
 
 
 def test_every_file_is_written(study):

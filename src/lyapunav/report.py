@@ -240,9 +240,14 @@ def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
             continue
         episode = progress["episode"][rows]
         colour = f"C{index}"
-        violating.plot(episode, progress["violating_share"][rows], "o-", color=colour, label=name)
+        share = progress["violating_share"][rows]
+        violating.plot(episode, share, "o-", color=colour, label=name)
         navigation = progress["goal_share"][rows] + progress["exit_share"][rows]
         navigating.plot(episode, navigation, "o-", color=colour, label=name)
+        # best-stable: the fewest violating, then the most goal-or-exit, then the earliest
+        best = np.lexsort((episode, -navigation, share))[0]
+        for axes, values in ((violating, share), (navigating, navigation)):
+            axes.plot(episode[best], values[best], "*", color=colour, markersize=14, mec="k")
     violating.set_ylabel("violating share of the counted starts")
     navigating.set_ylabel("goal or exit share of the feasible starts")
     navigating.axhline(0.9, color="0.5", linestyle="--", linewidth=1)
@@ -250,7 +255,7 @@ def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
         axes.set_xlabel("episode")
         axes.set_ylim(-0.02, 1.02)
         axes.grid(alpha=0.3)
-    violating.set_title("Eq. 19 broken (tracking grid)")
+    violating.set_title("Eq. 19 broken (tracking grid; star: best-stable)")
     navigating.set_title("navigation objectives (dashed: 90%)")
     if violating.get_legend_handles_labels()[0]:
         violating.legend(fontsize=8)

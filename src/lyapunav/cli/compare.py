@@ -25,6 +25,19 @@ def comparison_table(comparison) -> Table:
     return table
 
 
+def training_progress(items: list[str], names: list[str]) -> dict[str, Path]:
+    """The progress.csv of the training run of each agent given as a run's agent folder
+    (``<run>/seed-<k>/<kind>``), for the report's training and stability curves."""
+    found = {}
+    for item, name in zip(items, names, strict=True):
+        folder = Path(item)
+        folder = folder.parent if folder.name == "agent.json" else folder
+        csv = folder.parent / "progress.csv"
+        if (folder / "agent.json").exists() and csv.exists():
+            found[name] = csv
+    return found
+
+
 def compare_command(
     items: Annotated[
         list[str],
@@ -70,7 +83,12 @@ def compare_command(
     from lyapunav.plots.comparison import comparison_figure
 
     names = [row.name for row in comparison.rows]
-    save_study(out, dict(zip(names, analyses, strict=True)), {"command": "compare"})
+    save_study(
+        out,
+        dict(zip(names, analyses, strict=True)),
+        {"command": "compare"},
+        progress=training_progress(items, names),
+    )
     comparison.save(out)
     for kind in ("sign", "outcome"):
         figure = comparison_figure(analyses, names, kind)
