@@ -19,9 +19,11 @@ from lyapunav.focus import (
     StartFocus,
     capacity_for,
     check_share,
+    focus_at,
     focus_from_analysis,
     focus_mask,
     focus_points,
+    free_cells,
     no_focus,
     training_start,
 )
@@ -68,14 +70,8 @@ HALF = np.array([0.2, 0.1], np.float32)  # different in x and y: the axes must n
 
 
 def make_focus(points: np.ndarray, share: float, half=HALF, capacity: int = 8) -> StartFocus:
-    padded = np.zeros((capacity, 3), np.float32)  # padding rows at (0, 0, 0): never to be chosen
-    padded[: len(points)] = points
-    return StartFocus(
-        points=jnp.asarray(padded),
-        count=jnp.asarray(len(points), jnp.int32),
-        share=jnp.asarray(share, jnp.float32),
-        half_cell=jnp.asarray(half, jnp.float32),
-    )
+    """Padding rows at (0, 0, 0): never to be chosen."""
+    return focus_at(SMALL, points, share, half, capacity)
 
 
 @jax.jit
@@ -174,13 +170,24 @@ def test_cells_overlapping_an_obstacle_or_the_border_give_feasible_starts():
     at_grid_start = np.all(starts[:, :2] == origin[:, :2], axis=1)
     rng = np.random.default_rng(0)
     for index, point in enumerate(points):
-        mine = source == index
-        # a blocked point of the cell is replaced by the grid start itself, a free one is kept:
-        # the share at the grid start is the blocked share of the cell (numpy, by Monte Carlo)
+        # part of each cell is blocked (numpy, by Monte Carlo): its episodes start at the grid start
         cell = point[:2] + rng.uniform(-1.0, 1.0, (200_000, 2)) * half
-        blocked = float(np.mean(~SMALL.is_free(cell)))
-        assert 0.05 < blocked < 0.6
-        assert_binomial(int(at_grid_start[mine].sum()), int(mine.sum()), blocked)
+        assert 0.05 < float(np.mean(~SMALL.is_free(cell))) < 0.6
+        assert np.all(at_grid_start[source == index])
+
+
+def test_the_cells_spread_exactly_where_they_are_wholly_free():
+    half = np.array([0.25, 0.25], np.float32)
+    rng = np.random.default_rng(1)
+    candidates = rng.uniform(0.3, 5.7, (400, 2))
+    candidates = candidates[SMALL.is_free(candidates)]
+    points = np.concatenate([candidates, np.zeros((len(candidates), 1))], axis=1)
+    spread = free_cells(SMALL, points, half)
+    assert spread.any() and not spread.all()
+    for point, free in zip(points, spread, strict=True):
+        cell = point[:2] + rng.uniform(-1.0, 1.0, (4000, 2)) * half
+        if free:  # conservative: a cell called free is free everywhere
+            assert SMALL.is_free(cell).all()
 
 
 @pytest.mark.parametrize("case", ["share 0", "count 0", "no_focus"])

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from lyapunav.env import EnvState, NavigationFunctional
+from lyapunav.env import EnvState, NavigationFunctional, sample_start
 from lyapunav.focus import StartFocus, no_focus, training_start
 from lyapunav.networks import (
     ACTION_BOUND,
@@ -367,7 +367,9 @@ class DDPG:
     ``run(state, steps)`` advances each of them by ``steps`` agent steps (a compiled scan).
     """
 
-    def __init__(self, preset: Preset, scenario: Scenario | str | None = None):
+    def __init__(
+        self, preset: Preset, scenario: Scenario | str | None = None, focused: bool = False
+    ):
         self.preset = preset
         self.scenario = Scenario.resolve(scenario)
         self.scaling = input_scaling(self.scenario, preset.inputs.observation_scaling)
@@ -377,6 +379,9 @@ class DDPG:
             preset.critic.hidden_units or CRITIC_HIDDEN,
         )
         self.env = NavigationFunctional(self.scenario, preset.training.max_steps_per_episode)
+        #: whether episodes may start from a focus (:mod:`lyapunav.focus`); without, the program
+        #: draws from the scenario's start distribution only, and ``state.focus`` is ignored
+        self.focused = bool(focused)
         self.actor_optimizer = optimizer(preset.actor)
         self.critic_optimizer = optimizer(preset.critic)
         self._init_population = jax.jit(jax.vmap(self.init))
@@ -391,7 +396,7 @@ class DDPG:
         network_key, reset_key, key = jax.random.split(jax.random.key(seed), 3)
         actor, critic = self.networks.init(network_key)
         learner = self.learner(actor, critic)
-        env_state, observation = self.env.reset_to(training_start(self.scenario, focus, reset_key))
+        env_state, observation = self.env.reset_to(self.training_start(focus, reset_key))
         window = self.preset.training.score_averaging_window_length
         zero = jnp.zeros((), jnp.int32)
         limits = self.limits()
@@ -419,6 +424,13 @@ class DDPG:
             tracking=fresh_tracking(actor, critic),
             key=jax.random.key_data(key),
         )
+
+    def training_start(self, focus: StartFocus, key: jax.Array) -> jnp.ndarray:
+        """A new episode's start: :func:`lyapunav.focus.training_start` for a focused trainer,
+        else the scenario's distribution (the same draw for the same key)."""
+        if self.focused:
+            return training_start(self.scenario, focus, key)
+        return sample_start(self.scenario, key)
 
     def learner(self, actor: Params, critic: Params) -> Learner:
         """Networks with targets equal to them and fresh optimizer states."""
@@ -582,7 +594,7 @@ class DDPG:
         record = record._replace(gradient_steps=record.gradient_steps + learn.astype(jnp.int32))
 
         start_env, start_observation = self.env.reset_to(
-            training_start(self.scenario, state.focus, reset_key)
+            self.training_start(state.focus, reset_key)
         )
         next_episode = _where(
             done,

@@ -205,7 +205,7 @@ def restore_state(tensors: dict[str, np.ndarray], template: TrainState, source: 
 _LIMITS = ("max_episodes", "max_total_steps", "stop_training_value")
 
 
-def _trainer(preset: Preset, scenario: Scenario) -> DDPG:
+def _trainer(preset: Preset, scenario: Scenario, focused: bool = False) -> DDPG:
     """A trainer per configuration, kept, so that its compiled chunks are reused in a process.
 
     Runs that differ only in their limits share one; the run sets its own limits in the state.
@@ -213,13 +213,15 @@ def _trainer(preset: Preset, scenario: Scenario) -> DDPG:
     program = preset.to_dict()
     for name in _LIMITS:
         del program["training"][name]
-    return _cached_trainer(json.dumps(program, sort_keys=True), json.dumps(scenario.to_dict()))
+    return _cached_trainer(
+        json.dumps(program, sort_keys=True), json.dumps(scenario.to_dict()), focused
+    )
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_trainer(program_json: str, scenario_json: str) -> DDPG:
+def _cached_trainer(program_json: str, scenario_json: str, focused: bool) -> DDPG:
     scenario = Scenario.from_dict(json.loads(scenario_json))
-    return DDPG(Preset.from_dict(json.loads(program_json)), scenario)
+    return DDPG(Preset.from_dict(json.loads(program_json)), scenario, focused)
 
 
 def _agent_params(tree: Any, index: int) -> Any:
@@ -372,7 +374,7 @@ class TrainingRun:
         self.tracking = TrackingSpec() if tracking is None else tracking
         # where a continued run came from: the agent, and the analysis it focuses on
         self.origin = origin or {}
-        self.trainer = _trainer(preset, scenario)
+        self.trainer = _trainer(preset, scenario, focused="focus" in self.origin)
         self.state: TrainState | None = None
         self.chunks = 0
         self.elapsed = 0.0
