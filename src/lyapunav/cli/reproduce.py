@@ -27,7 +27,9 @@ def reproduce_command(
     quick: Annotated[
         bool, typer.Option("--quick", help="Cap training so that the run takes minutes.")
     ] = False,
-    preset: Annotated[str, typer.Option(help="'tuned', 'paper' or a preset TOML file.")] = "tuned",
+    preset: Annotated[
+        str, typer.Option(help="'tuned', 'wide', 'paper' or a preset TOML file.")
+    ] = "tuned",
     seeds: Annotated[str, typer.Option(help="The seeds of the agents, A,B.")] = "0,1",
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Study folder (must not exist or be empty).")
