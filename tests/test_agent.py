@@ -191,3 +191,36 @@ def test_save_rejects_parameters_of_other_networks(tmp_path, paper):
     with pytest.raises(ValueError, match="Tables 1-2"):
         save_agent(tmp_path / "a", critic, actor, {"scenario": paper})
     assert not (tmp_path / "a").exists()
+
+
+def test_wider_networks_round_trip(tmp_path, paper):
+    wide = Networks(input_scaling(paper, "target"), actor_hidden=32, critic_hidden=64)
+    actor, critic = wide.init(jax.random.key(5))
+    folder = save_agent(tmp_path / "wide", actor, critic, {"scenario": paper, "networks": wide})
+    agent = load_agent(folder)
+    assert agent.networks == wide
+    assert agent.critic_params["fc1"]["kernel"].shape == (4, 64)
+    observation = np.array([[3.0, 4.0, 0.0, 5.0]], np.float32)
+    expected = np.asarray(wide.actor_apply(actor, observation))
+    np.testing.assert_allclose(agent.act(observation), expected, rtol=1e-6)
+    # a file that says 10-unit critic but holds 64-unit tensors is refused
+    document = json.loads((folder / "agent.json").read_text())
+    document["networks"]["critic"]["observation_path"][0][1] = 10
+    other = tmp_path / "mislabelled"
+    other.mkdir()
+    (other / "agent.json").write_text(json.dumps(document))
+    (other / "agent.safetensors").write_bytes((folder / "agent.safetensors").read_bytes())
+    with pytest.raises(AgentFileError):
+        load_agent(other)
+
+
+def test_the_wide_preset_widens_the_critic_only():
+    from lyapunav.ddpg import DDPG
+    from lyapunav.networks import parameter_count
+    from lyapunav.presets import Preset
+
+    trainer = DDPG(Preset.shipped("wide"), "paper")
+    actor, critic = trainer.networks.init(jax.random.key(0))
+    assert parameter_count(actor) == 2851  # Table 2
+    assert trainer.networks.critic_hidden == 64 and parameter_count(critic) > 301
+    assert Preset.shipped("tuned").critic.hidden_units is None  # the paper's 10 units
