@@ -14,6 +14,21 @@ def paper_data() -> dict:
     return copy.deepcopy(Scenario.paper().to_dict())
 
 
+def small_data() -> dict:
+    """A 6 m x 6 m map: integer starts in 1..4, an obstacle at (3, 3), a wall along y = 0 (the
+    small scenario of the end-to-end tests)."""
+    data = paper_data()
+    data.update(name="small", area={"x": [0.0, 6.0], "y": [0.0, 6.0]})
+    data["target"] = {"x": 5.0, "y": 5.0, "theta": 0.0}
+    data["obstacles"] = {
+        "points": [[3.0, 3.0]],
+        "segment": [{"start": [0.0, 0.0], "end": [6.0, 0.0], "spacing": 0.5}],
+        "rectangle": [],
+    }
+    data["start"] = {"kind": "integer", "x": [1.0, 4.0], "y": [1.0, 4.0], "theta": [0.0, 6.28]}
+    return data
+
+
 @pytest.fixture
 def paper() -> Scenario:
     return Scenario.paper()

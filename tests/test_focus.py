@@ -3,7 +3,6 @@ focus starts of an analysis."""
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 
@@ -12,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import small_data
 from lyapunav import Scenario, dynamics
 from lyapunav.env import sample_start
 from lyapunav.errors import PresetError
@@ -33,23 +33,6 @@ from lyapunav.rollout import OUTCOMES
 
 N = 20_000
 SIGMAS = 5.0
-
-
-def small_data() -> dict:
-    """A 6 m x 6 m map: integer starts in 1..4, an obstacle at (3, 3), a wall along y = 0.
-
-    Shared by test_tracking.py and test_improve.py (one compiled trainer for all of them).
-    """
-    data = copy.deepcopy(Scenario.paper().to_dict())
-    data.update(name="small", area={"x": [0.0, 6.0], "y": [0.0, 6.0]})
-    data["target"] = {"x": 5.0, "y": 5.0, "theta": 0.0}
-    data["obstacles"] = {
-        "points": [[3.0, 3.0]],
-        "segment": [{"start": [0.0, 0.0], "end": [6.0, 0.0], "spacing": 0.5}],
-        "rectangle": [],
-    }
-    data["start"] = {"kind": "integer", "x": [1.0, 4.0], "y": [1.0, 4.0], "theta": [0.0, 6.28]}
-    return data
 
 
 SMALL = Scenario.from_dict(small_data(), source="small")

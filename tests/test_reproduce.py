@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from conftest import paper_data
+from conftest import small_data
 from lyapunav import LyapunavError, Scenario
 from lyapunav.cli import main
 from lyapunav.lyapunov import load_analysis
@@ -22,15 +22,7 @@ TINY = {
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory) -> tuple[Scenario, str]:
-    data = paper_data()
-    data.update(name="small", area={"x": [0.0, 6.0], "y": [0.0, 6.0]})
-    data["target"] = {"x": 5.0, "y": 5.0, "theta": 0.0}
-    data["obstacles"] = {
-        "points": [[3.0, 3.0]],
-        "segment": [{"start": [0.0, 0.0], "end": [6.0, 0.0], "spacing": 0.5}],
-        "rectangle": [],
-    }
-    data["start"] = {"kind": "integer", "x": [1.0, 4.0], "y": [1.0, 4.0], "theta": [0.0, 6.28]}
+    data = small_data()
     path = tmp_path_factory.mktemp("scenario") / "small.toml"
     from test_scenario import _toml
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import safetensors.numpy
 
+from conftest import small_data
 from lyapunav import Scenario, load_agent, load_analysis, training
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
@@ -22,7 +23,7 @@ from lyapunav.focus import capacity_for, focus_mask
 from lyapunav.lyapunov import analyze
 from lyapunav.presets import Preset
 from lyapunav.tracking import COLUMNS, StabilityMetrics, TrackingSpec, better
-from test_focus import SMALL, small_data
+from test_focus import SMALL
 
 #: Shared by every run here and in test_improve.py, so that they share compiled programs: the
 #: trainer (the same preset but for its limits, two seeds, chunks of 1,000 steps, which is what
