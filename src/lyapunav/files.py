@@ -97,3 +97,11 @@ def parse_toml(text: str, source: str, error: type[LyapunavError]) -> dict[str, 
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(located(source, None, f"not valid TOML ({exc})")) from None
+
+
+def require_empty_folder(out: Path, error: type[Exception], problem: str) -> None:
+    """Raise ``error("<out>: <problem>")`` unless ``out`` is missing or an empty folder, so that
+    a command never writes into earlier results."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise error(f"{out}: {problem}")

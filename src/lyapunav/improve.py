@@ -48,7 +48,7 @@ from typing import Any
 from lyapunav.agent import Agent, load_agent, save_agent, to_json
 from lyapunav.compare import NAVIGATION_THRESHOLD
 from lyapunav.errors import PresetError, located
-from lyapunav.files import atomic_write
+from lyapunav.files import atomic_write, require_empty_folder
 from lyapunav.focus import DEFAULT_SHARE, check_share, focus_mask
 from lyapunav.tracking import StabilityMetrics, TrackingSpec
 
@@ -138,11 +138,6 @@ def _check(rounds: int, steps: int, seeds: int) -> None:
             raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
 
 
-def _fresh(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise PresetError(located(out, None, "already exists and is not empty"))
-
-
 def improve(
     agent: Agent | str | Path,
     *,
@@ -174,7 +169,7 @@ def improve(
     if tracking is None:  # every 10 episodes on a 0.25 m grid, at the judging horizon
         tracking = TrackingSpec(DEFAULT_TRACKING.every, DEFAULT_TRACKING.grid_step, horizon)
     out = Path(out)
-    _fresh(out)
+    require_empty_folder(out, PresetError, "already exists and is not empty")
     say = log or (lambda message: None)
     start = agent if isinstance(agent, Agent) else load_agent(agent)
     best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis")

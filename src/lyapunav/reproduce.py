@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from lyapunav.errors import LyapunavError
-from lyapunav.files import atomic_write
+from lyapunav.files import atomic_write, require_empty_folder
 from lyapunav.scenario import Scenario
 
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
@@ -90,8 +90,7 @@ def reproduce(
     if len(seeds) < 1 or len(set(seeds)) != len(seeds):
         raise LyapunavError(f"seeds must be distinct, got {seeds}")
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise LyapunavError(f"{out}: the output folder exists and is not empty")
+    require_empty_folder(out, LyapunavError, "the output folder exists and is not empty")
     chosen = Scenario.resolve(scenario)
     all_overrides = {**(quick_overrides(preset) if quick else {}), **(overrides or {})}
     timings: dict[str, float] = {}

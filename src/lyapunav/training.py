@@ -65,7 +65,7 @@ from lyapunav.ddpg import (
     stop_reason,
 )
 from lyapunav.errors import CheckpointError, LyapunavError, PresetError, located
-from lyapunav.files import atomic_write, read_document
+from lyapunav.files import atomic_write, read_document, require_empty_folder
 from lyapunav.focus import DEFAULT_SHARE, focus_from_analysis, no_focus
 from lyapunav.presets import Preset
 from lyapunav.scenario import Scenario
@@ -653,9 +653,8 @@ def _check_options(seeds: Sequence[int], chunk_steps: int, checkpoint_every: int
 
 
 def _fresh_folder(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        problem = "already exists and is not empty (use --resume to continue it)"
-        raise PresetError(located(out, None, problem))
+    problem = "already exists and is not empty (use --resume to continue it)"
+    require_empty_folder(out, PresetError, problem)
 
 
 def resolve_seeds(seeds: int | Sequence[int], seed: int = 0) -> list[int]:
@@ -813,7 +812,7 @@ def _analysis(focus: Any) -> tuple[Any, str | None]:
 
 
 def _check_same_scenario(analysis: Scenario, agent: Scenario, where: str | None) -> None:
-    if analysis.to_dict() != agent.to_dict():
+    if analysis != agent:  # scenarios compare by content
         problem = f"analyzes scenario '{analysis.name}', not the agent's scenario '{agent.name}'"
         raise PresetError(located(where or "--focus", "scenario", problem))
 
