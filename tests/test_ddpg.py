@@ -324,3 +324,64 @@ def test_best_is_the_highest_moving_average_over_a_full_window(trained):
     # The window (3 episodes) is full from the third episode on.
     assert float(state.record.best_average_return[0]) == pytest.approx(averages[2:].max())
     assert not leaves_equal(agent(state.best_actor, 0), agent(state.learner.actor, 0))
+
+
+# -- the trust region on the actor (agent.anchor_weight, issue 7) -----------------------------
+
+
+def _anchor_case(trainer):
+    """A learner, a mini-batch and an anchor actor that differs from the learner's."""
+    learner = agent(trainer.init_population([0, 1]).learner, 0)
+    anchor = agent(trainer.init_population([5, 6]).learner, 0).actor
+    batch = jax.random.uniform(jax.random.key(3), (16, 11), minval=0.5, maxval=10.0)
+    return learner, batch.at[:, TERMINAL].set(0.0), anchor
+
+
+def test_anchor_weight_zero_leaves_the_update_unchanged(trainer):
+    learner, batch, anchor = _anchor_case(trainer)
+    plain, plain_losses = trainer.update(learner, batch)
+    with_anchor, losses = trainer.update(learner, batch, anchor)
+    assert leaves_equal(plain, with_anchor)
+    np.testing.assert_array_equal(np.asarray(plain_losses), np.asarray(losses))
+
+
+def test_anchor_adds_its_penalty_to_the_actor_loss(trainer):
+    weight = 7.0
+    anchored = DDPG(small_preset(**{"agent.anchor_weight": weight}), trainer.scenario)
+    learner, batch, anchor = _anchor_case(trainer)
+    _, plain = trainer.update(learner, batch)
+    new, losses = anchored.update(learner, batch, anchor)
+    # The critic step does not depend on the anchor: the same critic, the same Q.
+    critic, _ = trainer.update(learner, batch)
+    assert leaves_equal(new.critic, critic.critic)
+    apply = trainer.networks.actor_apply
+    observation = batch[:, OBSERVATION]
+    gap = apply(learner.actor, observation) - apply(anchor, observation)
+    penalty = weight * float(jnp.mean(gap**2))
+    assert penalty > 1e-3
+    np.testing.assert_allclose(float(losses[2]), float(plain[2]), rtol=1e-6)  # mean Q
+    np.testing.assert_allclose(float(losses[1]), float(plain[1]) + penalty, rtol=1e-5)
+
+
+def test_anchor_pulls_the_actor_towards_the_anchor(trainer):
+    """Gradient steps on the penalty alone (a strong weight) bring pi towards pi_a."""
+    anchored = DDPG(small_preset(**{"agent.anchor_weight": 1e4}), trainer.scenario)
+    learner, batch, anchor = _anchor_case(trainer)
+    apply = trainer.networks.actor_apply
+    observation = batch[:, OBSERVATION]
+
+    def gap(actor):
+        return float(jnp.mean((apply(actor, observation) - apply(anchor, observation)) ** 2))
+
+    before = gap(learner.actor)
+    for _ in range(50):
+        learner, _ = anchored.update(learner, batch, anchor)
+    assert gap(learner.actor) < 0.5 * before
+
+
+def test_training_without_tracking_anchors_to_the_agent_it_started_from(trainer):
+    """A continued run holds its start as the anchor (the best-stable slot) until tracked."""
+    state = trainer.init_population([0, 1])
+    start = agent(trainer.init_population([9, 9]).learner, 0)
+    state = trainer.start_from(state, start.actor, start.critic)
+    assert leaves_equal(agent(state.tracking.best_actor, 1), start.actor)

@@ -13,7 +13,7 @@ from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
 from lyapunav.focus import focus_mask
-from lyapunav.improve import CANDIDATE_KINDS, improve
+from lyapunav.improve import ANCHOR_WEIGHT, CANDIDATE_KINDS, improve, retraining_runs
 from lyapunav.tracking import StabilityMetrics
 from test_focus import SMALL
 from test_tracking import GRID_STEP, HORIZON, SEEDS, TRACKING, same_weights, undertrained
@@ -84,6 +84,16 @@ def test_improve_json_lists_every_round_and_its_candidates(improved):
         assert focused_on.statistics["violating"] == best["violating"]
         assert entry["focus_starts"] == int(focus_mask(focused_on).sum()) > 0
         seeds = {number * SEEDS + index for index in range(SEEDS)}
+        # the first half of the seeds (rounded up) retrain within the trust region, the rest free
+        first = sorted(seeds)[: (SEEDS + 1) // 2]
+        assert entry["runs"] == [
+            {"name": "anchored", "anchor_weight": ANCHOR_WEIGHT, "seeds": first},
+            {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
+        ]
+        run_of = {f"seed-{n}": run["name"] for run in entry["runs"] for n in run["seeds"]}
+        for run in entry["runs"]:  # each run trained with its own anchor weight
+            preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
+            assert preset["preset"]["agent"]["anchor_weight"] == run["anchor_weight"]
         names = [candidate["name"] for candidate in entry["candidates"]]
         assert len(names) == len(set(names))
         for seed in seeds:  # every seed's last agent is a candidate
@@ -93,7 +103,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved):
             assert int(seed.removeprefix("seed-")) in seeds and kind in CANDIDATE_KINDS
             judged = folder / "candidates" / f"{seed}-{kind}"
             assert violating(judged) == candidate["violating"]
-            assert Path(candidate["path"]) == (folder / "training" / seed / kind)
+            assert Path(candidate["path"]) == folder / f"training-{run_of[seed]}" / seed / kind
             assert candidate["navigating"] == candidate["goal"] + candidate["exit"]
         # the round keeps the better of what it continued and its candidates (earlier on a tie)
         for candidate in entry["candidates"]:
@@ -175,3 +185,29 @@ def test_cli_improve(start, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("lyapunav: error: ")
     assert str(out) in err[0] and "not empty" in err[0]
+
+
+@pytest.mark.usefixtures("_keep_xla_flags")
+@pytest.mark.parametrize(
+    ("extra", "named"),
+    [
+        (["--anchor-weight", "-1"], "--anchor-weight"),
+        (["--set", "agent.anchor_weight=5.0"], "--anchor-weight"),
+        (["--anchored-share", "1.5"], "--anchored-share"),
+    ],
+)
+def test_cli_improve_refuses_a_bad_trust_region(start, tmp_path, capsys, extra, named):
+    out = tmp_path / "refused"
+    assert main(["improve", str(start), "--quiet", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lyapunav: error: ") and named in err[0]
+    assert not out.exists()
+
+
+def test_a_share_of_each_rounds_seeds_retrains_within_the_trust_region():
+    assert retraining_runs(10, 2, 100.0) == [("anchored", 100.0, [10]), ("free", 0.0, [11])]
+    assert retraining_runs(10, 3, 5.0) == [("anchored", 5.0, [10, 11]), ("free", 0.0, [12])]
+    assert retraining_runs(0, 1, 100.0) == [("anchored", 100.0, [0])]
+    assert retraining_runs(0, 4, 100.0, 1.0) == [("anchored", 100.0, [0, 1, 2, 3])]
+    assert retraining_runs(0, 4, 100.0, 0.0) == [("free", 0.0, [0, 1, 2, 3])]
+    assert retraining_runs(0, 4, 0.0, 1.0) == [("free", 0.0, [0, 1, 2, 3])]

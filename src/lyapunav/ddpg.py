@@ -470,10 +470,14 @@ class DDPG:
         )
 
     # -- one gradient step --------------------------------------------------------------------
-    def update(self, learner: Learner, batch: jnp.ndarray) -> tuple[Learner, jnp.ndarray]:
+    def update(
+        self, learner: Learner, batch: jnp.ndarray, anchor: Params | None = None
+    ) -> tuple[Learner, jnp.ndarray]:
         """One DDPG gradient step on a mini-batch: critic, actor, then soft target update.
 
-        Returns the new learner and (critic loss, actor loss, mean Q(s, pi(s))).
+        With ``agent.anchor_weight`` w > 0 the actor's loss gains w mean((pi(s) - pi_a(s))^2),
+        pi_a the ``anchor`` actor (a trust region around it). Returns the new learner and
+        (critic loss, actor loss, mean Q(s, pi(s))).
         """
         agent = self.preset.agent
         actor_apply, critic_apply = self.networks.actor_apply, self.networks.critic_apply
@@ -496,10 +500,20 @@ class DDPG:
         )
         critic = optax.apply_updates(learner.critic, step)
 
-        def actor_loss(actor):
-            return -jnp.mean(critic_apply(critic, observation, actor_apply(actor, observation)))
+        anchored = agent.anchor_weight > 0 and anchor is not None
+        anchor_action = actor_apply(anchor, observation) if anchored else None
 
-        actor_value, gradient = jax.value_and_grad(actor_loss)(learner.actor)
+        def actor_loss(actor):
+            action = actor_apply(actor, observation)
+            q_value = jnp.mean(critic_apply(critic, observation, action))
+            loss = -q_value
+            if anchored:
+                loss = loss + agent.anchor_weight * jnp.mean((action - anchor_action) ** 2)
+            return loss, q_value
+
+        (actor_value, q_value), gradient = jax.value_and_grad(actor_loss, has_aux=True)(
+            learner.actor
+        )
         step, actor_optimizer = self.actor_optimizer.update(
             gradient, learner.actor_optimizer, learner.actor
         )
@@ -513,7 +527,7 @@ class DDPG:
             actor_optimizer,
             critic_optimizer,
         )
-        return new, jnp.stack([critic_value, actor_value, -actor_value])
+        return new, jnp.stack([critic_value, actor_value, q_value])
 
     # -- one agent step -----------------------------------------------------------------------
     def stored_reward(self, reward: jnp.ndarray) -> jnp.ndarray:
@@ -583,7 +597,9 @@ class DDPG:
         warm_start = min(agent.warm_start_steps, agent.experience_buffer_length)
         learn = active & (buffer.size >= max(agent.mini_batch_size, warm_start))
         updated, losses = self.update(
-            learner, buffer_sample(buffer, batch_key, agent.mini_batch_size)
+            learner,
+            buffer_sample(buffer, batch_key, agent.mini_batch_size),
+            state.tracking.best_actor,
         )
         learner = _where(learn, updated, learner)
 

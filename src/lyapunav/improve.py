@@ -8,8 +8,9 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    the feasible starts, :data:`lyapunav.compare.NAVIGATION_THRESHOLD`);
 3. otherwise retrains it (:func:`lyapunav.training.train_from`), a share of the episodes starting
    in the violation zones and at the collision starts of that analysis, for ``steps`` agent
-   steps per seed, several seeds at once, tracking the stability every 10 episodes on a 0.25 m
-   grid (:data:`DEFAULT_TRACKING`);
+   steps per seed, several seeds at once: half of them (``anchored_share``, rounded up) within a
+   trust region around the best-stable agent (``agent.anchor_weight``), the others freely; every
+   seed's stability is tracked every 5 episodes on the judging grid itself (:data:`TRACK_EVERY`);
 4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
    best agent seen so far: the fewest violating starts, then the most goal-or-exit starts
    (the order of :mod:`lyapunav.tracking`), the agent it started from included.
@@ -27,10 +28,25 @@ From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%
 2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
 with 1,000-step episodes.
 
+**Decisions (fine-tuning a good agent, measured on the paper's map, issue 7).** From an agent
+with 133 violating starts (goal 98.8%), free retraining makes things worse at once: as soon as
+learning starts, every tracked snapshot of 4 seeds had about 180 to 15,000 violating starts, also
+with the actor's learn rate at 1e-5 and the noise at 0.1, and no candidate beat the start. The actor
+follows the errors of a critic refitted to a fresh buffer. Hence the trust region, the actor's
+loss plus w mean((pi(s) - pi_a(s))^2) with pi_a the best-stable snapshot so far (it moves when a
+snapshot improves): with w = 100 and the noise at Table 3's 0.1 (:data:`RETRAINING_NOISE`; the
+presets start higher, for exploring from scratch), the same 4 seeds found 100, 110, 123 and 132
+(w = 10: 122 to 143; w = 30 from 100: 97). A trust region around a poor agent learns too slowly
+(a deliberately undertrained agent did not improve), so half of the seeds retrain freely and
+selection keeps whichever is better. The snapshots are judged on the judging grid itself: the
+0.25 m grid saw 29 of the 133 agent's violations, and every 0.25 m best-stable was the start.
+Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
+
 The result folder::
 
     <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
-    <out>/round-<r>/training/       the retraining run (lyapunav.training)
+    <out>/round-<r>/training-anchored/   the retraining run within the trust region
+    <out>/round-<r>/training-free/       the retraining run without (lyapunav.training)
     <out>/round-<r>/candidates/<seed-k-kind>/    the candidates' analyses
     <out>/best/agent.*              the best agent, with the history in its metadata
     <out>/best/analysis/            its analysis on the judging grid
@@ -39,6 +55,7 @@ The result folder::
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -57,8 +74,14 @@ FORMAT_VERSION = 1
 DEFAULT_ROUNDS = 3
 DEFAULT_STEPS = 50_000
 DEFAULT_SEEDS = 2
-#: The stability tracking of the retraining (see the module docstring).
-DEFAULT_TRACKING = TrackingSpec(every=10, grid_step=0.25)
+#: Episodes between the tracked snapshots of a retraining (on the judging grid by default).
+TRACK_EVERY = 5
+#: The trust region of the retraining (``agent.anchor_weight``, see the Decisions).
+ANCHOR_WEIGHT = 100.0
+#: The share of each round's seeds that retrain within the trust region (rounded up).
+ANCHORED_SHARE = 0.5
+#: The exploration noise of the retraining (Table 3's variance, a standard deviation).
+RETRAINING_NOISE = 0.1
 #: Steps after the judging horizon at which retraining episodes are cut.
 EPISODE_MARGIN = 50
 #: Transitions collected before the first gradient step of a retraining.
@@ -150,6 +173,8 @@ def improve(
     grid_step: float = 0.1,
     horizon: int = 200,
     overrides: dict[str, Any] | None = None,
+    anchor_weight: float = ANCHOR_WEIGHT,
+    anchored_share: float = ANCHORED_SHARE,
     tracking: TrackingSpec | None = None,
     progress: Callable | None = None,
     log: Log | None = None,
@@ -159,15 +184,26 @@ def improve(
 
     ``steps``: agent steps per seed and round; ``seeds``: agents retrained per round (round r
     uses seeds ``seed + r * seeds`` onwards); ``overrides``: preset keys for the retraining
-    (the agent's own preset otherwise); ``grid_step`` and ``horizon``: the judging analysis.
+    (the agent's own preset otherwise); ``anchor_weight``: the trust region of a share
+    ``anchored_share`` of the seeds (:func:`retraining_runs`; 0: every seed free);
+    ``grid_step`` and ``horizon``: the judging analysis.
     """
     from lyapunav import training
 
     began = time.perf_counter()
     _check(rounds, steps, seeds)
+    if "agent.anchor_weight" in (overrides or {}):
+        problem = "is set by --anchor-weight (the free half of the seeds has none)"
+        raise PresetError(located("--set agent.anchor_weight", None, problem))
+    if not anchor_weight >= 0:
+        problem = f"must be 0 (off) or positive (got {anchor_weight!r})"
+        raise PresetError(located("--anchor-weight", None, problem))
+    if not 0 <= anchored_share <= 1:
+        problem = f"must be between 0 and 1 (got {anchored_share!r})"
+        raise PresetError(located("--anchored-share", None, problem))
     check_share(focus_share)
-    if tracking is None:  # every 10 episodes on a 0.25 m grid, at the judging horizon
-        tracking = TrackingSpec(DEFAULT_TRACKING.every, DEFAULT_TRACKING.grid_step, horizon)
+    if tracking is None:  # every TRACK_EVERY episodes on the judging grid
+        tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
     out = Path(out)
     require_empty_folder(out, PresetError, "already exists and is not empty")
     say = log or (lambda message: None)
@@ -183,23 +219,26 @@ def improve(
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
         started = time.perf_counter()
-        overrides_round = {
-            **retraining_overrides(horizon, steps),
-            **(overrides or {}),
-            "training.max_total_steps": steps,
-        }
-        result = training.train_from(
-            best.agent,
-            out=folder / "training",
-            focus=best.analysis,
-            focus_share=focus_share,
-            overrides=overrides_round,
-            seeds=seeds,
-            seed=seed + round_number * seeds,
-            tracking=tracking,
-            tensorboard=False,
-            progress=progress,
-        )
+        plan = retraining_runs(seed + round_number * seeds, seeds, anchor_weight, anchored_share)
+        runs = [
+            training.train_from(
+                best.agent,
+                out=folder / f"training-{kind}",
+                focus=best.analysis,
+                focus_share=focus_share,
+                overrides={
+                    **retraining_overrides(horizon, steps),
+                    **(overrides or {}),
+                    "training.max_total_steps": steps,
+                    "agent.anchor_weight": weight,
+                },
+                seeds=run_seeds,
+                tracking=tracking,
+                tensorboard=False,
+                progress=progress,
+            )
+            for kind, weight, run_seeds in plan
+        ]
         trained = time.perf_counter() - started
         candidates = [
             judge(
@@ -209,6 +248,7 @@ def improve(
                 horizon,
                 folder / "candidates" / f"seed-{status.seed}-{kind}",
             )
+            for result in runs
             for status in result.agents
             for kind in CANDIDATE_KINDS
             if _new_candidate(status, kind)
@@ -223,6 +263,10 @@ def improve(
                 "round": round_number,
                 "continued": best.name,
                 "focus_starts": int(focus_mask(best.analysis).sum()),
+                "runs": [
+                    {"name": name, "anchor_weight": weight, "seeds": numbers}
+                    for name, weight, numbers in plan
+                ],
                 "candidates": [candidate.to_dict() for candidate in candidates],
                 "best": chosen.name,
                 "training_s": trained,
@@ -238,11 +282,25 @@ def improve(
         "focus_share": focus_share,
         "seeds_per_round": seeds,
         "seed": seed,
+        "anchor_weight": anchor_weight,
+        "anchored_share": anchored_share,
         "overrides": {**retraining_overrides(horizon, steps), **(overrides or {})},
         "tracking": tracking.to_dict(),
     }
     _save(out, best, history, elapsed, settings)
     return ImproveResult(out, best, history, elapsed)
+
+
+def retraining_runs(
+    first: int, seeds: int, anchor_weight: float, anchored_share: float = ANCHORED_SHARE
+) -> list[tuple[str, float, list[int]]]:
+    """The retraining runs of a round: (name, anchor weight, seeds). The first ``anchored_share``
+    of the seeds, rounded up, retrain within the trust region around the best-stable agent, the
+    others freely (the module's Decisions); with ``anchor_weight`` 0 every seed is free."""
+    numbers = list(range(first, first + seeds))
+    anchored = math.ceil(seeds * anchored_share) if anchor_weight > 0 else 0
+    runs = [("anchored", anchor_weight, numbers[:anchored]), ("free", 0.0, numbers[anchored:])]
+    return [run for run in runs if run[2]]
 
 
 def retraining_overrides(horizon: int, steps: int) -> dict[str, Any]:
@@ -251,12 +309,13 @@ def retraining_overrides(horizon: int, steps: int) -> dict[str, Any]:
     return {
         "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
         "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
+        "agent.noise.variance": RETRAINING_NOISE,
     }
 
 
 def _new_candidate(status: Any, kind: str) -> bool:
     """Whether a seed saved this kind of agent, other than the agent it started from (a
-    best-stable agent at episode 0 is the start: retraining never beat it on the coarse grid)."""
+    best-stable agent at episode 0 is the start: no tracked snapshot beat it)."""
     if kind == "best-stable":
         return status.best_stable is not None and status.best_stable.episode > 0
     return True

@@ -81,6 +81,11 @@ class AgentSpec(_Strict):
     #: agent from an empty buffer (lyapunav.training.train_from) wants more: the first gradient
     #: steps otherwise fit the critic to a few hundred correlated transitions.
     warm_start_steps: Annotated[int, Field(ge=0)] = 0
+    #: Weight w of a trust region on the actor: its loss gains w mean((pi(s) - pi_a(s))^2), pi_a
+    #: the best-stable snapshot so far (lyapunav.tracking), or the agent a continued run started
+    #: from while none is tracked. 0: off, as in the paper. Fine-tuning a good agent needs it:
+    #: without it the first gradient steps follow the critic's errors away from the agent.
+    anchor_weight: NonNegative = 0.0
 
 
 class NetworkTrainingSpec(_Strict):

@@ -29,13 +29,28 @@ def improve_command(
     ] = Path("improved"),
     grid_step: Annotated[float, typer.Option(help="Grid of the judging analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19 in the judging analysis.")] = 200,
+    anchor_weight: Annotated[
+        float,
+        typer.Option(
+            "--anchor-weight",
+            help="Weight of the trust region around the best-stable agent (0: none).",
+        ),
+    ] = 100.0,
+    anchored_share: Annotated[
+        float,
+        typer.Option("--anchored-share", help="Share of the seeds in the trust region."),
+    ] = 0.5,
     track_every: Annotated[
         int,
         typer.Option("--track-every", help="Track the stability every K episodes (0: off)."),
-    ] = 10,
+    ] = 5,
     track_grid_step: Annotated[
-        float, typer.Option("--track-grid-step", help="Grid step of the tracking analysis (m).")
-    ] = 0.25,
+        float | None,
+        typer.Option(
+            "--track-grid-step",
+            help="Grid step of the tracking analysis (m); default: the judging grid's.",
+        ),
+    ] = None,
     settings: Annotated[
         list[str] | None,
         typer.Option("--set", help="Override a preset field of the retraining: --set k=v."),
@@ -69,7 +84,11 @@ def improve_command(
             grid_step=grid_step,
             horizon=horizon,
             overrides=overrides,
-            tracking=TrackingSpec(track_every, track_grid_step, horizon),
+            anchor_weight=anchor_weight,
+            anchored_share=anchored_share,
+            tracking=TrackingSpec(
+                track_every, grid_step if track_grid_step is None else track_grid_step, horizon
+            ),
             progress=display,
             log=log,
         )
@@ -87,7 +106,7 @@ def improve_command(
 def _table(result) -> Table:
     table = Table(title=f"improve {result.folder}")
     for column in ("agent", "verdict", "violating", "area m²", "goal", "exit", "collision"):
-        table.add_column(column)
+        table.add_column(column, overflow="fold")
     judged = [row for entry in result.rounds for row in entry["candidates"]]
     for row in [result.best.to_dict(), *judged]:
         table.add_row(
