@@ -34,6 +34,12 @@ def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float
     return {**judged.to_dict(), "environment_steps": steps, "wall_s": wall}
 
 
+def trust_region(args: argparse.Namespace) -> dict:
+    """improve's trust-region arguments that were given (its defaults otherwise)."""
+    given = {"anchor_weight": args.anchor_weight, "anchored_share": args.anchored_share}
+    return {name: value for name, value in given.items() if value is not None}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="wide")
@@ -45,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=50_000, help="per agent and round")
     parser.add_argument("--improve-seeds", type=int, default=2)
     parser.add_argument("--focus-share", type=float, default=0.5)
+    parser.add_argument("--anchor-weight", type=float, default=None, help="improve's default")
+    parser.add_argument("--anchored-share", type=float, default=None, help="improve's default")
     parser.add_argument(
         "--improve-set", action="append", default=[], help="preset overrides of the retraining"
     )
@@ -80,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             seeds=args.improve_seeds,
             seed=1000 * (seed + 1),
             overrides=dict(parse_override(text) for text in args.improve_set),
+            **trust_region(args),
             log=print,
         )
         guided_wall = initial_wall + time.perf_counter() - began

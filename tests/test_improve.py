@@ -13,7 +13,13 @@ from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
 from lyapunav.focus import focus_mask
-from lyapunav.improve import ANCHOR_WEIGHT, CANDIDATE_KINDS, improve, retraining_runs
+from lyapunav.improve import (
+    ANCHOR_WEIGHT,
+    CANDIDATE_KINDS,
+    RETRAINING_NOISE,
+    improve,
+    retraining_runs,
+)
 from lyapunav.tracking import StabilityMetrics
 from test_focus import SMALL
 from test_tracking import GRID_STEP, HORIZON, SEEDS, TRACKING, same_weights, undertrained
@@ -65,8 +71,9 @@ def test_improve_reduces_the_violating_starts_of_an_undertrained_agent(improved)
     assert result.best.name != "start"
 
 
-def test_improve_json_lists_every_round_and_its_candidates(improved):
+def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     result, out, document, lines = improved
+    noise = load_agent(start).metadata["preset"]["agent"]["noise"]["variance"]
     assert document["format"] == "lyapunav-improve"
     assert document["settings"]["rounds"] == ROUNDS
     assert document["settings"]["steps_per_round"] == STEPS
@@ -91,9 +98,11 @@ def test_improve_json_lists_every_round_and_its_candidates(improved):
             {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
         ]
         run_of = {f"seed-{n}": run["name"] for run in entry["runs"] for n in run["seeds"]}
-        for run in entry["runs"]:  # each run trained with its own anchor weight
+        for run in entry["runs"]:  # each run trained with its own anchor weight and noise
             preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
             assert preset["preset"]["agent"]["anchor_weight"] == run["anchor_weight"]
+            expected = RETRAINING_NOISE if run["name"] == "anchored" else noise
+            assert preset["preset"]["agent"]["noise"]["variance"] == expected
         names = [candidate["name"] for candidate in entry["candidates"]]
         assert len(names) == len(set(names))
         for seed in seeds:  # every seed's last agent is a candidate

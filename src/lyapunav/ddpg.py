@@ -340,8 +340,9 @@ def fresh_tracking(actor: Params, critic: Params) -> Tracking:
 
 
 def take_snapshot(tracking: Tracking, learner: Learner, record: Record, done) -> Tracking:
-    """Keep the weights at the first episode end at or after ``next_episode``."""
-    take = done & (record.episodes >= tracking.next_episode)
+    """Keep the weights at the first episode end at or after ``next_episode`` once learning has
+    started (before the first gradient step the weights are still those the run started with)."""
+    take = done & (record.episodes >= tracking.next_episode) & (record.gradient_steps > 0)
     return tracking._replace(
         next_episode=jnp.where(take, NO_SNAPSHOT, tracking.next_episode),
         actor=_where(take, learner.actor, tracking.actor),

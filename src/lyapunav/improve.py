@@ -28,19 +28,21 @@ From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%
 2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
 with 1,000-step episodes.
 
-**Decisions (fine-tuning a good agent, measured on the paper's map, issue 7).** From an agent
-with 133 violating starts (goal 98.8%), free retraining makes things worse at once: as soon as
-learning starts, every tracked snapshot of 4 seeds had about 180 to 15,000 violating starts, also
-with the actor's learn rate at 1e-5 and the noise at 0.1, and no candidate beat the start. The actor
-follows the errors of a critic refitted to a fresh buffer. Hence the trust region, the actor's
-loss plus w mean((pi(s) - pi_a(s))^2) with pi_a the best-stable snapshot so far (it moves when a
-snapshot improves): with w = 100 and the noise at Table 3's 0.1 (:data:`RETRAINING_NOISE`; the
-presets start higher, for exploring from scratch), the same 4 seeds found 100, 110, 123 and 132
-(w = 10: 122 to 143; w = 30 from 100: 97). A trust region around a poor agent learns too slowly
-(a deliberately undertrained agent did not improve), so half of the seeds retrain freely and
-selection keeps whichever is better. The snapshots are judged on the judging grid itself: the
-0.25 m grid saw 29 of the 133 agent's violations, and every 0.25 m best-stable was the start.
-Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
+**Decisions (fine-tuning a good agent, measured on the paper's map, issue 7).** From an agent with
+133 violating starts (goal 98.8%), free retraining makes things worse at once: as soon as learning
+starts, every tracked snapshot of 4 seeds had about 180 to 15,000 violating starts, also with the
+actor's learn rate at 1e-5 and the noise at 0.1, and no candidate beat the start. The actor follows
+the errors of a critic refitted to a fresh buffer. Hence the trust region, the actor's loss plus w
+mean((pi(s) - pi_a(s))^2) with pi_a the best-stable snapshot so far (it moves when a snapshot
+improves): with w = 100 and the noise at Table 3's 0.1 (:data:`RETRAINING_NOISE`; the presets start
+higher, for exploring from scratch), the same 4 seeds found 100, 123, 132 and 132 (w = 10: 122,
+127, 143 and 280; w = 30, from the 100 agent: 97 at best). A trust region around a poor agent
+learns too slowly (a deliberately undertrained agent did not improve), so half of the seeds retrain
+freely, with their preset's noise, and selection keeps whichever is better. With the noise at 0.1
+for the free seeds too, an agent at 2,965 violating starts only reached 2,167 in 3 rounds (202 in 4
+with free seeds at the preset's 0.5). The snapshots are judged on the judging grid itself: the 0.25
+m grid saw 29 of the 133 agent's violations, and every 0.25 m best-stable was the start. Tracking
+on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
 
 The result folder::
 
@@ -227,7 +229,7 @@ def improve(
                 focus=best.analysis,
                 focus_share=focus_share,
                 overrides={
-                    **retraining_overrides(horizon, steps),
+                    **retraining_overrides(horizon, steps, anchored=weight > 0),
                     **(overrides or {}),
                     "training.max_total_steps": steps,
                     "agent.anchor_weight": weight,
@@ -285,6 +287,10 @@ def improve(
         "anchor_weight": anchor_weight,
         "anchored_share": anchored_share,
         "overrides": {**retraining_overrides(horizon, steps), **(overrides or {})},
+        "anchored_overrides": {
+            **retraining_overrides(horizon, steps, anchored=True),
+            **(overrides or {}),
+        },
         "tracking": tracking.to_dict(),
     }
     _save(out, best, history, elapsed, settings)
@@ -303,14 +309,17 @@ def retraining_runs(
     return [run for run in runs if run[2]]
 
 
-def retraining_overrides(horizon: int, steps: int) -> dict[str, Any]:
-    """The preset overrides of every retraining (the module's Decisions); the warm start is at
-    most a fifth of the retraining's steps."""
-    return {
+def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> dict[str, Any]:
+    """The preset overrides of a retraining (the module's Decisions): the warm start is at most a
+    fifth of the retraining's steps; within the trust region the noise is Table 3's, a free
+    retraining explores with its preset's."""
+    overrides: dict[str, Any] = {
         "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
         "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
-        "agent.noise.variance": RETRAINING_NOISE,
     }
+    if anchored:
+        overrides["agent.noise.variance"] = RETRAINING_NOISE
+    return overrides
 
 
 def _new_candidate(status: Any, kind: str) -> bool:

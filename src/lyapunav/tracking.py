@@ -3,7 +3,8 @@
 Every ``every`` episodes the training program keeps a snapshot of the weights at an episode's end
 (:class:`lyapunav.ddpg.Tracking`): at the first episode end at least ``every`` episodes after the
 previous snapshot, once the host has analyzed that one (so a chunk holding many short episodes
-delays the next snapshot rather than skipping one). Between chunks the host runs the Lyapunov
+delays the next snapshot rather than skipping one), and not before the first gradient step (the
+weights are the start's until then). Between chunks the host runs the Lyapunov
 analysis of the snapshot on a coarse grid (default 0.5 m, n = 200; :func:`lyapunov.analyze`, the
 very function a separate analysis runs, on the weights where they lie, on the device) and logs
 what it found:
