@@ -385,3 +385,63 @@ def test_training_without_tracking_anchors_to_the_agent_it_started_from(trainer)
     start = agent(trainer.init_population([9, 9]).learner, 0)
     state = trainer.start_from(state, start.actor, start.critic)
     assert leaves_equal(agent(state.tracking.best_actor, 1), start.actor)
+
+
+# -- the noise at an episode start (noise.episode_start) ---------------------------------------
+
+
+def test_stationary_std_is_the_long_run_spread_of_the_ou_noise():
+    from lyapunav.ddpg import ou_stationary_std
+
+    spec = NoiseSpec(variance=0.5, variance_decay_rate=0.0, mean=0.2)
+    noise = OUNoise(jnp.full((4000,), 0.2), jnp.asarray(0.5))
+    keys = jax.random.split(jax.random.key(0), 600)
+    for key in keys:  # 600 steps: about 9 time constants of 1 / (0.15 * 0.1) = 67 steps
+        noise = ou_noise_step(noise, key, spec, 0.1)
+    expected = ou_stationary_std(spec, 0.5, 0.1)
+    assert expected == pytest.approx(0.5 * math.sqrt(0.1 / (1 - (1 - 0.015) ** 2)))
+    np.testing.assert_allclose(float(jnp.std(noise.value)), expected, rtol=0.05)
+    np.testing.assert_allclose(float(jnp.mean(noise.value)), 0.2, atol=0.05)
+
+
+def test_episode_start_noise_is_the_mean_or_a_stationary_draw():
+    from lyapunav.ddpg import episode_start_noise, ou_stationary_std
+
+    noise = OUNoise(jnp.full((20000,), 0.7), jnp.asarray(0.3))
+    key = jax.random.key(1)
+    mean = NoiseSpec(mean=0.1)
+    np.testing.assert_array_equal(
+        np.asarray(episode_start_noise(noise, key, mean, 0.1)), np.float32(0.1)
+    )
+    stationary = NoiseSpec(mean=0.1, episode_start="stationary")
+    drawn = np.asarray(episode_start_noise(noise, key, stationary, 0.1))
+    # at the current sigma (0.3), not the preset's variance
+    np.testing.assert_allclose(drawn.std(), ou_stationary_std(stationary, 0.3, 0.1), rtol=0.03)
+    np.testing.assert_allclose(drawn.mean(), 0.1, atol=0.02)
+
+
+def test_episodes_start_with_stationary_noise_when_asked():
+    from lyapunav import Scenario
+    from lyapunav.ddpg import ou_stationary_std
+
+    preset = small_preset(**{"agent.noise.episode_start": "stationary"})
+    trainer = DDPG(preset, Scenario.paper())
+    state = trainer.init_population(list(range(64)))
+    spec = preset.agent.noise
+    first = np.asarray(state.noise.value)
+    # 64 seeds: the first episode's noise is spread, not at the mean
+    assert first.std() == pytest.approx(ou_stationary_std(spec, spec.variance, 0.1), rel=0.3)
+    plain = DDPG(small_preset(), Scenario.paper()).init_population(list(range(64)))
+    np.testing.assert_array_equal(np.asarray(plain.noise.value), spec.mean)
+
+
+def test_stationary_noise_needs_a_mean_attraction():
+    from lyapunav.errors import PresetError
+
+    with pytest.raises(PresetError, match="stationary"):
+        small_preset(
+            **{
+                "agent.noise.episode_start": "stationary",
+                "agent.noise.mean_attraction_constant": 0.0,
+            }
+        )

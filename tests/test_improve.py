@@ -15,8 +15,8 @@ from lyapunav.errors import PresetError
 from lyapunav.focus import focus_mask
 from lyapunav.improve import (
     ANCHOR_WEIGHT,
+    ANCHORED_NOISE_START,
     CANDIDATE_KINDS,
-    RETRAINING_NOISE,
     improve,
     retraining_runs,
 )
@@ -73,7 +73,7 @@ def test_improve_reduces_the_violating_starts_of_an_undertrained_agent(improved)
 
 def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     result, out, document, lines = improved
-    noise = load_agent(start).metadata["preset"]["agent"]["noise"]["variance"]
+    noise = load_agent(start).metadata["preset"]["agent"]["noise"]
     assert document["format"] == "lyapunav-improve"
     assert document["settings"]["rounds"] == ROUNDS
     assert document["settings"]["steps_per_round"] == STEPS
@@ -101,8 +101,8 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         for run in entry["runs"]:  # each run trained with its own anchor weight and noise
             preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
             assert preset["preset"]["agent"]["anchor_weight"] == run["anchor_weight"]
-            expected = RETRAINING_NOISE if run["name"] == "anchored" else noise
-            assert preset["preset"]["agent"]["noise"]["variance"] == expected
+            episode_start = "mean" if run["name"] == "free" else ANCHORED_NOISE_START
+            assert preset["preset"]["agent"]["noise"] == {**noise, "episode_start": episode_start}
         names = [candidate["name"] for candidate in entry["candidates"]]
         assert len(names) == len(set(names))
         for seed in seeds:  # every seed's last agent is a candidate

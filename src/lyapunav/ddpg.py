@@ -33,7 +33,9 @@ updated in place): use the state it returns.
 - mini-batches are drawn uniformly with replacement from the filled part of the buffer;
 - the moving average is over the last min(episodes, window) returns (MATLAB's running average);
   the ``best`` agent is the one at the highest moving average over a full window;
-- the OU noise returns to its mean at each episode start; its sigma decays over all of training;
+- the OU noise returns to its mean at each episode start (or, with ``noise.episode_start =
+  "stationary"``, to a draw from its stationary distribution); its sigma decays over all of
+  training;
 - the buffer stores the action taken (noise added, clipped) and the reward as the critic learns
   it, ``reward_scale`` * r clipped at ``reward_clip`` (1 and none in the paper); the returns that
   are reported and stopped on are the scenario's own (Eq. 13).
@@ -227,6 +229,22 @@ def ou_noise_step(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_time: 
     return OUNoise(value, sigma)
 
 
+def ou_stationary_std(spec: NoiseSpec, sigma, sample_time: float):
+    """The standard deviation of the OU noise's stationary distribution at a constant sigma:
+    x <- a x + sigma sqrt(Ts) N(0, 1), a = 1 - theta Ts, has variance sigma^2 Ts / (1 - a^2)."""
+    decay = 1.0 - spec.mean_attraction_constant * sample_time
+    return sigma * math.sqrt(sample_time / (1.0 - decay * decay))
+
+
+def episode_start_noise(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_time: float):
+    """The noise's value at an episode start (``noise.episode_start``): its mean, as in MATLAB,
+    or a draw from its stationary distribution at the current sigma."""
+    if spec.episode_start == "mean":
+        return jnp.full_like(noise.value, spec.mean)
+    gaussian = jax.random.normal(key, noise.value.shape, noise.value.dtype)
+    return spec.mean + ou_stationary_std(spec, noise.sigma, sample_time) * gaussian
+
+
 def clip_by_tensor_norm(threshold: float) -> optax.GradientTransformation:
     """MATLAB's gradient threshold method "l2norm": each parameter tensor's gradient is rescaled
     on its own to an L2 norm of at most ``threshold`` (Tables 1-2, gradient threshold)."""
@@ -406,10 +424,7 @@ class DDPG:
             best_actor=actor,
             best_critic=critic,
             buffer=empty_buffer(self.preset.agent.experience_buffer_length),
-            noise=OUNoise(
-                jnp.asarray(self.preset.agent.noise.mean, jnp.float32),
-                jnp.asarray(self.preset.agent.noise.variance, jnp.float32),
-            ),
+            noise=self._first_noise(jax.random.fold_in(reset_key, 1)),
             episode=Episode(env_state, observation, jnp.zeros(()), jnp.zeros((), bool)),
             record=Record(
                 total_steps=zero,
@@ -425,6 +440,13 @@ class DDPG:
             tracking=fresh_tracking(actor, critic),
             key=jax.random.key_data(key),
         )
+
+    def _first_noise(self, key: jax.Array) -> OUNoise:
+        """The noise of the first episode: the preset's sigma, the value of an episode start."""
+        spec, sample_time = self.preset.agent.noise, self.preset.agent.sample_time
+        sigma = jnp.asarray(spec.variance, jnp.float32)
+        mean = OUNoise(jnp.asarray(spec.mean, jnp.float32), sigma)
+        return OUNoise(episode_start_noise(mean, key, spec, sample_time), sigma)
 
     def training_start(self, focus: StartFocus, key: jax.Array) -> jnp.ndarray:
         """A new episode's start: :func:`lyapunav.focus.training_start` for a focused trainer,
@@ -618,7 +640,10 @@ class DDPG:
             Episode(start_env, start_observation, jnp.zeros(()), jnp.zeros((), bool)),
             Episode(result.state, result.observation, episode_return, reached_goal),
         )
-        noise = noise._replace(value=jnp.where(done, agent.noise.mean, noise.value))
+        start_noise = episode_start_noise(
+            noise, jax.random.fold_in(reset_key, 1), agent.noise, agent.sample_time
+        )
+        noise = noise._replace(value=jnp.where(done, start_noise, noise.value))
         new_state = TrainState(
             learner=learner,
             best_actor=_where(improved, learner.actor, state.best_actor),

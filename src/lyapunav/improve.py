@@ -34,15 +34,19 @@ starts, every tracked snapshot of 4 seeds had about 180 to 15,000 violating star
 actor's learn rate at 1e-5 and the noise at 0.1, and no candidate beat the start. The actor follows
 the errors of a critic refitted to a fresh buffer. Hence the trust region, the actor's loss plus w
 mean((pi(s) - pi_a(s))^2) with pi_a the best-stable snapshot so far (it moves when a snapshot
-improves): with w = 100 and the noise at Table 3's 0.1 (:data:`RETRAINING_NOISE`; the presets start
-higher, for exploring from scratch), the same 4 seeds found 100, 123, 132 and 132 (w = 10: 122,
-127, 143 and 280; w = 30, from the 100 agent: 97 at best). A trust region around a poor agent
-learns too slowly (a deliberately undertrained agent did not improve), so half of the seeds retrain
-freely, with their preset's noise, and selection keeps whichever is better. With the noise at 0.1
-for the free seeds too, an agent at 2,965 violating starts only reached 2,167 in 3 rounds (202 in 4
-with free seeds at the preset's 0.5). The snapshots are judged on the judging grid itself: the 0.25
-m grid saw 29 of the 133 agent's violations, and every 0.25 m best-stable was the start. Tracking
-on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
+improves): with w = 100 (and the noise at 0.1) the same 4 seeds found 100, 123, 132 and 132 (w =
+10: 122, 127, 143 and 280; w = 30, from the 100 agent: 97 at best). Exploration still matters
+within the trust region: from an agent at 91, 2 anchored seeds per round reached 90 in 4 rounds
+with the noise at 0.1, and 86, 81, 80 in 3 rounds with the preset's 0.5; with each episode's noise
+starting from the noise's stationary distribution (:data:`ANCHORED_NOISE_START`) rather than at 0,
+the first round reached 77. The OU noise otherwise needs tens of steps to spread out, and the
+collisions in the zones come within the first few. A trust region around a poor agent learns too
+slowly (a deliberately undertrained agent did not improve), so half of the seeds retrain freely,
+with their preset's noise, and selection keeps whichever is better. With the noise at 0.1 for the
+free seeds too, an agent at 2,965 violating starts only reached 2,167 in 3 rounds (202 in 4 with
+free seeds at the preset's 0.5). The snapshots are judged on the judging grid itself: in a free
+retraining of the 133 agent tracked on a 0.25 m grid (29 violating starts there), no tracked
+snapshot beat the start. Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
 
 The result folder::
 
@@ -82,8 +86,8 @@ TRACK_EVERY = 5
 ANCHOR_WEIGHT = 100.0
 #: The share of each round's seeds that retrain within the trust region (rounded up).
 ANCHORED_SHARE = 0.5
-#: The exploration noise of the retraining (Table 3's variance, a standard deviation).
-RETRAINING_NOISE = 0.1
+#: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
+ANCHORED_NOISE_START = "stationary"
 #: Steps after the judging horizon at which retraining episodes are cut.
 EPISODE_MARGIN = 50
 #: Transitions collected before the first gradient step of a retraining.
@@ -311,14 +315,14 @@ def retraining_runs(
 
 def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> dict[str, Any]:
     """The preset overrides of a retraining (the module's Decisions): the warm start is at most a
-    fifth of the retraining's steps; within the trust region the noise is Table 3's, a free
-    retraining explores with its preset's."""
+    fifth of the retraining's steps; within the trust region an episode's noise starts from the
+    noise's stationary distribution (:data:`ANCHORED_NOISE_START`)."""
     overrides: dict[str, Any] = {
         "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
         "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
     }
     if anchored:
-        overrides["agent.noise.variance"] = RETRAINING_NOISE
+        overrides["agent.noise.episode_start"] = ANCHORED_NOISE_START
     return overrides
 
 

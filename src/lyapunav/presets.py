@@ -22,7 +22,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from lyapunav.errors import PresetError, located
 from lyapunav.files import parse_toml, read_toml
@@ -59,6 +59,10 @@ class NoiseSpec(_Strict):
     variance: NonNegative = 0.1
     variance_decay_rate: Annotated[float, Field(ge=0, lt=1)] = 1e-5
     variance_min: NonNegative = 0.0
+    #: The noise's value when an episode starts: its ``mean`` (MATLAB), or a draw from its
+    #: stationary distribution (``stationary``), so that an episode's first actions are explored
+    #: as much as its later ones (the OU noise otherwise needs tens of steps to spread out).
+    episode_start: Literal["mean", "stationary"] = "mean"
 
 
 class AgentSpec(_Strict):
@@ -86,6 +90,16 @@ class AgentSpec(_Strict):
     #: from while none is tracked. 0: off, as in the paper. Fine-tuning a good agent needs it:
     #: without it the first gradient steps follow the critic's errors away from the agent.
     anchor_weight: NonNegative = 0.0
+
+    @model_validator(mode="after")
+    def _stationary_noise_exists(self) -> AgentSpec:
+        attraction = self.noise.mean_attraction_constant * self.sample_time
+        if self.noise.episode_start == "stationary" and not 0 < attraction < 2:
+            raise ValueError(
+                "noise.episode_start = 'stationary' needs 0 < mean_attraction_constant * "
+                f"sample_time < 2 (got {attraction!r}): the noise has no stationary distribution"
+            )
+        return self
 
 
 class NetworkTrainingSpec(_Strict):
