@@ -167,6 +167,18 @@ def _check(rounds: int, steps: int, seeds: int) -> None:
             raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
 
 
+def _check_trust_region(overrides, anchor_weight: float, anchored_share: float) -> None:
+    if "agent.anchor_weight" in (overrides or {}):
+        problem = "is set by --anchor-weight (the free seeds have none)"
+        raise PresetError(located("--set agent.anchor_weight", None, problem))
+    if not anchor_weight >= 0:
+        problem = f"must be 0 (off) or positive (got {anchor_weight!r})"
+        raise PresetError(located("--anchor-weight", None, problem))
+    if not 0 <= anchored_share <= 1:
+        problem = f"must be between 0 and 1 (got {anchored_share!r})"
+        raise PresetError(located("--anchored-share", None, problem))
+
+
 def improve(
     agent: Agent | str | Path,
     *,
@@ -198,15 +210,7 @@ def improve(
 
     began = time.perf_counter()
     _check(rounds, steps, seeds)
-    if "agent.anchor_weight" in (overrides or {}):
-        problem = "is set by --anchor-weight (the free half of the seeds has none)"
-        raise PresetError(located("--set agent.anchor_weight", None, problem))
-    if not anchor_weight >= 0:
-        problem = f"must be 0 (off) or positive (got {anchor_weight!r})"
-        raise PresetError(located("--anchor-weight", None, problem))
-    if not 0 <= anchored_share <= 1:
-        problem = f"must be between 0 and 1 (got {anchored_share!r})"
-        raise PresetError(located("--anchored-share", None, problem))
+    _check_trust_region(overrides, anchor_weight, anchored_share)
     check_share(focus_share)
     if tracking is None:  # every TRACK_EVERY episodes on the judging grid
         tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
@@ -246,19 +250,7 @@ def improve(
             for kind, weight, run_seeds in plan
         ]
         trained = time.perf_counter() - started
-        candidates = [
-            judge(
-                f"round-{round_number}/seed-{status.seed}/{kind}",
-                load_agent(result.agent_dir(status.seed, kind)),
-                grid_step,
-                horizon,
-                folder / "candidates" / f"seed-{status.seed}-{kind}",
-            )
-            for result in runs
-            for status in result.agents
-            for kind in CANDIDATE_KINDS
-            if _new_candidate(status, kind)
-        ]
+        candidates = _candidates(runs, f"round-{round_number}", folder, grid_step, horizon)
         chosen = best
         for candidate in candidates:
             say(_line(candidate))
@@ -324,6 +316,23 @@ def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> di
     if anchored:
         overrides["agent.noise.episode_start"] = ANCHORED_NOISE_START
     return overrides
+
+
+def _candidates(runs, name: str, folder: Path, grid_step: float, horizon: int) -> list[Judged]:
+    """Every new candidate of a round's retraining runs, judged on the judging grid."""
+    return [
+        judge(
+            f"{name}/seed-{status.seed}/{kind}",
+            load_agent(result.agent_dir(status.seed, kind)),
+            grid_step,
+            horizon,
+            folder / "candidates" / f"seed-{status.seed}-{kind}",
+        )
+        for result in runs
+        for status in result.agents
+        for kind in CANDIDATE_KINDS
+        if _new_candidate(status, kind)
+    ]
 
 
 def _new_candidate(status: Any, kind: str) -> bool:
