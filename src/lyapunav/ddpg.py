@@ -241,7 +241,8 @@ def episode_start_noise(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_
     or a draw from its stationary distribution at the current sigma."""
     if spec.episode_start == "mean":
         return jnp.full_like(noise.value, spec.mean)
-    gaussian = jax.random.normal(key, noise.value.shape, noise.value.dtype)
+    # the episode's reset key, folded: the start state's draw stays as it is without this noise
+    gaussian = jax.random.normal(jax.random.fold_in(key, 1), noise.value.shape, noise.value.dtype)
     return spec.mean + ou_stationary_std(spec, noise.sigma, sample_time) * gaussian
 
 
@@ -424,7 +425,7 @@ class DDPG:
             best_actor=actor,
             best_critic=critic,
             buffer=empty_buffer(self.preset.agent.experience_buffer_length),
-            noise=self._first_noise(jax.random.fold_in(reset_key, 1)),
+            noise=self._first_noise(reset_key),
             episode=Episode(env_state, observation, jnp.zeros(()), jnp.zeros((), bool)),
             record=Record(
                 total_steps=zero,
@@ -622,7 +623,7 @@ class DDPG:
         updated, losses = self.update(
             learner,
             buffer_sample(buffer, batch_key, agent.mini_batch_size),
-            state.tracking.best_actor,
+            state.tracking.best_actor if agent.anchor_weight > 0 else None,
         )
         learner = _where(learn, updated, learner)
 
@@ -640,9 +641,7 @@ class DDPG:
             Episode(start_env, start_observation, jnp.zeros(()), jnp.zeros((), bool)),
             Episode(result.state, result.observation, episode_return, reached_goal),
         )
-        start_noise = episode_start_noise(
-            noise, jax.random.fold_in(reset_key, 1), agent.noise, agent.sample_time
-        )
+        start_noise = episode_start_noise(noise, reset_key, agent.noise, agent.sample_time)
         noise = noise._replace(value=jnp.where(done, start_noise, noise.value))
         new_state = TrainState(
             learner=learner,
