@@ -241,7 +241,7 @@ def episode_start_noise(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_
     or a draw from its stationary distribution at the current sigma."""
     if spec.episode_start == "mean":
         return jnp.full_like(noise.value, spec.mean)
-    # the episode's reset key, folded: the start state's draw stays as it is without this noise
+    # folded, so that the reset key's own draw (the episode's start state) is not reused
     gaussian = jax.random.normal(jax.random.fold_in(key, 1), noise.value.shape, noise.value.dtype)
     return spec.mean + ou_stationary_std(spec, noise.sigma, sample_time) * gaussian
 
