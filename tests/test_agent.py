@@ -214,6 +214,37 @@ def test_wider_networks_round_trip(tmp_path, paper):
         load_agent(other)
 
 
+def test_direction_agents_round_trip(tmp_path, paper):
+    """inputs.action_encoding = "direction" is saved in the agent file (ActorAtan2) and loaded
+    back; a file whose actor head says tanh over a 2-output ActorFC3 is refused."""
+    networks = Networks(
+        input_scaling(paper, "target"), critic_hidden=64, action_encoding="direction"
+    )
+    actor, critic = networks.init(jax.random.key(7))
+    folder = save_agent(tmp_path / "dir", actor, critic, {"scenario": paper, "networks": networks})
+    document = json.loads((folder / "agent.json").read_text())
+    assert document["networks"]["action_encoding"] == "direction"
+    assert document["networks"]["actor"]["layers"][-1] == ["ActorAtan2"]
+    agent = load_agent(folder)
+    assert agent.networks == networks
+    observation = np.array([[3.0, 4.0, 0.0, 5.0], [11.0, 2.0, 1.0, 10.0]], np.float32)
+    expected = np.asarray(networks.actor_apply(actor, observation))
+    np.testing.assert_allclose(agent.act(observation), expected, rtol=1e-6)
+    np.testing.assert_allclose(
+        agent.q(observation, np.array([3.1, -3.1], np.float32)),
+        np.asarray(networks.critic_apply(critic, observation, np.array([3.1, -3.1]))),
+        rtol=1e-6,
+    )
+    document["networks"]["actor"]["layers"][-1:] = [["ActorTanh"], ["ActorScaling", np.pi]]
+    document["networks"]["actor"]["layers"][-3] = ["ActorFC3", 1]
+    other = tmp_path / "mislabelled"
+    other.mkdir()
+    (other / "agent.json").write_text(json.dumps(document))
+    (other / "agent.safetensors").write_bytes((folder / "agent.safetensors").read_bytes())
+    with pytest.raises(AgentFileError):
+        load_agent(other)
+
+
 def test_the_wide_preset_widens_the_critic_only():
     from lyapunav.ddpg import DDPG
     from lyapunav.networks import parameter_count

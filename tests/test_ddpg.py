@@ -387,6 +387,37 @@ def test_training_without_tracking_anchors_to_the_agent_it_started_from(trainer)
     assert leaves_equal(agent(state.tracking.best_actor, 1), start.actor)
 
 
+# -- the direction encoding (inputs.action_encoding) -------------------------------------------
+
+
+def test_direction_encoding_wraps_the_noisy_action_and_the_anchor_gap(trainer):
+    """With the direction encoding the noise turns the direction (wrapped into [-pi, pi)), where
+    the paper's angle clips at +-pi; the trust region measures the angle between directions."""
+    direction = DDPG(
+        small_preset(**{"inputs.action_encoding": "direction", "agent.anchor_weight": 1.0}),
+        trainer.scenario,
+    )
+    greedy, noise = jnp.array([3.0, -3.0, 0.5]), jnp.array([0.5, -0.5, 0.25])
+    np.testing.assert_allclose(
+        direction.noisy_action(greedy, noise), [3.5 - 2 * math.pi, 2 * math.pi - 3.5, 0.75], 1e-6
+    )
+    np.testing.assert_allclose(trainer.noisy_action(greedy, noise), [math.pi, -math.pi, 0.75])
+    gap = direction.action_difference(jnp.array([3.1, 0.2]), jnp.array([-3.1, 0.5]))
+    np.testing.assert_allclose(gap, [6.2 - 2 * math.pi, -0.3], atol=1e-6)
+    np.testing.assert_allclose(trainer.action_difference(jnp.array([3.1]), jnp.array([-3.1])), 6.2)
+
+
+def test_direction_encoding_trains(trainer):
+    """A direction trainer runs the same loop: actions within [-pi, pi), gradient steps taken."""
+    direction = DDPG(small_preset(**{"inputs.action_encoding": "direction"}), trainer.scenario)
+    assert direction.networks.action_encoding == "direction"
+    state, log = advance(direction, direction.init_population([0, 1]), chunks=2)
+    assert bool(np.all(log.learned[-1]))
+    assert np.all(np.isfinite(log.critic_loss[log.learned]))
+    buffer = np.asarray(state.buffer.data)[:, : int(state.buffer.size[0]), ACTION]
+    assert np.all(buffer >= -math.pi) and np.all(buffer < math.pi)
+
+
 # -- the noise at an episode start (noise.episode_start) ---------------------------------------
 
 

@@ -113,3 +113,124 @@ def test_weight_mask_selects_kernels_only(params):
     _, critic = params
     mask = weight_mask(critic)
     assert all(mask[name]["kernel"] and not mask[name]["bias"] for name in critic)
+
+
+# -- the direction encoding (inputs.action_encoding = "direction", issue 7) --------------------
+
+
+@pytest.fixture(scope="module")
+def direction():
+    networks = Networks(action_encoding="direction")
+    return networks, *networks.init(jax.random.key(0))
+
+
+def test_direction_actor_is_the_atan2_of_two_outputs(direction):
+    networks, actor, critic = direction
+    assert actor["ActorFC3"]["kernel"].shape == (50, 2)
+    assert critic["fc5"]["kernel"].shape == (2, 10)
+    assert parameter_count(actor) == 2851 + 51 and parameter_count(critic) == 301 + 10
+    observation = np.array([[1.0, 2.0, 0.5, 3.0], [7.0, 1.0, -2.0, 9.0]], np.float32)
+
+    def dense(name, x):
+        return x @ np.asarray(actor[name]["kernel"]) + np.asarray(actor[name]["bias"])
+
+    relu = lambda x: np.maximum(x, 0)  # noqa: E731
+    head = dense("ActorFC3", relu(dense("ActorFC2", relu(dense("ActorFC1", observation)))))
+    expected = np.arctan2(head[:, 1], head[:, 0])
+    got = networks.actor_apply(actor, observation)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_direction_critic_reads_the_direction_so_it_is_continuous_across_pi(direction):
+    networks, _, critic = direction
+    observation = jnp.array([[3.0, 4.0, 0.0, 5.0]])
+    below, above = jnp.array([math.pi - 1e-4]), jnp.array([-math.pi + 1e-4])
+    np.testing.assert_allclose(
+        networks.critic_apply(critic, observation, below),
+        networks.critic_apply(critic, observation, above),
+        atol=1e-4,
+    )
+    angle = Networks()
+    _, angle_critic = angle.init(jax.random.key(0))
+    gap = angle.critic_apply(angle_critic, observation, below) - angle.critic_apply(
+        angle_critic, observation, above
+    )
+    assert abs(float(gap[0])) > 1e-3  # the paper's scalar input sees two different actions
+
+
+def _loop_around(paper, centre, clearance, count=1000):
+    """Points at a given clearance (dist_obs) around an island obstacle, in angular order."""
+    from lyapunav import dynamics
+
+    angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
+    radii = np.linspace(0.5, 2.0, 751)
+    rays = (
+        np.asarray(centre)
+        + radii[None, :, None] * np.stack([np.cos(angles), np.sin(angles)], -1)[:, None, :]
+    )
+    distance = np.asarray(dynamics.obstacle_distance(paper, jnp.asarray(rays, jnp.float32)))
+    first = np.argmax(distance >= clearance, axis=1)
+    return rays[np.arange(count), first].astype(np.float32)
+
+
+def _observations(paper, points):
+    target = np.asarray(paper.target[:2], np.float32)
+    rel = np.linalg.norm(target - points, axis=1, keepdims=True)
+    return np.concatenate([points, np.zeros_like(rel), rel], axis=1)
+
+
+def _winding(angles) -> int:
+    steps = np.diff(np.concatenate([angles, angles[:1]]))
+    return int(round(float(np.sum(np.angle(np.exp(1j * steps)))) / (2 * np.pi)))
+
+
+def test_an_angle_actor_steers_into_every_island(paper):
+    """The obstruction of the networks' module docstring: a real-valued angle has winding number
+    0 around the block at (5, 5), the block's inward normal 1, so on the loop at clearance 0.52 m
+    every angle actor has starts whose first step (0.1 m) collides."""
+    from lyapunav import dynamics
+
+    points = _loop_around(paper, (5.0, 5.0), 0.52)
+    observations = _observations(paper, points)
+    scaling = input_scaling(paper, "target")
+    for seed in range(3):
+        networks = Networks(scaling)
+        actor, _ = networks.init(jax.random.key(seed))
+        actions = np.asarray(networks.actor_apply(actor, observations))
+        assert _winding(actions) == 0
+        moved = points + 0.1 * np.stack([np.cos(actions), np.sin(actions)], -1)
+        assert bool(np.any(np.asarray(dynamics.collided(paper, jnp.asarray(moved)))))
+
+
+def test_a_direction_actor_can_wind_around_an_island(paper):
+    """The direction encoding represents a field that circles the block at (5, 5): (u, v) =
+    (-(y - 5), x - 5), built from ReLUs by hand, winds once around it, and no point of the
+    loop at clearance 0.8 m steps into the block."""
+    from lyapunav import dynamics
+
+    networks = Networks(action_encoding="direction")
+    actor, _ = networks.init(jax.random.key(0))
+    actor = jax.tree_util.tree_map(jnp.zeros_like, actor)
+    first = np.zeros((4, 50), np.float32)
+    first[0, 0], first[0, 1], first[1, 2], first[1, 3] = (
+        1,
+        -1,
+        1,
+        -1,
+    )  # relu(+-(x-5)), relu(+-(y-5))
+    bias = np.zeros(50, np.float32)
+    bias[:4] = [-5, 5, -5, 5]
+    second = np.zeros((50, 50), np.float32)
+    second[np.arange(4), np.arange(4)] = 1
+    head = np.zeros((50, 2), np.float32)
+    head[2, 0], head[3, 0], head[0, 1], head[1, 1] = -1, 1, 1, -1
+    actor = {
+        "ActorFC1": {"kernel": jnp.asarray(first), "bias": jnp.asarray(bias)},
+        "ActorFC2": {"kernel": jnp.asarray(second), "bias": actor["ActorFC2"]["bias"]},
+        "ActorFC3": {"kernel": jnp.asarray(head), "bias": actor["ActorFC3"]["bias"]},
+    }
+    points = _loop_around(paper, (5.0, 5.0), 0.8)
+    actions = np.asarray(networks.actor_apply(actor, _observations(paper, points)))
+    assert _winding(actions) == 1
+    moved = points + 0.1 * np.stack([np.cos(actions), np.sin(actions)], -1)
+    assert not bool(np.any(np.asarray(dynamics.collided(paper, jnp.asarray(moved)))))

@@ -3,7 +3,8 @@ compiled into one program that trains a population of independent agents at once
 
 One *agent step* (:meth:`DDPG.step`) is, as in MATLAB's ``train``:
 
-1. action = clip(actor(observation) + OU noise, -pi, pi); the noise's sigma then decays
+1. action = clip(actor(observation) + OU noise, -pi, pi) (wrapped into [-pi, pi) instead for the
+   ``direction`` encoding, :meth:`DDPG.noisy_action`); the noise's sigma then decays
    (Table 3, :func:`ou_noise_step`);
 2. one environment step (Eqs. 4-13, :class:`lyapunav.env.NavigationFunctional`);
 3. the transition enters the ring buffer (Table 3's experience buffer, :func:`buffer_add`);
@@ -213,6 +214,11 @@ class StepLog(NamedTuple):
 # -- the semantics, each a small pure function -----------------------------------------------
 
 
+def wrap_angle(angle: jnp.ndarray) -> jnp.ndarray:
+    """The same angle in [-pi, pi)."""
+    return jnp.mod(angle + ACTION_BOUND, 2 * ACTION_BOUND) - ACTION_BOUND
+
+
 def ou_noise_step(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_time: float) -> OUNoise:
     """One step of MATLAB's Ornstein-Uhlenbeck action noise (Table 3).
 
@@ -397,6 +403,7 @@ class DDPG:
             self.scaling,
             preset.actor.hidden_units or ACTOR_HIDDEN,
             preset.critic.hidden_units or CRITIC_HIDDEN,
+            preset.inputs.action_encoding,
         )
         self.env = NavigationFunctional(self.scenario, preset.training.max_steps_per_episode)
         #: whether episodes may start from a focus (:mod:`lyapunav.focus`); without, the program
@@ -495,12 +502,16 @@ class DDPG:
 
     # -- one gradient step --------------------------------------------------------------------
     def update(
-        self, learner: Learner, batch: jnp.ndarray, anchor: Params | None = None
+        self,
+        learner: Learner,
+        batch: jnp.ndarray,
+        anchor: Params | None = None,
     ) -> tuple[Learner, jnp.ndarray]:
         """One DDPG gradient step on a mini-batch: critic, actor, then soft target update.
 
         With ``agent.anchor_weight`` w > 0 the actor's loss gains w mean((pi(s) - pi_a(s))^2),
-        pi_a the ``anchor`` actor (a trust region around it). Returns the new learner and
+        pi_a the ``anchor`` actor (a trust region around it; the difference is the angle between
+        the directions for the ``direction`` encoding). Returns the new learner and
         (critic loss, actor loss, mean Q(s, pi(s))).
         """
         agent = self.preset.agent
@@ -532,7 +543,8 @@ class DDPG:
             q_value = jnp.mean(critic_apply(critic, observation, action))
             loss = -q_value
             if anchored:
-                loss = loss + agent.anchor_weight * jnp.mean((action - anchor_action) ** 2)
+                gap = self.action_difference(action, anchor_action)
+                loss = loss + agent.anchor_weight * jnp.mean(gap**2)
             return loss, q_value
 
         (actor_value, q_value), gradient = jax.value_and_grad(actor_loss, has_aux=True)(
@@ -594,6 +606,20 @@ class DDPG:
         )
         return new, improved
 
+    def noisy_action(self, greedy: jnp.ndarray, noise: jnp.ndarray) -> jnp.ndarray:
+        """The action taken: greedy + noise clipped to [-pi, pi] (Table 3), or, for the
+        ``direction`` encoding, wrapped into [-pi, pi) (the same direction)."""
+        if self.preset.inputs.action_encoding == "direction":
+            return wrap_angle(greedy + noise)
+        return jnp.clip(greedy + noise, -ACTION_BOUND, ACTION_BOUND)
+
+    def action_difference(self, action: jnp.ndarray, other: jnp.ndarray) -> jnp.ndarray:
+        """action - other; for the ``direction`` encoding the angle between the two directions,
+        in [-pi, pi)."""
+        if self.preset.inputs.action_encoding == "direction":
+            return wrap_angle(action - other)
+        return action - other
+
     def step(self, state: TrainState) -> tuple[TrainState, StepLog]:
         """One agent step of one agent (see the module docstring); a no-op once it has stopped."""
         agent = self.preset.agent
@@ -606,7 +632,7 @@ class DDPG:
 
         noise = ou_noise_step(state.noise, noise_key, agent.noise, agent.sample_time)
         greedy = self.networks.actor_apply(learner.actor, episode.observation)
-        action = jnp.clip(greedy + noise.value, -ACTION_BOUND, ACTION_BOUND)
+        action = self.noisy_action(greedy, noise.value)
         result = self.env.step(episode.env, action)
         transition = jnp.concatenate(
             [

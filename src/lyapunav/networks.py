@@ -14,6 +14,17 @@ learning to go around obstacles (measured, issue 7). The sizes are saved in the 
 Weights are initialized as MATLAB's ``fullyConnectedLayer`` does by default: Glorot (Xavier)
 uniform weights and zero biases.
 
+**Action encoding.** The paper's actor ends in tanh x pi, a real number in [-pi, pi] (``angle``).
+Any continuous real-valued angle has winding number 0 around a loop, while the inward normal of a
+loop around an obstacle has winding number 1: so on every curve at a clearance c around an island
+obstacle there is a start where such an actor steers straight at the obstacle, and for
+c < collision distance + V dt it collides on its first step. No ``angle`` actor is stable (Eq. 19)
+on all starts near an island (issue 7: the last violations of the guided agents are such first-step
+collisions behind each block). The ``direction`` encoding escapes that: ActorFC3 has 2 outputs
+(u, v) and the steering direction is atan2(v, u), whose direction field may wind around an
+obstacle (its zero lies inside it); the critic reads the action as (cos U3, sin U3), continuous
+across +-pi, in fc5 (2 inputs). The encoding is saved in the agent file.
+
 **Input scaling.** The networks may normalize their inputs with fixed constants,
 ``(observation - offset) / scale`` and ``action / action_scale``, before the first layer. The
 constants are not parameters (the counts above hold) and are part of the network's spec, saved in
@@ -46,6 +57,7 @@ ACTOR_HIDDEN = 50  # Table 2: ActorFC1 and ActorFC2 have 50 outputs
 
 Params = Any  # a pytree of jax arrays
 ScalingKind = Literal["none", "area", "target"]
+ActionEncoding = Literal["angle", "direction"]
 
 
 @dataclass(frozen=True)
@@ -111,12 +123,17 @@ class Critic(nn.Module):
 
     scaling: InputScaling = InputScaling()
     hidden: int = CRITIC_HIDDEN
+    encoding: ActionEncoding = "angle"
 
     @nn.compact
     def __call__(self, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         observation_path = _dense(self.hidden, "fc1")(_normalized(observation, self.scaling))
         observation_path = _dense(self.hidden, "fc2")(nn.relu(observation_path))  # relu1
-        action_input = jnp.asarray(action, jnp.float32)[..., None] / self.scaling.action_scale
+        action = jnp.asarray(action, jnp.float32)
+        if self.encoding == "direction":
+            action_input = jnp.stack([jnp.cos(action), jnp.sin(action)], axis=-1)
+        else:
+            action_input = action[..., None] / self.scaling.action_scale
         action_path = _dense(self.hidden, "fc5")(action_input)
         hidden = nn.relu(observation_path + action_path)  # add, relu2
         hidden = nn.relu(_dense(self.hidden, "fc3")(hidden))  # relu3
@@ -128,11 +145,15 @@ class Actor(nn.Module):
 
     scaling: InputScaling = InputScaling()
     hidden: int = ACTOR_HIDDEN
+    encoding: ActionEncoding = "angle"
 
     @nn.compact
     def __call__(self, observation: jnp.ndarray) -> jnp.ndarray:
         hidden = nn.relu(_dense(self.hidden, "ActorFC1")(_normalized(observation, self.scaling)))
         hidden = nn.relu(_dense(self.hidden, "ActorFC2")(hidden))  # ActorRelu1, ActorRelu2
+        if self.encoding == "direction":  # ActorAtan2 (module docstring)
+            direction = _dense(2, "ActorFC3")(hidden)
+            return jnp.arctan2(direction[..., 1], direction[..., 0])
         return jnp.tanh(_dense(1, "ActorFC3")(hidden)[..., 0]) * ACTION_BOUND  # tanh, scaling
 
 
@@ -144,23 +165,26 @@ class Networks:
     scaling: InputScaling = InputScaling()
     actor_hidden: int = ACTOR_HIDDEN
     critic_hidden: int = CRITIC_HIDDEN
+    action_encoding: ActionEncoding = "angle"
 
     @property
     def actor(self) -> Actor:
-        return Actor(self.scaling, self.actor_hidden)
+        return Actor(self.scaling, self.actor_hidden, self.action_encoding)
 
     @property
     def critic(self) -> Critic:
-        return Critic(self.scaling, self.critic_hidden)
+        return Critic(self.scaling, self.critic_hidden, self.action_encoding)
 
     @classmethod
     def from_spec(cls, spec: dict[str, Any]) -> Networks:
         """The networks an ``agent.json`` describes (:meth:`spec`); sizes default to the paper's
         (files written before the sizes were configurable)."""
+        layers = [layer[0] for layer in spec["actor"]["layers"]]
         return cls(
             InputScaling.from_dict(spec["input_scaling"]),
             int(spec["actor"]["layers"][0][1]),
             int(spec["critic"]["observation_path"][0][1]),
+            "direction" if "ActorAtan2" in layers else "angle",
         )
 
     def init(self, key: jax.Array) -> tuple[Params, Params]:
@@ -177,27 +201,29 @@ class Networks:
 
         The same function object for equal scalings, so that jit caches keyed on it are shared.
         """
-        return _actor_apply(self.scaling, self.actor_hidden)
+        return _actor_apply(self.scaling, self.actor_hidden, self.action_encoding)
 
     @property
     def critic_apply(self) -> Callable[[Params, jnp.ndarray, jnp.ndarray], jnp.ndarray]:
         """Pure: (critic_params, observation (..., 4), action (...,)) -> Q (...,)."""
-        return _critic_apply(self.scaling, self.critic_hidden)
+        return _critic_apply(self.scaling, self.critic_hidden, self.action_encoding)
 
     def spec(self) -> dict[str, Any]:
         """The network description saved in ``agent.json`` (layers as in Tables 1-2)."""
+        head = [["ActorFC3", 1], ["ActorTanh"], ["ActorScaling", ACTION_BOUND]]
+        if self.action_encoding == "direction":
+            head = [["ActorFC3", 2], ["ActorAtan2"]]
         return {
             "framework": "flax.linen",
             "initialization": "glorot_uniform weights, zero biases",
+            "action_encoding": self.action_encoding,
             "actor": {
                 "layers": [
                     ["ActorFC1", self.actor_hidden],
                     ["ActorRelu1"],
                     ["ActorFC2", self.actor_hidden],
                     ["ActorRelu2"],
-                    ["ActorFC3", 1],
-                    ["ActorTanh"],
-                    ["ActorScaling", ACTION_BOUND],
+                    *head,
                 ],
             },
             "critic": {
@@ -206,7 +232,10 @@ class Networks:
                     ["relu1"],
                     ["fc2", self.critic_hidden],
                 ],
-                "action_path": [["fc5", self.critic_hidden]],
+                "action_path": [
+                    *([["ActionDirection"]] if self.action_encoding == "direction" else []),
+                    ["fc5", self.critic_hidden],
+                ],
                 "common_path": [
                     ["add"],
                     ["relu2"],
@@ -220,8 +249,8 @@ class Networks:
 
 
 @functools.cache
-def _actor_apply(scaling: InputScaling, hidden: int):
-    actor = Actor(scaling, hidden)
+def _actor_apply(scaling: InputScaling, hidden: int, encoding: ActionEncoding = "angle"):
+    actor = Actor(scaling, hidden, encoding)
 
     def actor_apply(params: Params, observation: jnp.ndarray) -> jnp.ndarray:
         return actor.apply({"params": params}, observation)
@@ -230,8 +259,8 @@ def _actor_apply(scaling: InputScaling, hidden: int):
 
 
 @functools.cache
-def _critic_apply(scaling: InputScaling, hidden: int):
-    critic = Critic(scaling, hidden)
+def _critic_apply(scaling: InputScaling, hidden: int, encoding: ActionEncoding = "angle"):
+    critic = Critic(scaling, hidden, encoding)
 
     def critic_apply(params: Params, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
         return critic.apply({"params": params}, observation, action)

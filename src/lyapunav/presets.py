@@ -116,6 +116,11 @@ class InputsSpec(_Strict):
     """Fixed input normalization of both networks (:func:`lyapunav.networks.input_scaling`)."""
 
     observation_scaling: Literal["none", "area", "target"] = "none"
+    #: How the networks represent the steering direction (:mod:`lyapunav.networks`, Action
+    #: encoding): ``angle``, the paper's tanh x pi actor and scalar critic input, or
+    #: ``direction``, an actor with 2 outputs whose atan2 is the angle and a critic that reads
+    #: (cos, sin): only it can steer around an island obstacle from every start.
+    action_encoding: Literal["angle", "direction"] = "angle"
 
 
 class TrainingSpec(_Strict):
