@@ -33,7 +33,7 @@ NonNegative = Annotated[float, Field(ge=0)]
 Fraction = Annotated[float, Field(ge=0, le=1)]
 Count = Annotated[int, Field(ge=1)]
 
-SHIPPED = ("paper", "tuned", "wide")
+SHIPPED = ("paper", "tuned", "wide", "direction")
 #: A learn rate at or above this is the paper's printed value or close to it: warn.
 LARGE_LEARN_RATE = 0.1
 

@@ -682,11 +682,12 @@ def train(
 ) -> TrainResult:
     """Train ``seeds`` independent agents (or one per seed of a list) and save each of them.
 
-    ``preset``: a :class:`~lyapunav.presets.Preset`, ``"paper"``, ``"tuned"``, ``"wide"`` or a
-    TOML file; ``overrides``: dotted preset keys (``{"actor.learn_rate": 1e-3}``); ``tracking``:
-    how often the stability is analyzed during training (default every 50 episodes on a 0.5 m grid,
-    ``TrackingSpec(every=0)`` for never). Everything is validated before anything is written;
-    ``out`` must not exist or be empty. Returns where the agents are.
+    ``preset``: a :class:`~lyapunav.presets.Preset`, ``"paper"``, ``"tuned"``, ``"wide"``,
+    ``"direction"`` or a TOML file; ``overrides``: dotted preset keys
+    (``{"actor.learn_rate": 1e-3}``); ``tracking``: how often the stability is analyzed during
+    training (default every 50 episodes on a 0.5 m grid, ``TrackingSpec(every=0)`` for never).
+    Everything is validated before anything is written; ``out`` must not exist or be empty.
+    Returns where the agents are.
     """
     resolved = _preset(preset, overrides)
     run = TrainingRun(

@@ -28,7 +28,7 @@ def reproduce_command(
         bool, typer.Option("--quick", help="Cap training so that the run takes minutes.")
     ] = False,
     preset: Annotated[
-        str, typer.Option(help="'tuned', 'wide', 'paper' or a preset TOML file.")
+        str, typer.Option(help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file.")
     ] = "tuned",
     seeds: Annotated[str, typer.Option(help="The seeds of the agents, A,B.")] = "0,1",
     out: Annotated[

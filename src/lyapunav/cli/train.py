@@ -130,7 +130,10 @@ def _overrides(
 
 def train(
     preset: Annotated[
-        str, typer.Option("--preset", "-p", help="'tuned', 'wide', 'paper' or a preset TOML file.")
+        str,
+        typer.Option(
+            "--preset", "-p", help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file."
+        ),
     ] = "tuned",
     scenario: Annotated[
         str, typer.Option("--scenario", help="'paper' or a scenario TOML file.")
