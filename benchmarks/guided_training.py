@@ -6,9 +6,11 @@ violation zones and collision starts of the 0.1 m analysis). The unguided refere
 seed's run continued without guidance for the same number of environment steps as the guided
 agent used in all (initial + every retraining agent of every round that ran). Both are judged on
 the paper's grid (0.1 m, n = 200): the verdict, the violating area, the goal / exit / collision
-shares of the feasible starts, and the wall time. Run, for example::
+shares of the feasible starts, and the wall time. The preset is ``direction`` (``wide`` with the
+direction encoding of the steering, :mod:`lyapunav.networks`); ``--preset wide`` runs the paper's
+tanh x pi actor. Run, for example::
 
-    python benchmarks/guided_training.py --seeds 0,1 --out guided
+    python benchmarks/guided_training.py --seeds 0,1 --rounds 4 --out guided
 
 The result table is printed and written to ``<out>/guided.json``.
 """
@@ -42,7 +44,7 @@ def trust_region(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="wide")
+    parser.add_argument("--preset", default="direction")
     parser.add_argument("--set", action="append", default=[], dest="settings")
     parser.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     parser.add_argument("--initial-steps", type=int, default=150_000)

@@ -60,6 +60,21 @@ def analyze_start(scenario, start) -> float:
     return float(rewards[0] - rewards[1])
 
 
+def test_a_heading_sweep_seeds_the_search_within_its_bounds(wall):
+    """Seeded from a heading sweep (headings up to 2 pi), the search over [-pi, pi] runs (it
+    failed on the seeds' headings above pi) and its seeds are the same headings, wrapped."""
+    from lyapunav.falsify import _seeds_from_grid
+
+    grid = analyze(SteerToTarget(wall), wall, grid_step=1.0, horizon=60, headings=[0.0, 4.0, 6.0])
+    seeds = _seeds_from_grid(grid, 50)
+    assert np.all(np.abs(seeds[:, 2]) <= np.pi)
+    wrapped = np.angle(np.exp(1j * np.array([0.0, 4.0, 6.0])))
+    assert set(np.round(seeds[:, 2], 5)) <= set(np.round(wrapped, 5))
+    result = falsify(SteerToTarget(wall), wall, horizon=60, budget=500, analysis=grid)
+    assert 0 < result.evaluated <= 500
+    assert all(abs(c.start[2]) <= np.pi for c in result.counterexamples)
+
+
 def test_no_counterexample_for_a_stable_policy(wall):
     result = falsify(SteerToTarget(wall), wall, horizon=100, budget=1000)
     assert not result.found

@@ -205,7 +205,8 @@ def _seeds_from_grid(analysis: LyapunovAnalysis, count: int) -> np.ndarray:
     flat = np.argsort(-values.ravel(), kind="stable")[:count]
     flat = flat[np.isfinite(values.ravel()[flat]) | np.isposinf(values.ravel()[flat])]
     rows, columns = np.unravel_index(flat, values.shape)
-    theta = analysis.start_heading[rows, columns]
+    # a heading sweep's headings lie in [theta0, theta0 + 2 pi); the search's in [-pi, pi]
+    theta = np.angle(np.exp(1j * analysis.start_heading[rows, columns]))
     return np.stack([analysis.x[columns], analysis.y[rows], theta], axis=-1)
 
 
