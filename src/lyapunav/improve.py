@@ -48,6 +48,15 @@ free seeds at the preset's 0.5). The snapshots are judged on the judging grid it
 retraining of the 133 agent tracked on a 0.25 m grid (29 violating starts there), no tracked
 snapshot beat the start. Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
 
+**What limits it: the actor's action encoding (issue 7).** With the paper's tanh x pi actor the
+hill climb stalled at 40 violating starts (from 133; weights 100, then 30), 37 of them first-step
+collisions on the sides of the blocks away from the target. Such an actor must steer into every
+island obstacle from some start at each clearance below one step (:mod:`lyapunav.networks`,
+Action encoding), so only a grid that misses those starts can call it stable. With the
+``direction`` preset the same loop reached 29 (seed 1 of ``benchmarks/guided_training.py``) and
+then, with 4 seeds per round at weight 30, 15, 5 and 0 violating starts: a stable agent that
+reaches the goal from 99.3% of the feasible starts (``agents/stable-direction``).
+
 The result folder::
 
     <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
