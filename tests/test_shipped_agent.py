@@ -41,3 +41,12 @@ def test_the_shipped_agent_navigates_without_collisions(analysis):
     assert outcomes["collision"] == 0
     assert (outcomes["goal"] + outcomes["exit"]) / feasible >= NAVIGATION_THRESHOLD
     assert agent.metadata["judging"]["verdict"] == "stable"
+
+
+def test_the_shipped_agent_can_be_trained_further():
+    """Its preset is a valid preset of this version (train --from and improve continue it)."""
+    from lyapunav.presets import Preset
+
+    preset = Preset.from_dict(load_agent(AGENT).metadata["preset"])
+    assert preset.inputs.action_encoding == "direction"
+    assert preset.critic.hidden_units == 64
