@@ -502,10 +502,7 @@ class DDPG:
 
     # -- one gradient step --------------------------------------------------------------------
     def update(
-        self,
-        learner: Learner,
-        batch: jnp.ndarray,
-        anchor: Params | None = None,
+        self, learner: Learner, batch: jnp.ndarray, anchor: Params | None = None
     ) -> tuple[Learner, jnp.ndarray]:
         """One DDPG gradient step on a mini-batch: critic, actor, then soft target update.
 
