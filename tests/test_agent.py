@@ -193,6 +193,16 @@ def test_save_rejects_parameters_of_other_networks(tmp_path, paper):
     assert not (tmp_path / "a").exists()
 
 
+def assert_refused(tmp_path, folder, document) -> None:
+    """The agent's tensors under an edited ``agent.json`` do not load."""
+    other = tmp_path / "mislabelled"
+    other.mkdir()
+    (other / "agent.json").write_text(json.dumps(document))
+    (other / "agent.safetensors").write_bytes((folder / "agent.safetensors").read_bytes())
+    with pytest.raises(AgentFileError):
+        load_agent(other)
+
+
 def test_wider_networks_round_trip(tmp_path, paper):
     wide = Networks(input_scaling(paper, "target"), actor_hidden=32, critic_hidden=64)
     actor, critic = wide.init(jax.random.key(5))
@@ -206,12 +216,7 @@ def test_wider_networks_round_trip(tmp_path, paper):
     # a file that says 10-unit critic but holds 64-unit tensors is refused
     document = json.loads((folder / "agent.json").read_text())
     document["networks"]["critic"]["observation_path"][0][1] = 10
-    other = tmp_path / "mislabelled"
-    other.mkdir()
-    (other / "agent.json").write_text(json.dumps(document))
-    (other / "agent.safetensors").write_bytes((folder / "agent.safetensors").read_bytes())
-    with pytest.raises(AgentFileError):
-        load_agent(other)
+    assert_refused(tmp_path, folder, document)
 
 
 def test_direction_agents_round_trip(tmp_path, paper):
@@ -237,12 +242,7 @@ def test_direction_agents_round_trip(tmp_path, paper):
     )
     document["networks"]["actor"]["layers"][-1:] = [["ActorTanh"], ["ActorScaling", np.pi]]
     document["networks"]["actor"]["layers"][-3] = ["ActorFC3", 1]
-    other = tmp_path / "mislabelled"
-    other.mkdir()
-    (other / "agent.json").write_text(json.dumps(document))
-    (other / "agent.safetensors").write_bytes((folder / "agent.safetensors").read_bytes())
-    with pytest.raises(AgentFileError):
-        load_agent(other)
+    assert_refused(tmp_path, folder, document)
 
 
 def test_the_wide_preset_widens_the_critic_only():
