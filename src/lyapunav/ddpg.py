@@ -54,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from lyapunav.dynamics import wrap_angle
 from lyapunav.env import EnvState, NavigationFunctional, sample_start
 from lyapunav.focus import StartFocus, no_focus, training_start
 from lyapunav.networks import (
@@ -212,11 +213,6 @@ class StepLog(NamedTuple):
 
 
 # -- the semantics, each a small pure function -----------------------------------------------
-
-
-def wrap_angle(angle: jnp.ndarray) -> jnp.ndarray:
-    """The same angle in [-pi, pi)."""
-    return jnp.mod(angle + ACTION_BOUND, 2 * ACTION_BOUND) - ACTION_BOUND
 
 
 def ou_noise_step(noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_time: float) -> OUNoise:

@@ -103,6 +103,11 @@ def step(scenario: Scenario, state, action) -> jnp.ndarray:
     ).astype(jnp.result_type(state, jnp.float32))
 
 
+def wrap_angle(angle) -> jnp.ndarray:
+    """The same angle in [-pi, pi)."""
+    return jnp.mod(jnp.asarray(angle) + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
 def observe(scenario: Scenario, state) -> jnp.ndarray:
     """The observation (x, y, theta, RelPos), (..., 4) (SPEC.md, Observation)."""
     state = jnp.asarray(state)

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapunav import dynamics
 from lyapunav.eq19 import lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
 from lyapunav.lyapunov import LyapunovAnalysis, evaluate_starts
@@ -206,7 +207,7 @@ def _seeds_from_grid(analysis: LyapunovAnalysis, count: int) -> np.ndarray:
     flat = flat[np.isfinite(values.ravel()[flat]) | np.isposinf(values.ravel()[flat])]
     rows, columns = np.unravel_index(flat, values.shape)
     # a heading sweep's headings lie in [theta0, theta0 + 2 pi); the search's in [-pi, pi]
-    theta = np.angle(np.exp(1j * analysis.start_heading[rows, columns]))
+    theta = np.asarray(dynamics.wrap_angle(analysis.start_heading[rows, columns]), np.float64)
     return np.stack([analysis.x[columns], analysis.y[rows], theta], axis=-1)
 
 
