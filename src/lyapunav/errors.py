@@ -38,3 +38,7 @@ def located(source: object, field: str | None, problem: str) -> str:
 
 class AnalysisError(LyapunavError):
     """An analysis request or an analysis folder is invalid (bad option, policy or file)."""
+
+
+class OutputError(LyapunavError):
+    """A result cannot be written: the disk is full, the folder is read-only or not a folder."""

@@ -11,29 +11,47 @@ from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
-from lyapunav.errors import LyapunavError, located
+from lyapunav.errors import LyapunavError, OutputError, located
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path in the same folder; on success rename it onto ``path``.
 
-    On an exception the temporary file is removed and ``path`` is left as it was.
+    On an exception the temporary file is removed and ``path`` is left as it was. An operating
+    system error (a full disk, a read-only folder) raises :class:`~lyapunav.errors.OutputError`
+    naming ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp"
-    )
-    os.close(handle)
-    os.chmod(temporary, 0o666 & ~_umask())  # as an ordinary open() would, not mkstemp's 0600
+    with _naming(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(
+            dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp"
+        )
+        os.close(handle)
+        os.chmod(temporary, 0o666 & ~_umask())  # as an ordinary open() would, not mkstemp's 0600
     try:
-        yield Path(temporary)
-        os.replace(temporary, path)
+        with _naming(path):
+            yield Path(temporary)
+            os.replace(temporary, path)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+        with contextlib.suppress(OSError):
             os.unlink(temporary)
         raise
+
+
+@contextlib.contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """Turn an operating system error while writing ``path`` into a one-line OutputError."""
+    try:
+        yield
+    except OSError as exc:
+        raise OutputError(located(path, None, f"cannot write ({os_problem(exc)})")) from None
+
+
+def os_problem(exc: OSError) -> str:
+    """The operating system's words for an error, e.g. ``No space left on device``."""
+    return exc.strerror or str(exc) or type(exc).__name__
 
 
 def _umask() -> int:

@@ -12,6 +12,7 @@ from typer import exceptions as typer_exceptions
 
 from lyapunav import __version__
 from lyapunav.errors import LyapunavError
+from lyapunav.files import os_problem
 
 app = typer.Typer(
     name="lyapunav",
@@ -64,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except typer.Exit as exc:
         return exc.exit_code
+    except OSError as exc:  # the machine's fault (a full disk, a read-only folder), not a bug
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"lyapunav: error: {where}{os_problem(exc)}", file=sys.stderr)
+        return 1
     except (typer.Abort, KeyboardInterrupt):
         print("lyapunav: interrupted", file=sys.stderr)
         return 130
