@@ -1,12 +1,39 @@
-"""Shared fixtures: small scenarios built from data, like a user's TOML file."""
+"""Shared fixtures: small scenarios built from data, like a user's TOML file; and one JAX
+compilation cache for the whole test session."""
 
 from __future__ import annotations
 
 import copy
+import os
+import shutil
+import tempfile
 
 import pytest
 
 from lyapunav import Scenario
+
+
+def _session_compilation_cache() -> str | None:
+    """Share compiled XLA programs between the tests, the xdist workers and the subprocesses of
+    one session (most of the suite's time is compilation, and many tests compile the same
+    programs). A fresh folder per session, so that every run compiles as a fresh machine does;
+    set ``JAX_COMPILATION_CACHE_DIR`` to choose one. Returns the folder this process created."""
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return None
+    folder = tempfile.mkdtemp(prefix="lyapunav-tests-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+    return folder
+
+
+#: Set before JAX is imported by any test, and inherited by the xdist workers.
+_CREATED_CACHE = _session_compilation_cache()
+
+
+def pytest_unconfigure(config) -> None:
+    if _CREATED_CACHE is not None:
+        shutil.rmtree(_CREATED_CACHE, ignore_errors=True)
 
 
 def paper_data() -> dict:
