@@ -130,11 +130,14 @@ def _overrides(
 
 def train(
     preset: Annotated[
-        str,
+        str | None,
         typer.Option(
-            "--preset", "-p", help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file."
+            "--preset",
+            "-p",
+            help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file.",
+            show_default="tuned; with --from, the agent's own",
         ),
-    ] = "tuned",
+    ] = None,
     scenario: Annotated[
         str, typer.Option("--scenario", help="'paper' or a scenario TOML file.")
     ] = "paper",
@@ -223,11 +226,10 @@ def train(
         raise PresetError("--focus: needs --from AGENT (the agent to retrain)")
     if from_agent is not None and resume is not None:
         raise PresetError("--from: not with --resume (a resumed run continues its own agents)")
-    explicit_preset = _preset_given()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PresetWarning)
-        if resume is None and (from_agent is None or explicit_preset):
-            resolved = Preset.resolve(preset).with_overrides(overrides)
+        if resume is None and (from_agent is None or preset is not None):
+            resolved = Preset.resolve(preset or "tuned").with_overrides(overrides)
             resolved.warn()
         else:
             resolved = None
@@ -279,17 +281,6 @@ def train(
         raise typer.Exit(130) from None
     Console().print(_summary(result))
     Console().print(f"agents: {result.run_dir}/seed-<k>/last, best and best-stable", soft_wrap=True)
-
-
-def _preset_given() -> bool:
-    """Whether --preset was given on the command line (not its default)."""
-    import click
-
-    context = click.get_current_context(silent=True)
-    if context is None:
-        return False
-    source = context.get_parameter_source("preset")
-    return source is not None and source.name == "COMMANDLINE"
 
 
 def register(root: typer.Typer) -> None:
