@@ -15,10 +15,12 @@ from lyapunav.errors import LyapunavError, located
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, durable: bool = False) -> Iterator[Path]:
     """Yield a temporary path in the same folder; on success rename it onto ``path``.
 
-    On an exception the temporary file is removed and ``path`` is left as it was.
+    On an exception the temporary file is removed and ``path`` is left as it was. ``durable``:
+    the file is flushed to the disk before the rename and the rename after it, so that a power
+    cut leaves the old or the new content, never an empty file.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -29,11 +31,26 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.chmod(temporary, 0o666 & ~_umask())  # as an ordinary open() would, not mkstemp's 0600
     try:
         yield Path(temporary)
+        if durable:
+            fsync(temporary)
         os.replace(temporary, path)
+        if durable:
+            fsync(path.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
         raise
+
+
+def fsync(path: str | Path) -> None:
+    """Flush a file's or a folder's content (its entries) to the disk."""
+    if os.name == "nt" and os.path.isdir(path):  # Windows cannot open a folder; NTFS journals
+        return
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
 
 
 def _umask() -> int:
@@ -42,9 +59,9 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write(path: str | Path, data: bytes | str) -> Path:
-    """Write bytes or UTF-8 text to ``path`` atomically."""
-    with atomic_path(path) as temporary:
+def atomic_write(path: str | Path, data: bytes | str, durable: bool = False) -> Path:
+    """Write bytes or UTF-8 text to ``path`` atomically (``durable``: see :func:`atomic_path`)."""
+    with atomic_path(path, durable) as temporary:
         if isinstance(data, str):
             temporary.write_text(data, encoding="utf-8")
         else:

@@ -43,8 +43,10 @@ import functools
 import hashlib
 import json
 import math
+import shutil
 import signal
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,6 +79,8 @@ CHECKPOINT_FORMAT = "lyapunav-checkpoint"
 FORMAT_VERSION = 1
 RUN_FILE = "run.json"
 CHECKPOINT_DIR = "checkpoint"
+#: The file in ``checkpoint/`` that names the current checkpoint folder.
+CHECKPOINT_POINTER = "current"
 STATE_TENSORS = "state.safetensors"
 STATE_JSON = "state.json"
 #: The agents saved per seed: at the end, at the best moving average, at the best stability.
@@ -96,15 +100,25 @@ PROGRESS_COLUMNS = (
 #: Preset fields that may change when a run is resumed: the limits, to train longer.
 RESUMABLE_FIELDS = ("training.max_episodes", "training.max_total_steps")
 DEFAULT_CHUNK_STEPS = 1000
+#: The signals that stop a run after its running chunk, with a checkpoint.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 DEFAULT_CHECKPOINT_EVERY = 100
 
 
 class TrainingInterrupted(KeyboardInterrupt):
-    """Training stopped on Ctrl-C after writing a checkpoint; ``run_dir`` can be resumed."""
+    """Training stopped on Ctrl-C or SIGTERM after writing a checkpoint; ``run_dir`` can be
+    resumed. ``exit_status``: the shell's convention, 128 + the signal (130 and 143)."""
 
-    def __init__(self, run_dir: Path):
-        super().__init__(f"interrupted; checkpoint written to {run_dir}")
+    def __init__(self, run_dir: Path, signum: int = signal.SIGINT):
+        self.signal = signal.Signals(signum)
+        super().__init__(f"interrupted by {self.signal.name}; checkpoint written to {run_dir}")
         self.run_dir = run_dir
+        self.exit_status = 128 + int(signum)
+
+
+class RunWarning(UserWarning):
+    """A run folder was repaired (damaged log lines dropped) or a never-checkpointed run was
+    started afresh."""
 
 
 # -- what the host sees between chunks ------------------------------------------------------
@@ -306,12 +320,51 @@ class _Logs:
 
 
 def _truncate_csv(path: Path, episodes: int) -> None:
-    """Keep the header and the rows up to episode ``episodes`` (rows after the checkpoint go)."""
+    """Keep the header and the rows up to episode ``episodes`` (rows after the checkpoint go).
+
+    Lines that are not rows (blank, garbage, a row cut short by a kill) are dropped with a
+    :class:`RunWarning` naming them; a damaged header is written anew.
+    """
     if not path.exists():
         return
-    lines = path.read_text("utf-8").splitlines(keepends=True)
-    kept = lines[:1] + [line for line in lines[1:] if int(line.split(",", 1)[0]) <= episodes]
-    atomic_write(path, "".join(kept))
+    lines = path.read_text("utf-8", errors="replace").splitlines()
+    header = ",".join(PROGRESS_COLUMNS)
+    if lines and lines[0].split(",", 1)[0] == PROGRESS_COLUMNS[0]:
+        header, first = lines[0], 2
+        lines = lines[1:]
+    else:
+        first = 1
+    width = len(header.split(","))
+    kept, damaged = [header], []
+    for number, line in enumerate(lines, start=first):
+        episode = _row_episode(line, width)
+        if episode is None:
+            damaged.append(number)
+        elif episode <= episodes:
+            kept.append(line)
+    if damaged or first == 1:
+        _warn_repaired(path, damaged, header_missing=first == 1)
+    atomic_write(path, "".join(f"{line}\r\n" for line in kept))
+
+
+def _warn_repaired(path: Path, damaged: list[int], header_missing: bool) -> None:
+    problems = ["header missing, written anew"] if header_missing else []
+    if damaged:
+        shown = ", ".join(str(number) for number in damaged[:5]) + ", ..." * (len(damaged) > 5)
+        lines = "line" if len(damaged) == 1 else "lines"
+        problems.append(f"dropped {lines} {shown} (not a row: blank, garbage or cut short)")
+    warnings.warn(f"{path}: repaired: {'; '.join(problems)}", RunWarning, stacklevel=3)
+
+
+def _row_episode(line: str, width: int) -> int | None:
+    """The episode of a progress.csv row, or None if the line is not a whole row."""
+    cells = next(csv.reader([line]), [])
+    if len(cells) != width:
+        return None
+    try:
+        return int(cells[0]) if int(cells[1]) >= 0 else None
+    except ValueError:
+        return None
 
 
 def _csv_row(logs, row: int, index: int, total_steps: int, wall: float) -> list:
@@ -379,7 +432,7 @@ class TrainingRun:
         self.chunks = 0
         self.elapsed = 0.0
         self.best_stable: dict[int, StabilityMetrics] = {}
-        self._interrupted = False
+        self._interrupted = 0  # the number of the first stopping signal received
 
     # -- configuration ------------------------------------------------------------------------
     def config(self) -> dict[str, Any]:
@@ -401,10 +454,18 @@ class TrainingRun:
 
     # -- checkpoints --------------------------------------------------------------------------
     def save_checkpoint(self) -> None:
-        folder = self.run_dir / CHECKPOINT_DIR
+        """Write a new checkpoint folder, then point ``checkpoint/current`` at it, then remove
+        the older ones: a crash at any instant leaves the previous or the new checkpoint whole."""
+        root = self.run_dir / CHECKPOINT_DIR
+        folder = root / f"{_next_checkpoint_number(root):06d}"
         data = safetensors.numpy.save(state_tensors(self.state))
-        atomic_write(folder / STATE_TENSORS, data)
-        document = {
+        atomic_write(folder / STATE_TENSORS, data, durable=True)
+        atomic_write(folder / STATE_JSON, to_json(self._checkpoint_document(data)), durable=True)
+        atomic_write(root / CHECKPOINT_POINTER, f"{folder.name}\n", durable=True)
+        _remove_stale_checkpoints(root, folder.name)
+
+    def _checkpoint_document(self, data: bytes) -> dict[str, Any]:
+        return {
             "format": CHECKPOINT_FORMAT,
             "format_version": FORMAT_VERSION,
             "tensors": {"file": STATE_TENSORS, "sha256": hashlib.sha256(data).hexdigest()},
@@ -418,10 +479,12 @@ class TrainingRun:
             },
             "written": _now(),
         }
-        atomic_write(folder / STATE_JSON, to_json(document))
 
     def load_checkpoint(self) -> None:
-        folder = self.run_dir / CHECKPOINT_DIR
+        """Load the current checkpoint; it must exist, match its checksum and this run."""
+        folder = checkpoint_folder(self.run_dir)
+        if folder is None:
+            raise CheckpointError(located(self.run_dir / CHECKPOINT_DIR, None, "missing"))
         document = _read_document(folder / STATE_JSON, CHECKPOINT_FORMAT, CheckpointError)
         path = folder / str(document.get("tensors", {}).get("file", STATE_TENSORS))
         try:
@@ -587,7 +650,7 @@ class TrainingRun:
                 episodes = int(np.max(np.asarray(self.state.record.episodes)))
                 if self._interrupted:
                     self.save()
-                    raise TrainingInterrupted(self.run_dir)
+                    raise TrainingInterrupted(self.run_dir, self._interrupted)
                 if self.checkpoint_every and episodes - last_checkpoint >= self.checkpoint_every:
                     self.save()
                     last_checkpoint = episodes
@@ -600,22 +663,64 @@ class TrainingRun:
 
     @contextlib.contextmanager
     def _interrupt_flag(self) -> Iterator[None]:
-        """The first Ctrl-C finishes the chunk and checkpoints; a second one aborts at once."""
+        """The first Ctrl-C or SIGTERM (what a cluster scheduler sends before preempting a job)
+        finishes the chunk and checkpoints; a second one aborts at once."""
 
         def handler(signum, frame):
             if self._interrupted:
                 raise KeyboardInterrupt
-            self._interrupted = True
+            self._interrupted = signum
 
         try:
-            previous = signal.signal(signal.SIGINT, handler)
-        except ValueError:  # not in the main thread: no graceful Ctrl-C
+            previous = {number: signal.signal(number, handler) for number in STOP_SIGNALS}
+        except ValueError:  # not in the main thread: no graceful stop
             yield
             return
         try:
             yield
         finally:
-            signal.signal(signal.SIGINT, previous)
+            for number, handler_before in previous.items():
+                signal.signal(number, handler_before)
+
+
+# -- checkpoint folders -------------------------------------------------------------------------
+
+
+def checkpoint_folder(run_dir: str | Path) -> Path | None:
+    """The folder of a run's current checkpoint (``checkpoint/<n>/``), or None if it has none.
+
+    A ``checkpoint/`` without the pointer but with ``state.json`` is the one-folder layout of
+    earlier versions, read as it is.
+    """
+    root = Path(run_dir) / CHECKPOINT_DIR
+    pointer = root / CHECKPOINT_POINTER
+    try:
+        name = pointer.read_text("utf-8").strip()
+    except FileNotFoundError:
+        return root if (root / STATE_JSON).exists() else None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CheckpointError(located(pointer, None, f"cannot read ({exc})")) from None
+    if not name.isdigit() or not (root / name).is_dir():
+        raise CheckpointError(located(pointer, None, f"names no checkpoint folder ({name!r})"))
+    return root / name
+
+
+def _next_checkpoint_number(root: Path) -> int:
+    """One more than any checkpoint folder there, complete or left half-written by a crash."""
+    numbers = [int(p.name) for p in root.iterdir() if p.name.isdigit()] if root.is_dir() else []
+    return max(numbers, default=0) + 1
+
+
+def _remove_stale_checkpoints(root: Path, current: str) -> None:
+    """Remove every checkpoint but ``current``: older folders, half-written ones, temporary
+    files and the files of the one-folder layout."""
+    for entry in root.iterdir():
+        if entry.name == current or entry.name == CHECKPOINT_POINTER:
+            continue
+        if entry.name.isdigit() and entry.is_dir():
+            shutil.rmtree(entry)
+        elif entry.name in (STATE_JSON, STATE_TENSORS) or entry.name.startswith("."):
+            entry.unlink()
 
 
 def _host_logs(log: StepLog, episodes_after: np.ndarray) -> dict[str, np.ndarray]:
@@ -653,8 +758,49 @@ def _check_options(seeds: Sequence[int], chunk_steps: int, checkpoint_every: int
 
 
 def _fresh_folder(out: Path) -> None:
-    problem = "already exists and is not empty (use --resume to continue it)"
+    """Refuse an ``out`` that holds anything, except a run whose setup never completed (run.json
+    or its first checkpoint missing: nothing to continue), which is cleared to start afresh."""
+    if _never_checkpointed(out):
+        problem = "the run there stopped before its first checkpoint (nothing to continue)"
+        warnings.warn(f"{out}: {problem}; it starts afresh", RunWarning, stacklevel=3)
+        _clear_run(out)
+        return
+    if (out / RUN_FILE).exists():
+        problem = "holds a training run; continue it with --resume, or choose an empty --out"
+    else:
+        problem = "already exists and is not empty (choose an empty --out)"
     require_empty_folder(out, PresetError, problem)
+
+
+def _run_entries(out: Path) -> list[Path] | None:
+    """What a run writes in ``out``, or None if ``out`` holds anything else (or nothing)."""
+    entries = list(out.iterdir()) if out.is_dir() else []
+    ours = [
+        entry
+        for entry in entries
+        if entry.name in (RUN_FILE, CHECKPOINT_DIR)
+        or entry.name.startswith(f".{RUN_FILE}.")  # left by a write that a kill cut short
+        or (entry.name.startswith("seed-") and entry.is_dir())
+    ]
+    return ours if entries and len(ours) == len(entries) else None
+
+
+def _never_checkpointed(out: Path) -> bool:
+    if _run_entries(out) is None:
+        return False
+    try:
+        complete = (out / RUN_FILE).exists() and checkpoint_folder(out) is not None
+    except CheckpointError:  # a damaged pointer: resume names it
+        complete = True
+    return not complete
+
+
+def _clear_run(out: Path) -> None:
+    for entry in _run_entries(out) or []:
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
 
 
 def resolve_seeds(seeds: int | Sequence[int], seed: int = 0) -> list[int]:
@@ -819,7 +965,10 @@ def _check_same_scenario(analysis: Scenario, agent: Scenario, where: str | None)
 
 
 def _start(run: TrainingRun, tensorboard: bool, progress: ProgressCallback | None) -> TrainResult:
+    """Write checkpoint 0 (the state before training), then run.json, then train: a folder with
+    run.json can always be resumed, and gives the weights of a run that was never stopped."""
     run.run_dir.mkdir(parents=True, exist_ok=True)
+    run.save_checkpoint()
     run.write_config()
     return _train(run, _Logs(run.run_dir, run.seeds, tensorboard), progress)
 
@@ -832,9 +981,38 @@ def resume(
     progress: ProgressCallback | None = None,
 ) -> TrainResult:
     """Continue a run from its checkpoint; ``overrides`` may raise the limits only
-    (:data:`RESUMABLE_FIELDS`)."""
-    run_dir = Path(run_dir)
-    config = _read_document(run_dir / RUN_FILE, RUN_FORMAT, CheckpointError)
+    (:data:`RESUMABLE_FIELDS`).
+
+    A run that stopped before its first checkpoint (only earlier versions leave one: a run
+    writes its checkpoint 0 before run.json) has nothing to continue: it starts afresh from its
+    run.json, with a :class:`RunWarning`.
+    """
+    run = _open_run(Path(run_dir), overrides)
+    if checkpoint_folder(run.run_dir) is None:
+        return _restart(run, tensorboard, progress)
+    run.load_checkpoint()
+    run.write_config()
+    record = run.state.record
+    # at checkpoint 0 nothing was trained: every row of the logs is written again
+    episodes = np.asarray(record.episodes) if run.chunks else np.full(len(run.seeds), -1)
+    logs = _Logs(
+        run.run_dir,
+        run.seeds,
+        tensorboard,
+        resume_steps=np.asarray(record.total_steps).tolist(),
+        episodes=episodes.tolist(),
+    )
+    return _train(run, logs, progress)
+
+
+def _open_run(run_dir: Path, overrides: dict[str, Any] | None) -> TrainingRun:
+    """The run of a folder's run.json, its limits raised by ``overrides``; no state yet."""
+    missing = "missing"
+    if (run_dir / CHECKPOINT_DIR).exists():
+        missing = "missing (its setup was cut short, nothing was trained: train into it again)"
+    config = read_document(
+        run_dir / RUN_FILE, RUN_FORMAT, {FORMAT_VERSION}, CheckpointError, missing
+    )
     try:
         preset = Preset.from_dict(config["preset"], source=f"{run_dir / RUN_FILE}: preset")
         scenario = Scenario.from_dict(config["scenario"], source=f"{run_dir / RUN_FILE}: scenario")
@@ -851,20 +1029,51 @@ def resume(
             raise PresetError(located("--resume", key, problem))
     if overrides:
         preset = preset.with_overrides(overrides)
-    run = TrainingRun(
+    return TrainingRun(
         run_dir, preset, scenario, seeds, chunk_steps, checkpoint_every, tracking, origin
     )
-    run.load_checkpoint()
-    run.write_config()
-    record = run.state.record
-    logs = _Logs(
-        run.run_dir,
-        run.seeds,
-        tensorboard,
-        resume_steps=np.asarray(record.total_steps).tolist(),
-        episodes=np.asarray(record.episodes).tolist(),
+
+
+def _restart(run: TrainingRun, tensorboard: bool, progress: ProgressCallback | None) -> TrainResult:
+    """Train a never-checkpointed run afresh from its configuration, in its folder."""
+    options = {
+        "out": run.run_dir,
+        "preset": run.preset,
+        "seeds": run.seeds,
+        "chunk_steps": run.chunk_steps,
+        "checkpoint_every": run.checkpoint_every,
+        "tracking": run.tracking,
+        "tensorboard": tensorboard,
+        "progress": progress,
+    }
+    if not run.origin:
+        return train(scenario=run.scenario, **options)
+    agent = _initial_agent(run)
+    focus = run.origin.get("focus")
+    if focus is not None and not focus.get("analysis"):
+        problem = "stopped before its first checkpoint and its --focus analysis has no folder"
+        raise CheckpointError(located(run.run_dir, None, f"{problem}; train it again"))
+    return train_from(
+        agent,
+        focus=None if focus is None else focus["analysis"],
+        focus_share=DEFAULT_SHARE if focus is None else float(focus["requested_share"]),
+        **options,
     )
-    return _train(run, logs, progress)
+
+
+def _initial_agent(run: TrainingRun) -> Agent:
+    """The agent a never-checkpointed :func:`train_from` run started from, as it was."""
+    from lyapunav.agent import load_agent
+
+    origin = run.origin["initial_agent"]
+    stopped = "stopped before its first checkpoint"
+    if not origin.get("path"):
+        raise CheckpointError(located(run.run_dir, None, f"{stopped}; train it again (--from)"))
+    agent = load_agent(origin["path"])
+    if agent.metadata.get("weights", {}).get("sha256") != origin.get("sha256"):
+        problem = f"{stopped}, and the agent it continues has changed since: {origin['path']}"
+        raise CheckpointError(located(run.run_dir, None, problem))
+    return agent
 
 
 def _train(run: TrainingRun, logs: _Logs, progress: ProgressCallback | None) -> TrainResult:

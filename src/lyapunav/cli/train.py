@@ -107,25 +107,47 @@ def _percent(value) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
-def _overrides(
-    settings: list[str],
-    max_episodes: int | None,
-    max_steps_per_episode: int | None,
-    steps: int | None,
-    stop_value: float | None,
-) -> dict:
-    from lyapunav.presets import parse_override
+#: The options that set a preset's training limits, and their preset keys.
+_LIMIT_OPTIONS = {
+    "--max-episodes": "training.max_episodes",
+    "--max-steps-per-episode": "training.max_steps_per_episode",
+    "--steps": "training.max_total_steps",
+    "--stop-value": "training.stop_training_value",
+}
+#: Counts that must be at least 1: 0 would train nothing (the preset's max_total_steps = 0 means
+#: no step limit, which leaving --steps out of a preset without a limit gives).
+_COUNT_OPTIONS = ("--max-episodes", "--max-steps-per-episode", "--steps")
 
-    overrides = dict(parse_override(text) for text in settings)
-    for key, value in (
-        ("training.max_episodes", max_episodes),
-        ("training.max_steps_per_episode", max_steps_per_episode),
-        ("training.max_total_steps", steps),
-        ("training.stop_training_value", stop_value),
-    ):
-        if value is not None:
-            overrides[key] = value
+
+def _overrides(settings: list[str], limits: dict[str, float | None], resuming: bool) -> dict:
+    """The preset overrides of --set and of the limit options, each checked under its name."""
+    from lyapunav.errors import PresetError, located
+    from lyapunav.presets import parse_override
+    from lyapunav.training import RESUMABLE_FIELDS
+
+    not_resumable = f"cannot change when resuming (only {', '.join(RESUMABLE_FIELDS)})"
+    overrides = {}
+    for text in settings:
+        key, value = parse_override(text)
+        if resuming and key not in RESUMABLE_FIELDS:
+            raise PresetError(located("--set", key, not_resumable))
+        overrides[key] = value
+    for option, value in limits.items():
+        if value is None:
+            continue
+        if option in _COUNT_OPTIONS and value < 1:
+            problem = f"must be at least 1 (got {value}); leave it out for the preset's limit"
+            raise PresetError(located(option, None, problem))
+        if resuming and _LIMIT_OPTIONS[option] not in RESUMABLE_FIELDS:
+            problem = "cannot change when resuming (--max-episodes and --steps can)"
+            raise PresetError(located(option, None, problem))
+        overrides[_LIMIT_OPTIONS[option]] = value
     return overrides
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings during training (a repaired log, a run started afresh) as one line."""
+    console.print(f"[yellow]warning:[/yellow] {message}", soft_wrap=True)
 
 
 def train(
@@ -185,7 +207,8 @@ def train(
         typer.Option("--max-steps-per-episode", help="Truncation (Table 4: 1,000)."),
     ] = None,
     steps: Annotated[
-        int | None, typer.Option("--steps", help="Limit of environment steps per agent.")
+        int | None,
+        typer.Option("--steps", help="Limit of environment steps per agent (at least 1)."),
     ] = None,
     stop_value: Annotated[
         float | None, typer.Option("--stop-value", help="Stop training value (Table 4: 200).")
@@ -209,8 +232,9 @@ def train(
 
     Writes, per seed, progress.csv (with the stability tracked every --track-every episodes),
     TensorBoard events and the 'last', 'best' and 'best-stable' agents under OUT/seed-<k>/;
-    Ctrl-C writes a checkpoint that --resume OUT continues. --from AGENT --focus ANALYSIS
-    retrains an agent where an analysis found it unstable or colliding.
+    Ctrl-C or SIGTERM (a scheduler's notice before preemption) finishes the running chunk, writes
+    a checkpoint that --resume OUT continues and exits with status 130 or 143. --from AGENT
+    --focus ANALYSIS retrains an agent where an analysis found it unstable or colliding.
     """
     from lyapunav import training
     from lyapunav.ddpg import use_fast_cpu_settings
@@ -220,7 +244,15 @@ def train(
 
     use_fast_cpu_settings()  # before JAX's first computation
 
-    overrides = _overrides(settings or [], max_episodes, max_steps_per_episode, steps, stop_value)
+    limits = {
+        "--max-episodes": max_episodes,
+        "--max-steps-per-episode": max_steps_per_episode,
+        "--steps": steps,
+        "--stop-value": stop_value,
+    }
+    if resume is not None and preset is not None:
+        raise PresetError("--preset: not with --resume (a resumed run keeps its preset)")
+    overrides = _overrides(settings or [], limits, resuming=resume is not None)
     tracking = TrackingSpec(track_every, track_grid_step, track_horizon)
     if focus is not None and from_agent is None:
         raise PresetError("--focus: needs --from AGENT (the agent to retrain)")
@@ -239,6 +271,7 @@ def train(
     try:
         with display, warnings.catch_warnings():
             warnings.simplefilter("ignore", PresetWarning)  # printed above
+            warnings.showwarning = _show_warning
             if resume is not None:
                 if out is not None:
                     raise PresetError("--out: not with --resume (the run stays in its folder)")
@@ -274,11 +307,11 @@ def train(
                     )
     except training.TrainingInterrupted as interrupted:
         console.print(
-            "lyapunav: interrupted; checkpoint written; continue with: "
-            f"lyapunav train --resume {interrupted.run_dir}",
+            f"lyapunav: interrupted ({interrupted.signal.name}); checkpoint written; continue "
+            f"with: lyapunav train --resume {interrupted.run_dir}",
             soft_wrap=True,
         )
-        raise typer.Exit(130) from None
+        raise typer.Exit(interrupted.exit_status) from None
     Console().print(_summary(result))
     Console().print(f"agents: {result.run_dir}/seed-<k>/last, best and best-stable", soft_wrap=True)
 
