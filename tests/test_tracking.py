@@ -384,7 +384,7 @@ def test_an_interrupted_focused_run_resumes_to_the_same_result(start, continued,
 
     with pytest.raises(training.TrainingInterrupted):
         continue_focused(agent, focus, out, progress=interrupt_after_the_first_chunk)
-    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    state = json.loads((training.checkpoint_folder(out) / "state.json").read_text())
     assert state["total_steps"] == [CHUNK, CHUNK]
     result = training.resume(out, tensorboard=False)
     assert [status.total_steps for status in result.agents] == [2000, 2000]

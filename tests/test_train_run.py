@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -54,7 +55,10 @@ def finished(tmp_path_factory):
 def test_run_folder_layout(finished):
     result, out = finished
     assert (out / "run.json").exists()
-    assert {p.name for p in (out / "checkpoint").iterdir()} == {"state.json", "state.safetensors"}
+    current = training.checkpoint_folder(out)
+    assert current.parent == out / "checkpoint"
+    assert {p.name for p in (out / "checkpoint").iterdir()} == {"current", current.name}
+    assert {p.name for p in current.iterdir()} == {"state.json", "state.safetensors"}
     for seed in (0, 1):
         folder = out / f"seed-{seed}"
         for kind in ("last", "best"):
@@ -116,7 +120,7 @@ def test_interrupt_then_resume_ends_with_the_same_weights(tmp_path, finished):
 
     with pytest.raises(training.TrainingInterrupted):
         run(out, tensorboard=False, progress=interrupt_after_two_chunks)
-    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    state = json.loads((training.checkpoint_folder(out) / "state.json").read_text())
     assert state["chunks"] == 2 and state["total_steps"] == [200, 200]
     assert lyapunav.load_agent(out / "seed-0" / "last").metadata["steps"] == 200
     result = training.resume(out, tensorboard=False)
@@ -160,12 +164,16 @@ def test_resume_of_a_damaged_checkpoint(tmp_path, finished):
     _, reference = finished
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    tensors = out / "checkpoint" / "state.safetensors"
+    folder = training.checkpoint_folder(out)
+    tensors = folder / "state.safetensors"
     tensors.write_bytes(tensors.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="state.safetensors.*sha256"):
         training.resume(out)
-    (out / "checkpoint" / "state.json").unlink()
+    (folder / "state.json").unlink()
     with pytest.raises(CheckpointError, match="state.json.*missing"):
+        training.resume(out)
+    (out / "checkpoint" / "current").write_text("../elsewhere\n")
+    with pytest.raises(CheckpointError, match="current: names no checkpoint folder"):
         training.resume(out)
     with pytest.raises(CheckpointError, match="run.json.*missing"):
         training.resume(tmp_path / "nowhere")
@@ -202,3 +210,149 @@ def test_training_with_the_papers_learn_rate_warns(tmp_path):
     (used / "notes.txt").write_text("mine")
     with pytest.warns(PresetWarning, match="printed in the paper"), pytest.raises(PresetError):
         training.train("paper", "paper", out=used)
+
+
+# -- faults: crashes, legacy layout, damaged logs, runs stopped before their first checkpoint --
+
+
+class Crash(BaseException):
+    """The process dies: this and every later file operation fail, cleanups included."""
+
+
+class CrashAt:
+    """Counts the file operations of a write and crashes at the ``k``-th (a torn write: the
+    file gets half of its data first); ``k = 0``: no crash, just count."""
+
+    OPERATIONS = ("replace", "fsync", "mkdir", "rmdir", "unlink", "chmod")
+
+    def __init__(self, monkeypatch, k: int):
+        self.k, self.count, self.crashed = k, 0, False
+        for name in self.OPERATIONS:
+            monkeypatch.setattr(os, name, self._wrap(getattr(os, name)))
+        for name in ("write_bytes", "write_text"):
+            monkeypatch.setattr(training.Path, name, self._wrap_write(getattr(training.Path, name)))
+
+    def _tick(self) -> bool:
+        self.count += 1
+        self.crashed = self.crashed or self.count == self.k
+        return self.crashed
+
+    def _wrap(self, operation):
+        def wrapped(*args, **kwargs):
+            if self._tick():
+                raise Crash
+            return operation(*args, **kwargs)
+
+        return wrapped
+
+    def _wrap_write(self, write):
+        def wrapped(path, data, *args, **kwargs):
+            if self._tick():
+                write(path, data[: len(data) // 2], *args, **kwargs)
+                raise Crash
+            return write(path, data, *args, **kwargs)
+
+        return wrapped
+
+
+def loaded_chunks(out) -> int:
+    """The chunks of the checkpoint a resume would load (checksum and shapes verified)."""
+    run = training._open_run(out, None)
+    run.load_checkpoint()
+    return run.chunks
+
+
+def copy_run(source, target, *names):
+    import shutil
+
+    target.mkdir()
+    for name in names:
+        copy = shutil.copytree if (source / name).is_dir() else shutil.copy2
+        copy(source / name, target / name)
+    return target
+
+
+def test_a_crash_at_any_instant_of_a_checkpoint_write_leaves_a_whole_checkpoint(
+    tmp_path, finished, monkeypatch
+):
+    _, reference = finished
+    before = loaded_chunks(reference)
+    outcomes = set()
+    for k in range(1, 100):
+        out = copy_run(reference, tmp_path / f"crash-{k}", "run.json", "checkpoint")
+        run = training._open_run(out, None)
+        run.load_checkpoint()
+        run.chunks = before + 1  # marks the new checkpoint
+        with monkeypatch.context() as patch:
+            crash = CrashAt(patch, k)
+            with contextlib.suppress(Crash):
+                run.save_checkpoint()
+        assert loaded_chunks(out) in (before, before + 1), f"crash at operation {k}"
+        outcomes.add(loaded_chunks(out))
+        run.save_checkpoint()  # the next checkpoint after the crash clears what it left
+        assert loaded_chunks(out) == before + 1
+        assert len(list((out / "checkpoint").iterdir())) == 2  # the pointer and one folder
+        if not crash.crashed:  # k is past the last operation: every instant was tried
+            break
+    assert k > 10 and outcomes == {before, before + 1}
+    assert training.resume(out, tensorboard=False).agents[0].total_steps == 400
+
+
+def test_a_checkpoint_of_the_one_folder_layout_resumes(tmp_path, finished):
+    _, reference = finished
+    out = copy_run(reference, tmp_path / "old", "run.json", "checkpoint", "seed-0", "seed-1")
+    folder = training.checkpoint_folder(out)
+    for name in ("state.json", "state.safetensors"):
+        (folder / name).rename(out / "checkpoint" / name)
+    folder.rmdir()
+    (out / "checkpoint" / "current").unlink()
+    assert training.checkpoint_folder(out) == out / "checkpoint"
+    assert training.resume(out, tensorboard=False).agents[1].total_steps == 400
+    assert training.checkpoint_folder(out) != out / "checkpoint"  # the new layout, the old gone
+    assert len(list((out / "checkpoint").iterdir())) == 2
+
+
+@pytest.mark.parametrize(
+    "damage",
+    ["\r\n", "garbage\r\n", "3,120,60,-1.5\r\n", "x,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15\r\n"],
+    ids=["blank", "garbage", "cut-short", "not-a-number"],
+)
+def test_resume_repairs_a_damaged_progress_csv(tmp_path, finished, damage):
+    _, reference = finished
+    out = copy_run(reference, tmp_path / "damaged", "run.json", "checkpoint", "seed-0", "seed-1")
+    path = out / "seed-0" / "progress.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join([*lines[:3], damage, *lines[3:]]))
+    with pytest.warns(training.RunWarning, match=r"progress.csv: repaired: dropped line 4 "):
+        training.resume(out, tensorboard=False)
+    assert rows(path) == rows(reference / "seed-0" / "progress.csv")
+
+
+def test_resume_of_a_run_stopped_before_its_first_checkpoint_starts_it_afresh(tmp_path, finished):
+    _, reference = finished
+    out = copy_run(reference, tmp_path / "early", "run.json", "seed-0", "seed-1")
+    with pytest.warns(training.RunWarning, match="before its first checkpoint.*starts afresh"):
+        result = training.resume(out, tensorboard=False)
+    assert [agent.total_steps for agent in result.agents] == [400, 400]
+    for seed in (0, 1):
+        ours, theirs = (
+            weights(out / f"seed-{seed}" / "last"),
+            weights(reference / f"seed-{seed}" / "last"),
+        )
+        assert all(np.array_equal(ours[name], theirs[name]) for name in ours)
+        assert rows(out / f"seed-{seed}" / "progress.csv") == rows(
+            reference / f"seed-{seed}" / "progress.csv"
+        )
+
+
+def test_train_into_a_run_whose_setup_was_cut_short_starts_it_afresh(tmp_path, finished):
+    _, reference = finished
+    out = copy_run(reference, tmp_path / "setup", "checkpoint")  # killed before run.json
+    with pytest.raises(CheckpointError, match="run.json: missing.*train into it again"):
+        training.resume(out)
+    with pytest.warns(training.RunWarning, match="starts afresh"):
+        result = run(out, tensorboard=False, checkpoint_every=1)
+    assert [agent.total_steps for agent in result.agents] == [400, 400]
+    assert (out / "run.json").exists() and len(list((out / "checkpoint").iterdir())) == 2
+    with pytest.raises(PresetError, match="holds a training run; continue it with --resume"):
+        run(out)
