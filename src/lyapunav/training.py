@@ -11,10 +11,12 @@ A run folder::
       run.json                  the resolved configuration: preset (overrides applied), scenario,
                                 seeds, chunking, package versions
       checkpoint/
-        state.safetensors       everything needed to continue, every seed stacked: weights,
+        current                 the name of the current checkpoint folder, e.g. ``000007``
+        000007/
+          state.safetensors     everything needed to continue, every seed stacked: weights,
                                 targets, Adam states, replay buffers, noise, episodes, PRNG keys,
                                 counters, score windows, best weights
-        state.json              format, version, checksum, chunks done, elapsed time
+          state.json            format, version, checksum, chunks done, elapsed time
       seed-<k>/
         progress.csv            one row per finished training episode
         tensorboard/            TensorBoard event files (scalars as Stable-Baselines3 names them)
@@ -28,10 +30,17 @@ logged to progress.csv and TensorBoard (:mod:`lyapunav.tracking`). :func:`train_
 trained agent, optionally with a share of the episodes started from the violation zones and the
 collision starts of an analysis (:mod:`lyapunav.focus`).
 
-Checkpoints are written every ``checkpoint_every`` episodes, at the end, and on Ctrl-C (after the
-running chunk, then :class:`TrainingInterrupted` is raised); each file is written atomically and
-the JSON, written last, holds the checksum of the tensors. Resuming from a checkpoint with the
-same chunking gives the same weights as a run that was never interrupted.
+Checkpoints are written before training (checkpoint 0, before run.json, so that every run folder
+with a run.json can be resumed), every ``checkpoint_every`` episodes, at the end, and on Ctrl-C or
+SIGTERM (after the running chunk, then :class:`TrainingInterrupted` is raised). A checkpoint is a
+new numbered folder, its two files flushed to the disk, the JSON (written last) holding the
+checksum of the tensors; then ``current`` is replaced atomically to name it, and only then are the
+older folders removed: a crash or a kill at any instant leaves a whole checkpoint, the previous
+or the new one. A ``checkpoint/`` holding ``state.json`` itself (earlier versions) is read too.
+Resuming from a checkpoint with the same chunking gives the same weights as a run that was never
+interrupted; resuming repairs a progress.csv whose lines a kill cut short or damaged
+(:class:`RunWarning`). A folder whose run never got its first checkpoint holds nothing to
+continue: :func:`resume` and :func:`train` into it start the run afresh.
 """
 
 from __future__ import annotations
@@ -832,7 +841,9 @@ def train(
     ``"direction"`` or a TOML file; ``overrides``: dotted preset keys
     (``{"actor.learn_rate": 1e-3}``); ``tracking``: how often the stability is analyzed during
     training (default every 50 episodes on a 0.5 m grid, ``TrackingSpec(every=0)`` for never).
-    Everything is validated before anything is written; ``out`` must not exist or be empty.
+    Everything is validated before anything is written; ``out`` must not exist or be empty (or
+    hold a run stopped before its first checkpoint, which starts afresh). The preset's
+    ``training.max_total_steps = 0`` means no step limit; the other limits are at least 1.
     Returns where the agents are.
     """
     resolved = _preset(preset, overrides)
