@@ -109,9 +109,9 @@ PROGRESS_COLUMNS = (
 #: Preset fields that may change when a run is resumed: the limits, to train longer.
 RESUMABLE_FIELDS = ("training.max_episodes", "training.max_total_steps")
 DEFAULT_CHUNK_STEPS = 1000
+DEFAULT_CHECKPOINT_EVERY = 100
 #: The signals that stop a run after its running chunk, with a checkpoint.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-DEFAULT_CHECKPOINT_EVERY = 100
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -663,7 +663,7 @@ class TrainingRun:
                 if self.checkpoint_every and episodes - last_checkpoint >= self.checkpoint_every:
                     self.save()
                     last_checkpoint = episodes
-        self.save()
+            self.save()  # a signal during the last save lets it finish
 
     def save(self) -> None:
         """The checkpoint and the last and best agents of every seed."""
