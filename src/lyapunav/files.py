@@ -15,12 +15,13 @@ from lyapunav.errors import LyapunavError, OutputError, located
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, durable: bool = False) -> Iterator[Path]:
     """Yield a temporary path in the same folder; on success rename it onto ``path``.
 
     On an exception the temporary file is removed and ``path`` is left as it was. An operating
     system error (a full disk, a read-only folder) raises :class:`~lyapunav.errors.OutputError`
-    naming ``path``.
+    naming ``path``. ``durable``: the file is flushed to the disk before the rename and the
+    rename after it, so that a power cut leaves the old or the new content, never an empty file.
     """
     path = Path(path)
     with _naming(path):
@@ -33,7 +34,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     try:
         with _naming(path):
             yield Path(temporary)
+            if durable:
+                fsync(temporary)
             os.replace(temporary, path)
+            if durable:
+                fsync(path.parent)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(temporary)
@@ -54,15 +59,26 @@ def os_problem(exc: OSError) -> str:
     return exc.strerror or str(exc) or type(exc).__name__
 
 
+def fsync(path: str | Path) -> None:
+    """Flush a file's or a folder's content (its entries) to the disk."""
+    if os.name == "nt" and os.path.isdir(path):  # Windows cannot open a folder; NTFS journals
+        return
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
 
 
-def atomic_write(path: str | Path, data: bytes | str) -> Path:
-    """Write bytes or UTF-8 text to ``path`` atomically."""
-    with atomic_path(path) as temporary:
+def atomic_write(path: str | Path, data: bytes | str, durable: bool = False) -> Path:
+    """Write bytes or UTF-8 text to ``path`` atomically (``durable``: see :func:`atomic_path`)."""
+    with atomic_path(path, durable) as temporary:
         if isinstance(data, str):
             temporary.write_text(data, encoding="utf-8")
         else:
