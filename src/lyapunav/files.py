@@ -24,7 +24,7 @@ def atomic_path(path: str | Path, durable: bool = False) -> Iterator[Path]:
     rename after it, so that a power cut leaves the old or the new content, never an empty file.
     """
     path = Path(path)
-    with _naming(path):
+    with writing(path):
         path.parent.mkdir(parents=True, exist_ok=True)
         handle, temporary = tempfile.mkstemp(
             dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp"
@@ -32,7 +32,7 @@ def atomic_path(path: str | Path, durable: bool = False) -> Iterator[Path]:
         os.close(handle)
         os.chmod(temporary, 0o666 & ~_umask())  # as an ordinary open() would, not mkstemp's 0600
     try:
-        with _naming(path):
+        with writing(path):
             yield Path(temporary)
             if durable:
                 fsync(temporary)
@@ -46,7 +46,7 @@ def atomic_path(path: str | Path, durable: bool = False) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def _naming(path: Path) -> Iterator[None]:
+def writing(path: Path) -> Iterator[None]:
     """Turn an operating system error while writing ``path`` into a one-line OutputError."""
     try:
         yield

@@ -75,8 +75,8 @@ from lyapunav.ddpg import (
     limits_of,
     stop_reason,
 )
-from lyapunav.errors import CheckpointError, LyapunavError, PresetError, located
-from lyapunav.files import atomic_write, read_document, require_empty_folder
+from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
+from lyapunav.files import atomic_write, read_document, require_empty_folder, writing
 from lyapunav.focus import DEFAULT_SHARE, focus_from_analysis, no_focus
 from lyapunav.presets import Preset
 from lyapunav.scenario import Scenario
@@ -977,10 +977,20 @@ def _check_same_scenario(analysis: Scenario, agent: Scenario, where: str | None)
 
 def _start(run: TrainingRun, tensorboard: bool, progress: ProgressCallback | None) -> TrainResult:
     """Write checkpoint 0 (the state before training), then run.json, then train: a folder with
-    run.json can always be resumed, and gives the weights of a run that was never stopped."""
-    run.run_dir.mkdir(parents=True, exist_ok=True)
-    run.save_checkpoint()
-    run.write_config()
+    run.json can always be resumed, and gives the weights of a run that was never stopped.
+    A setup that cannot be written (a full disk, a read-only folder) leaves nothing behind."""
+    created = not run.run_dir.exists()
+    try:
+        with writing(run.run_dir):
+            run.run_dir.mkdir(parents=True, exist_ok=True)
+        run.save_checkpoint()
+        run.write_config()
+    except (OSError, OutputError):
+        with contextlib.suppress(OSError):
+            _clear_run(run.run_dir)
+            if created:
+                run.run_dir.rmdir()
+        raise
     return _train(run, _Logs(run.run_dir, run.seeds, tensorboard), progress)
 
 
