@@ -5,9 +5,10 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 import tomllib
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -105,3 +106,87 @@ def require_empty_folder(out: Path, error: type[Exception], problem: str) -> Non
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise error(f"{out}: {problem}")
+
+
+def inside(folder: str | Path, name: object, error: type[LyapunavError], source, key: str) -> Path:
+    """``folder / name`` for a path ``name`` read from the file ``source`` (under ``key``).
+
+    One of our files may only name files of its own folder: an absolute path, a ``..`` that
+    climbs out or a symbolic link that leads out raises ``error`` naming the file and the key, so
+    that neither reading nor writing beside a result ever reaches elsewhere.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise error(located(source, key, f"must be a relative path, got {name!r}"))
+    folder = Path(folder)
+    relative = Path(name)
+    try:
+        outside = relative.is_absolute() or not (folder / relative).resolve().is_relative_to(
+            folder.resolve()
+        )
+    except (OSError, ValueError, RuntimeError) as exc:  # a NUL byte, a symlink loop
+        raise error(located(source, key, f"{name!r} is not a usable path ({exc})")) from None
+    if outside:
+        raise error(located(source, key, f"{name!r} points outside the folder {folder}"))
+    return folder / relative
+
+
+def read_marker(folder: str | Path, name: str, expected_format: str) -> dict[str, Any] | None:
+    """The JSON document ``folder/name`` if it is one of ours of ``expected_format``, else None:
+    how a command recognizes its own earlier result in an output folder."""
+    try:
+        document = json.loads((Path(folder) / name).read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if isinstance(document, dict) and document.get("format") == expected_format:
+        return document
+    return None
+
+
+def check_output_folder(
+    out: str | Path, own: Callable[[Path], bool], error: type[LyapunavError], problem: str
+) -> Path:
+    """Raise ``error("<out>: <problem>")`` unless ``out`` is missing, an empty folder, or a
+    folder that ``own`` recognizes as the command's earlier result (which is then replaced)."""
+    out = Path(out)
+    if out.is_dir() and (not any(out.iterdir()) or own(out)):
+        return out
+    if out.exists() or out.is_symlink():
+        raise error(f"{out}: {problem}")
+    return out
+
+
+@contextlib.contextmanager
+def replaced_folder(
+    out: str | Path, own: Callable[[Path], bool], error: type[LyapunavError], problem: str
+) -> Iterator[Path]:
+    """Yield a new empty folder beside ``out`` to write a result into; on success it replaces
+    ``out`` whole (the earlier result is renamed aside, the new one renamed in, the earlier one
+    deleted), so no file of an earlier result stays beside the new one. On an exception the new
+    folder is deleted and ``out`` is left as it was. ``out`` is checked with
+    :func:`check_output_folder` first."""
+    out = check_output_folder(out, own, error, problem)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    temporary = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".new"))
+    os.chmod(temporary, 0o777 & ~_umask())  # as an ordinary mkdir would, not mkdtemp's 0700
+    try:
+        yield temporary
+        _swap(temporary, out)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
+
+
+def _swap(new: Path, out: Path) -> None:
+    """Rename ``new`` onto ``out``; an existing ``out`` is renamed aside first, then deleted."""
+    if not out.exists():
+        os.rename(new, out)
+        return
+    old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".old"))
+    os.rename(out, old / out.name)
+    try:
+        os.rename(new, out)
+    except BaseException:
+        os.rename(old / out.name, out)
+        raise
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
