@@ -123,6 +123,25 @@ def test_missing_weights(saved):
     assert "agent.safetensors" in message and "missing" in message
 
 
+@pytest.mark.parametrize("where", ["absolute", "parent", "symlink"])
+def test_weights_file_outside_the_agent_folder_is_refused(saved, where):
+    """agent.json names its weights file: it must lie in the agent's folder, whatever the path."""
+    folder = saved[0]
+    elsewhere = folder.parent / "elsewhere.safetensors"
+    elsewhere.write_bytes((folder / "agent.safetensors").read_bytes())
+    names = {"absolute": str(elsewhere), "parent": "../elsewhere.safetensors", "symlink": "link"}
+    (folder / "link").symlink_to(elsewhere)
+    _rewrite(folder, lambda d: d["weights"].update(file=names[where]))
+    message = _error(folder)
+    assert "agent.json" in message and "key 'weights.file'" in message
+    assert "outside" in message
+
+
+def test_weights_file_of_the_wrong_type_is_refused(saved):
+    _rewrite(saved[0], lambda d: d["weights"].update(file=["agent.safetensors"]))
+    assert "key 'weights.file'" in _error(saved[0])
+
+
 def test_truncated_json(saved):
     path = saved[0] / "agent.json"
     path.write_text(path.read_text()[:40])

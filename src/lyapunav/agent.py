@@ -37,7 +37,7 @@ import numpy as np
 import safetensors.numpy
 
 from lyapunav.errors import AgentFileError, LyapunavError, located
-from lyapunav.files import atomic_write, read_document
+from lyapunav.files import atomic_write, inside, read_document
 from lyapunav.networks import (
     ACTION_BOUND,
     OBSERVATION_NAMES,
@@ -263,9 +263,14 @@ def _field(document: dict[str, Any], json_path: Path, *keys: str) -> Any:
     return value
 
 
-def _read_weights(json_path: Path, document: dict[str, Any]) -> dict[str, np.ndarray]:
+def _weights_path(json_path: Path, document: dict[str, Any]) -> Path:
+    """The weights file that agent.json names: it must lie in the agent's own folder."""
     name = _field(document, json_path, "weights", "file")
-    weights_path = json_path.parent / str(name)
+    return inside(json_path.parent, name, AgentFileError, json_path, "weights.file")
+
+
+def _read_weights(json_path: Path, document: dict[str, Any]) -> dict[str, np.ndarray]:
+    weights_path = _weights_path(json_path, document)
     try:
         data = weights_path.read_bytes()
     except OSError:
@@ -316,7 +321,7 @@ def load_agent(path: str | Path) -> Agent:
             raise
         raise AgentFileError(located(json_path, None, f"invalid metadata ({exc})")) from None
     tensors = _read_weights(json_path, document)
-    weights_path = json_path.parent / str(document["weights"]["file"])
+    weights_path = _weights_path(json_path, document)
     _check_tensors(tensors, _expected_shapes(networks), weights_path)
     actor_template, critic_template = _templates(networks)
     return Agent(
