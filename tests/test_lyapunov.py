@@ -291,6 +291,16 @@ def _tamper_json(folder, change):
     path.write_text(json.dumps(document))
 
 
+def _old_grids(folder, data: bytes = b"", **arrays):
+    """Replace analysis.npz by ``data`` or ``arrays`` in a file without the sha256 (as written
+    before analysis.json recorded it), so that the checks of the grids themselves are reached."""
+    if arrays:
+        np.savez(folder / GRIDS_NAME, **arrays)
+    else:
+        (folder / GRIDS_NAME).write_bytes(data)
+    _tamper_json(folder, lambda document: document.pop("grids_sha256"))
+
+
 @pytest.mark.parametrize(
     ("damage", "match"),
     [
@@ -301,9 +311,11 @@ def _tamper_json(folder, change):
         (lambda f: _tamper_json(f, lambda d: d.update(format_version=9)), "version"),
         (lambda f: _tamper_json(f, lambda d: d.pop("scenario")), "scenario"),
         (lambda f: _tamper_json(f, lambda d: d["statistics"].update(counted=1)), "belong"),
-        (lambda f: (f / GRIDS_NAME).write_bytes(b"PK\x03\x04 truncated"), "npz"),
-        (lambda f: np.savez(f / GRIDS_NAME, x=np.arange(3.0)), "missing"),
-        (lambda f: np.savez(f / GRIDS_NAME, x=np.array([object()])), "npz"),
+        (lambda f: (f / GRIDS_NAME).write_bytes(b"PK\x03\x04 truncated"), "npz.*sha256"),
+        (lambda f: _old_grids(f, b"PK\x03\x04 truncated"), "npz"),
+        (lambda f: _old_grids(f, x=np.arange(3.0)), "missing"),
+        (lambda f: _old_grids(f, x=np.array([object()])), "npz"),
+        (lambda f: _tamper_json(f, lambda d: d.update(grids_sha256=3)), "grids_sha256"),
     ],
 )
 def test_damaged_analysis_folders_give_clear_errors(paper_coarse, tmp_path, damage, match):
@@ -314,11 +326,43 @@ def test_damaged_analysis_folders_give_clear_errors(paper_coarse, tmp_path, dama
     assert "\n" not in str(error.value)
 
 
+def test_analysis_json_records_the_sha256_of_the_grids(paper_coarse, tmp_path):
+    import hashlib
+
+    folder = paper_coarse.save(tmp_path / "result")
+    digest = json.loads((folder / JSON_NAME).read_text())["grids_sha256"]
+    assert digest == hashlib.sha256((folder / GRIDS_NAME).read_bytes()).hexdigest()
+
+
+def test_swapped_grids_of_two_analyses_are_refused(paper_coarse, tmp_path):
+    """The sha256 refuses a pair of files that do not belong together, before any count."""
+    first = paper_coarse.save(tmp_path / "first")
+    second = analyze(SteerToTarget(), grid_step=1.0, horizon=50, theta0=0.5).save(
+        tmp_path / "second"
+    )
+    grids = {
+        name: (folder / GRIDS_NAME).read_bytes() for name, folder in [("a", first), ("b", second)]
+    }
+    (first / GRIDS_NAME).write_bytes(grids["b"])
+    (second / GRIDS_NAME).write_bytes(grids["a"])
+    for folder in (first, second):
+        with pytest.raises(AnalysisError, match="sha256") as error:
+            load_analysis(folder)
+        message = str(error.value)
+        assert str(folder / GRIDS_NAME) in message and "\n" not in message
+
+
+def test_an_analysis_without_the_sha256_still_loads(paper_coarse, tmp_path):
+    folder = paper_coarse.save(tmp_path / "result")
+    _tamper_json(folder, lambda document: document.pop("grids_sha256"))
+    assert load_analysis(folder).statistics == paper_coarse.statistics
+
+
 def test_shape_mismatch_in_the_grids_is_reported(paper_coarse, tmp_path):
     folder = paper_coarse.save(tmp_path / "result")
     grids = dict(paper_coarse.grids())
     grids["lyapunov"] = grids["lyapunov"][:-1]
-    np.savez(folder / GRIDS_NAME, **grids)
+    _old_grids(folder, **grids)
     with pytest.raises(AnalysisError, match="lyapunov.*shape"):
         load_analysis(folder)
 

@@ -36,6 +36,8 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import functools
+import hashlib
+import io
 import json
 import math
 import time
@@ -94,6 +96,9 @@ FORMAT = "lyapunav-analysis"
 #: certificate, counterexamples); version 1 files still load.
 FORMAT_VERSION = 2
 SUPPORTED_VERSIONS = (1, 2)
+#: Key of analysis.json holding the sha256 of analysis.npz. An optional key of version 2 (older
+#: readers ignore it): files written before it load, checked by their statistics alone.
+GRIDS_SHA256 = "grids_sha256"
 #: Prefix of the counterexample trajectories in analysis.npz.
 COUNTEREXAMPLE = "counterexample_"
 JSON_NAME = "analysis.json"
@@ -636,11 +641,15 @@ class LyapunovAnalysis:
         }
 
     def save(self, folder: str | Path) -> Path:
-        """Write ``folder/analysis.npz`` (the grids) then ``folder/analysis.json``, atomically."""
+        """Write ``folder/analysis.npz`` (the grids) then ``folder/analysis.json``, atomically;
+        analysis.json records the sha256 of analysis.npz, so that a pair of files that do not
+        belong together is refused on loading."""
         folder = Path(folder)
-        with atomic_path(folder / GRIDS_NAME) as temporary, open(temporary, "wb") as handle:
-            np.savez_compressed(handle, **self.grids())
-        atomic_write(folder / JSON_NAME, _to_json(self.summary()))
+        with atomic_path(folder / GRIDS_NAME) as temporary:
+            with open(temporary, "wb") as handle:
+                np.savez_compressed(handle, **self.grids())
+            digest = hashlib.sha256(temporary.read_bytes()).hexdigest()
+        atomic_write(folder / JSON_NAME, _to_json({**self.summary(), GRIDS_SHA256: digest}))
         return folder
 
     @classmethod
@@ -684,15 +693,16 @@ def load_analysis(folder: str | Path) -> LyapunovAnalysis:
     """Read ``analysis.json`` and ``analysis.npz`` from a folder (or either file's path).
 
     The grids are read with ``allow_pickle=False``; shapes, types and the consistency of the two
-    files (the verdict and counts recomputed from the grids) are checked. Files of format
-    version 1 (before the sections beyond the grid and ``goal_step``) load too.
+    files (the sha256 of analysis.npz recorded in analysis.json, the verdict and counts
+    recomputed from the grids) are checked. Files of format version 1 (before the sections beyond
+    the grid and ``goal_step``) and files without the sha256 load too.
     """
     folder = Path(folder)
     if folder.name in (JSON_NAME, GRIDS_NAME):
         folder = folder.parent
     json_path, grids_path = folder / JSON_NAME, folder / GRIDS_NAME
     document = _read_document(json_path)
-    arrays = _read_grids(grids_path)
+    arrays = _read_grids(grids_path, _grids_digest(document, json_path))
     try:
         scenario = Scenario.from_dict(document["scenario"], source=f"{json_path}: scenario")
     except (LyapunavError, TypeError) as exc:
@@ -846,13 +856,28 @@ def _require(mapping: dict, source: Path, key: str, kind, prefix: str = "") -> A
     return mapping[key]
 
 
-def _read_grids(grids_path: Path) -> dict[str, np.ndarray]:
+def _grids_digest(document: dict[str, Any], json_path: Path) -> str | None:
+    digest = document.get(GRIDS_SHA256)
+    if digest is not None and not (isinstance(digest, str) and len(digest) == 64):
+        raise AnalysisError(located(json_path, GRIDS_SHA256, "must be a sha256 hex digest"))
+    return digest
+
+
+def _read_grids(grids_path: Path, digest: str | None) -> dict[str, np.ndarray]:
+    """The arrays of analysis.npz, whose sha256 must be ``digest`` (when it is known)."""
     try:
-        with np.load(grids_path, allow_pickle=False) as archive:
-            arrays = {name: archive[name] for name in archive.files}
+        data = grids_path.read_bytes()
     except FileNotFoundError:
         problem = "missing (the grids of the analysis)"
         raise AnalysisError(located(grids_path, None, problem)) from None
+    except OSError as exc:
+        raise AnalysisError(located(grids_path, None, f"cannot be read ({exc})")) from None
+    if digest is not None and hashlib.sha256(data).hexdigest() != digest.lower():
+        problem = f"does not match the sha256 in {JSON_NAME}: the two files do not belong together"
+        raise AnalysisError(located(grids_path, None, problem))
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
     except Exception as exc:  # zipfile / pickle refusal / damaged data
         raise AnalysisError(located(grids_path, None, f"not a valid .npz file ({exc})")) from None
     for name in ("x", "y"):
