@@ -138,7 +138,7 @@ def test_report_sections_beyond_the_grid(two_agents, tmp_path):
     for title in ("Statistical certificate", "Heading sweep", "Horizon profile", "Counterexamples"):
         assert f">{title}</h3>" in page, title
     assert two_agents["steer"].certificate.statement() in page
-    assert (tmp_path / "comparison_profiles.png").is_file()
+    assert (tmp_path / "figures" / "comparison_profiles.png").is_file()
     markdown = md_path.read_text()
     assert "### Horizon profile" in markdown and "### Heading sweep" in markdown
     for line in markdown.splitlines():

@@ -60,8 +60,9 @@ def study(tmp_path_factory):
 def test_the_stability_tracked_in_training_is_plotted(study):
     from lyapunav.report import read_progress, tracked
 
-    assert (study / "stability_curves.png").stat().st_size > 10_000
-    assert "![stability during training](stability_curves.png)" in (study / "report.md").read_text()
+    assert (study / "figures" / "stability_curves.png").stat().st_size > 10_000
+    markdown = (study / "report.md").read_text()
+    assert "![stability during training](figures/stability_curves.png)" in markdown
     rows = tracked(read_progress(study / "agents" / "steer" / "progress.csv"))
     assert rows is not None and rows.sum() == 6
     assert tracked(read_progress(study / "agents" / "random" / "progress.csv")) is None
@@ -73,15 +74,15 @@ def test_every_file_is_written(study):
         "report.md",
         "comparison.json",
         "comparison.md",
-        "scenario.png",
-        "training_curves.png",
-        "comparison_sign_maps.png",
-        "comparison_outcome_maps.png",
+        "figures/scenario.png",
+        "figures/training_curves.png",
+        "figures/comparison_sign_maps.png",
+        "figures/comparison_outcome_maps.png",
     ):
         assert (study / name).stat().st_size > 0, name
     for agent in ("steer", "random"):
         for name in ("trajectories.png", "increment_regions.png", "outcomes.png"):
-            assert (study / "agents" / agent / name).is_file()
+            assert (study / "figures" / "agents" / agent / name).is_file()
 
 
 def test_report_is_self_contained(study):

@@ -48,9 +48,9 @@ def test_every_file_is_produced(reproduction):
         "comparison.md",
         "study.json",
         "reproduce.json",
-        "training_curves.png",
-        "comparison_sign_maps.png",
-        "comparison_outcome_maps.png",
+        "figures/training_curves.png",
+        "figures/comparison_sign_maps.png",
+        "figures/comparison_outcome_maps.png",
         "training/run.json",
     ):
         assert (folder / name).is_file(), name
@@ -58,8 +58,9 @@ def test_every_file_is_produced(reproduction):
         assert (folder / "training" / f"seed-{seed}" / "last" / "agent.json").is_file()
         assert (folder / "training" / f"seed-{seed}" / "progress.csv").is_file()
         agent = folder / "agents" / f"seed-{seed}"
-        for name in ("analysis.json", "analysis.npz", "trajectories.npz", "trajectories.png"):
+        for name in ("analysis.json", "analysis.npz", "trajectories.npz"):
             assert (agent / name).is_file(), name
+        assert (folder / "figures" / "agents" / f"seed-{seed}" / "trajectories.png").is_file()
     assert reproduction.names == ["seed-3", "seed-4"]
 
 

@@ -21,6 +21,7 @@ to goal are over every (position, heading) start.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Sequence
@@ -30,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapunav import markdown
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write
 from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, load_analysis
@@ -215,16 +217,19 @@ class Comparison:
         return [(label, [cell(row) for row in self.rows]) for label, cell in columns]
 
     def to_markdown(self) -> str:
-        header = "| quantity | " + " | ".join(row.name for row in self.rows) + " |"
-        rule = "|---|" + "---|" * len(self.rows)
-        body = [f"| {label} | " + " | ".join(cells) + " |" for label, cells in self.table()]
-        return "\n".join([header, rule, *body, "", self.conclusion, ""])
+        """The table and the conclusion in Markdown, the agents' names escaped."""
+        rows = [dataclasses.replace(row, name=markdown.escape(row.name)) for row in self.rows]
+        header = ["quantity", *[row.name for row in self.rows]]
+        body = [[label, *cells] for label, cells in self.table()]
+        # the names are escaped once in the rows of the conclusion, the rest is our own text
+        text = conclusion(rows, self.area)
+        return "\n".join([markdown.table(header, body), "", text, ""])
 
     def save(self, folder: str | Path) -> Path:
         """Write ``comparison.json`` and ``comparison.md`` atomically."""
         folder = Path(folder)
         atomic_write(folder / "comparison.json", json.dumps(_finite(self.to_dict()), indent=2))
-        title = f"# Comparison of agents on scenario '{self.scenario_name}'\n\n"
+        title = f"# Comparison of agents on scenario '{markdown.escape(self.scenario_name)}'\n\n"
         atomic_write(folder / "comparison.md", title + self.to_markdown())
         return folder
 
@@ -236,8 +241,7 @@ def compare_analyses(
     if not analyses:
         raise LyapunavError("compare needs at least one agent or analysis")
     names = list(names) if names is not None else [f"agent {i + 1}" for i in range(len(analyses))]
-    if len(names) != len(analyses):
-        raise LyapunavError(f"{len(names)} names given for {len(analyses)} agents")
+    checked_names(names, len(analyses), "names")
     reference = analyses[0]
     for name, result in zip(names[1:], analyses[1:], strict=True):
         _check_comparable(reference, names[0], result, name)
@@ -251,6 +255,22 @@ def compare_analyses(
         area=reference.scenario.area,
         parameters=parameters,
     )
+
+
+def checked_names(names: Sequence[str], count: int, option: str) -> list[str]:
+    """``names`` for ``count`` agents: one each, all distinct, since the agents' results, figures
+    and report sections are found by name; else one line naming ``option`` and the problem."""
+    names = list(names)
+    if len(names) != count:
+        raise LyapunavError(f"{option}: {len(names)} names given for {count} agents")
+    seen = set()
+    for name in names:
+        if not isinstance(name, str) or not name.strip():
+            raise LyapunavError(f"{option}: {name!r} is not a name")
+        if name in seen:
+            raise LyapunavError(f"{option}: {name!r} is given twice; each agent needs its own")
+        seen.add(name)
+    return names
 
 
 def _check_comparable(a: LyapunovAnalysis, a_name: str, b: LyapunovAnalysis, b_name: str) -> None:
@@ -304,6 +324,8 @@ def compare(
     ``scenario`` and ``analyze_options`` go to :func:`lyapunav.analyze` (grid_step, horizon,
     theta0, value, ...). Returns the :class:`Comparison` and the analyses, in the order given.
     """
+    if names is not None:
+        checked_names(names, len(items), "names")
     loaded = [load_or_analyze(item, scenario, **analyze_options) for item in items]
     given = list(names) if names is not None else _unique([name for name, _ in loaded])
     analyses = [result for _, result in loaded]
@@ -311,11 +333,14 @@ def compare(
 
 
 def _unique(names: list[str]) -> list[str]:
-    seen: dict[str, int] = {}
-    unique = []
+    """Default names made distinct: a second 'x/J' becomes 'x/J (2)'."""
+    unique: list[str] = []
     for name in names:
-        seen[name] = seen.get(name, 0) + 1
-        unique.append(name if seen[name] == 1 else f"{name} ({seen[name]})")
+        candidate, count = name, 1
+        while candidate in unique:
+            count += 1
+            candidate = f"{name} ({count})"
+        unique.append(candidate)
     return unique
 
 

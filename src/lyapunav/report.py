@@ -6,17 +6,25 @@ reports from those saved results without recomputing any analysis: the figures a
 from the saved grids, the interactive 3-D surfaces of L and Delta L are embedded with plotly.js
 inlined (no CDN, no network), and static figures are embedded as PNG data.
 
+The HTML comes from the Jinja2 template ``templates/report.html.j2`` with autoescaping, so that
+agent and scenario names, which users choose, are text in the page and never markup or script;
+``report.md`` escapes them too (:mod:`lyapunav.markdown`). Every path in ``study.json`` must lie
+inside the study folder.
+
 Layout of a study folder::
 
     study.json                   the manifest (format lyapunav-study)
-    scenario.png                 the map (Figure 6)
-    training_curves.png          returns against episodes, per agent (when trained)
+    agents/NAME/analysis.json, analysis.npz            each agent's analysis
+    agents/NAME/trajectories.npz, progress.csv         its trajectories (Figures 9, 14), training
     comparison.json, .md         the comparison (lyapunav.compare)
-    comparison_sign_maps.png     Delta L sign maps of the agents, side by side
-    comparison_outcomes.png      navigation outcome maps of the agents, side by side
-    comparison_profiles.png      the horizon profiles of the agents (when analyzed with one)
-    agents/NAME/analysis.json, analysis.npz, *.png     each agent's analysis and figures
-    agents/NAME/trajectories.npz                        its trajectories (Figures 9, 14)
+    figures/                     the report's figures, replaced whole by each report:
+        scenario.png                 the map (Figure 6)
+        training_curves.png          returns against episodes, per agent (when trained)
+        stability_curves.png         the stability tracked during training (when tracked)
+        comparison_sign_maps.png     Delta L sign maps of the agents, side by side
+        comparison_outcome_maps.png  navigation outcome maps of the agents, side by side
+        comparison_profiles.png      the horizon profiles of the agents (when analyzed with one)
+        agents/NAME/*.png            each agent's figures
     report.html, report.md
 """
 
@@ -24,18 +32,21 @@ from __future__ import annotations
 
 import base64
 import csv
-import html
 import json
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import jinja2
 import numpy as np
+from markupsafe import Markup
 
+from lyapunav import markdown
 from lyapunav.compare import Comparison, compare_analyses
 from lyapunav.errors import LyapunavError, located
-from lyapunav.files import atomic_path, atomic_write, read_document
+from lyapunav.files import atomic_path, atomic_write, inside, read_document, replaced_folder
 from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
 from lyapunav.rollout import OUTCOMES, Trajectories
 from lyapunav.scenario import Scenario
@@ -43,6 +54,10 @@ from lyapunav.scenario import Scenario
 STUDY_FORMAT = "lyapunav-study"
 STUDY_VERSION = 1
 STUDY_NAME = "study.json"
+#: The report's figure folder in a study, replaced whole by each report.
+FIGURES = "figures"
+#: The paths of an agent's entry in study.json, each relative to the study folder.
+PATH_KEYS = ("analysis", "trajectories", "progress", "agent")
 #: Violating starts listed per agent in the report's table, worst first.
 VIOLATIONS_LISTED = 25
 
@@ -69,7 +84,9 @@ class StudyAgent:
 
 
 def write_study(folder: str | Path, agents: list[StudyAgent], parameters: dict[str, Any]) -> Path:
-    """Write ``study.json`` (atomically)."""
+    """Write ``study.json`` (atomically); its agents must be valid as :func:`read_study` reads
+    them (distinct names, paths inside the folder)."""
+    _check_agents(Path(folder), agents)
     document = {
         "format": STUDY_FORMAT,
         "format_version": STUDY_VERSION,
@@ -96,13 +113,41 @@ def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
             raise ReportError(located(path, f"agents[{index}].analysis", "missing"))
         known = {key: entry.get(key) for key in StudyAgent.__dataclass_fields__}
         agents.append(StudyAgent(**known))
+    _check_agents(Path(folder), agents)
     return agents, document.get("parameters", {})
+
+
+def _check_agents(folder: Path, agents: Sequence[StudyAgent]) -> None:
+    """Distinct names (the report finds each agent's results by name) and every path inside the
+    study folder (the report reads there and draws figures beside them); else ReportError."""
+    source = folder / STUDY_NAME
+    names: set[str] = set()
+    for index, agent in enumerate(agents):
+        if agent.name in names:
+            problem = f"{agent.name!r} is the name of an earlier agent; names must be distinct"
+            raise ReportError(located(source, f"agents[{index}].name", problem))
+        names.add(agent.name)
+        for key in PATH_KEYS:
+            value = getattr(agent, key)
+            if value is not None:
+                inside(folder, value, ReportError, source, f"agents[{index}].{key}")
 
 
 def slug(name: str) -> str:
     """A folder name for an agent name: 'seed-0/last' -> 'seed-0-last'."""
     cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip("-.")
     return cleaned or "agent"
+
+
+def folder_names(names: Sequence[str]) -> list[str]:
+    """A distinct folder name per agent name: its :func:`slug`, with '_' added on a clash."""
+    used: list[str] = []
+    for name in names:
+        stem = slug(name)
+        while stem in used:
+            stem += "_"
+        used.append(stem)
+    return used
 
 
 def save_study(
@@ -117,12 +162,8 @@ def save_study(
     ``agents/NAME/``, and the manifest ``study.json``; :func:`write_report` then builds the
     report from these files alone."""
     folder = Path(folder)
-    entries, used = [], set()
-    for name, result in analyses.items():
-        stem = slug(name)
-        while stem in used:
-            stem += "_"
-        used.add(stem)
+    entries = []
+    for stem, (name, result) in zip(folder_names(list(analyses)), analyses.items(), strict=True):
         base = Path("agents") / stem
         result.save(folder / base)
         entry = {"name": name, "analysis": base.as_posix()}
@@ -334,19 +375,13 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def _html_table(header: list[str], rows: list[list[Any]]) -> str:
-    head = "".join(f"<th>{html.escape(str(name))}</th>" for name in header)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(_cell(value))}</td>" for value in row) + "</tr>"
-        for row in rows
-    )
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+def _table(header: list[Any], rows: list[list[Any]]) -> dict[str, list]:
+    """A table for the template: the header and the rows of formatted cells."""
+    return {"header": [str(name) for name in header], "rows": [[_cell(v) for v in r] for r in rows]}
 
 
-def _md_table(header: list[str], rows: list[list[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_cell(value) for value in row) + " |" for row in rows]
-    return "\n".join(lines)
+def _md_table(header: list[Any], rows: list[list[Any]]) -> str:
+    return markdown.table(header, [[_cell(value) for value in row] for row in rows])
 
 
 # -- the report ------------------------------------------------------------------------------
@@ -354,11 +389,13 @@ def _md_table(header: list[str], rows: list[list[Any]]) -> str:
 
 @dataclass
 class _Agent:
+    """An agent of the study with its loaded results and, once drawn, its figures."""
+
     entry: StudyAgent
     analysis: LyapunovAnalysis
     trajectories: Trajectories | None
     progress: dict[str, np.ndarray] | None
-    folder: Path
+    figures: dict[str, Path] = field(default_factory=dict)
 
 
 def _load_agents(folder: Path) -> tuple[list[_Agent], dict[str, Any]]:
@@ -372,12 +409,14 @@ def _load_agents(folder: Path) -> tuple[list[_Agent], dict[str, Any]]:
             else None
         )
         progress = read_progress(folder / entry.progress) if entry.progress else None
-        agents.append(_Agent(entry, analysis, trajectories, progress, folder / entry.analysis))
+        agents.append(_Agent(entry, analysis, trajectories, progress))
     return agents, parameters
 
 
-def write_figures(folder: Path, agents: list[_Agent], comparison: Comparison) -> dict[str, Path]:
-    """Draw every figure of the report from the saved results; returns name -> path."""
+def write_figures(folder: Path, agents: list[_Agent]) -> dict[str, Path]:
+    """Draw every figure of the report from the saved results into ``folder``, the study's
+    figures first (returned, name -> path), each agent's under ``agents/NAME`` (kept in
+    ``agent.figures``, stem -> path)."""
     from lyapunav.plots import save_figure, scenario_figure
     from lyapunav.plots.analysis import write_analysis_figures
     from lyapunav.plots.comparison import comparison_figure
@@ -406,32 +445,38 @@ def write_figures(folder: Path, agents: list[_Agent], comparison: Comparison) ->
 
         path = folder / "comparison_profiles.png"
         figures["comparison_profiles"] = save_figure(holding_share_figure(analyses, names), path)
-    for agent in agents:
-        for path in write_analysis_figures(agent.analysis, agent.folder, agent.trajectories):
-            figures[f"{agent.entry.name}/{path.stem}"] = path
+    for agent, stem in zip(agents, folder_names(names), strict=True):
+        drawn = write_analysis_figures(agent.analysis, folder / "agents" / stem, agent.trajectories)
+        agent.figures = {path.stem: path for path in drawn}
     return figures
 
 
 def write_report(folder: str | Path) -> tuple[Path, Path]:
-    """Build ``report.html`` and ``report.md`` of a study folder from its saved results."""
+    """Build ``report.html`` and ``report.md`` of a study folder from its saved results.
+
+    The figures are drawn into a new folder that then replaces ``figures/`` whole, so that no
+    figure of an earlier report stays; ``comparison.json``, ``comparison.md`` and the two reports
+    are replaced file by file, atomically.
+    """
     folder = Path(folder)
     agents, parameters = _load_agents(folder)
     comparison = compare_analyses(
         [agent.analysis for agent in agents], [agent.entry.name for agent in agents]
     )
+    problem = f"exists and is not the report's figure folder ({FIGURES}/)"
+    with replaced_folder(folder / FIGURES, lambda _: True, ReportError, problem) as drawn:
+        figures = write_figures(drawn, agents)
+        page = _html_page(agents, comparison, figures, parameters)
+        link = lambda path: f"{FIGURES}/{path.relative_to(drawn).as_posix()}"  # noqa: E731
+        text = _markdown(link, agents, comparison, figures, parameters)
     comparison.save(folder)
-    figures = write_figures(folder, agents, comparison)
-    page = _html_page(folder, agents, comparison, figures, parameters)
-    html_path = atomic_write(folder / "report.html", page)
-    md_path = atomic_write(
-        folder / "report.md", _markdown(folder, agents, comparison, figures, parameters)
-    )
-    return html_path, md_path
+    return atomic_write(folder / "report.html", page), atomic_write(folder / "report.md", text)
 
 
-def _image(path: Path, alt: str) -> str:
+def _image(path: Path, alt: str) -> dict[str, str]:
+    """An image for the template: its alt text and the PNG inlined as a data URI."""
     data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+    return {"alt": alt, "src": f"data:image/png;base64,{data}"}
 
 
 def _parameters_rows(parameters: dict[str, Any], comparison: Comparison) -> list[list[Any]]:
@@ -442,109 +487,87 @@ def _parameters_rows(parameters: dict[str, Any], comparison: Comparison) -> list
     ]
 
 
-_STYLE = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
-h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
-table { border-collapse: collapse; margin: 1em 0; font-size: .9em; }
-th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
-th:first-child, td:first-child { text-align: left; }
-img { max-width: 100%; } .figures { display: flex; flex-wrap: wrap; gap: 1em; }
-.figures img { max-width: 48%; } .conclusion { background: #f4f7fb; padding: 1em; }
-.stable { color: #1a7f37; font-weight: bold; } .unstable { color: #b42318; font-weight: bold; }
-nav a { margin-right: 1em; }
-"""
+#: The HTML templates; autoescaping makes every value text unless marked safe.
+_TEMPLATES = jinja2.Environment(
+    loader=jinja2.PackageLoader("lyapunav", "templates"),
+    autoescape=True,
+    undefined=jinja2.StrictUndefined,
+    trim_blocks=True,
+    lstrip_blocks=True,
+    keep_trailing_newline=True,
+)
+
+_STUDY_FIGURES = {
+    "scenario": "the map",
+    "training": "training curves",
+    "stability": "stability during training",
+    "comparison_sign": "Delta L sign maps",
+    "comparison_outcome": "outcome maps",
+    "comparison_profiles": "horizon profiles",
+}
 
 
-def _html_page(folder, agents, comparison, figures, parameters) -> str:
+def _html_page(agents, comparison, figures, parameters) -> str:
     from plotly.offline import get_plotlyjs
 
     scenario = agents[0].analysis.scenario
-    parts = [
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
-        f"<title>lyapunav report: {html.escape(scenario.name)}</title>",
-        f"<style>{_STYLE}</style>",
-        f"<script type='text/javascript'>{get_plotlyjs()}</script>",
-        "</head><body>",
-        f"<h1>Lyapunov stability report: scenario '{html.escape(scenario.name)}'</h1>",
-        "<nav>"
-        + "".join(
-            f"<a href='#{anchor}'>{label}</a>"
-            for anchor, label in [
-                ("scenario", "Scenario"),
-                ("training", "Training"),
-                ("comparison", "Comparison"),
-            ]
-            + [(f"agent-{i}", a.entry.name) for i, a in enumerate(agents)]
-            + [("parameters", "Parameters")]
-        )
-        + "</nav>",
-        "<h2 id='scenario'>Scenario</h2>",
-        _html_table(["", ""], [[k, v] for k, v in scenario.summary().items()]),
-        _image(figures["scenario"], "the map"),
-        "<h2 id='training'>Training</h2>",
-        _image(figures["training"], "training curves")
-        if "training" in figures
-        else "<p>No training curves: the agents were not trained in this study.</p>",
-        _image(figures["stability"], "stability during training") if "stability" in figures else "",
-        "<h2 id='comparison'>Comparison</h2>",
-        _html_table(
+    nav = [("scenario", "Scenario"), ("training", "Training"), ("comparison", "Comparison")]
+    nav += [(f"agent-{i}", agent.entry.name) for i, agent in enumerate(agents)]
+    return _TEMPLATES.get_template("report.html.j2").render(
+        scenario=scenario.name,
+        plotlyjs=Markup(get_plotlyjs()),
+        nav=[*nav, ("parameters", "Parameters")],
+        scenario_table=_table(["", ""], [[k, v] for k, v in scenario.summary().items()]),
+        figures={key: _image(path, _STUDY_FIGURES[key]) for key, path in figures.items()},
+        comparison_table=_table(
             ["quantity", *[row.name for row in comparison.rows]],
             [[label, *cells] for label, cells in comparison.table()],
         ),
-        f"<p class='conclusion' id='conclusion'>{html.escape(comparison.conclusion)}</p>",
-        "<div class='figures'>",
-        _image(figures["comparison_sign"], "Delta L sign maps"),
-        _image(figures["comparison_outcome"], "outcome maps"),
-        "</div>",
-    ]
-    if "comparison_profiles" in figures:
-        parts.append(_image(figures["comparison_profiles"], "horizon profiles"))
-    for index, agent in enumerate(agents):
-        parts += _html_agent(index, agent, figures)
-    parts += [
-        "<h2 id='parameters'>Parameters</h2>",
-        _html_table(["parameter", "value"], _parameters_rows(parameters, comparison)),
-        "</body></html>",
-    ]
-    return "\n".join(parts)
+        conclusion=comparison.conclusion,
+        agents=[_html_agent(index, agent) for index, agent in enumerate(agents)],
+        parameters=_table(["parameter", "value"], _parameters_rows(parameters, comparison)),
+    )
 
 
-def _html_agent(index: int, agent: _Agent, figures: dict[str, Path]) -> list[str]:
+def _html_agent(index: int, agent: _Agent) -> dict[str, Any]:
+    """What the template shows of one agent."""
     name, result = agent.entry.name, agent.analysis
-    verdict_class = "stable" if result.stable else "unstable"
-    figure = lambda stem: figures.get(f"{name}/{stem}")  # noqa: E731
-    parts = [
-        f"<h2 id='agent-{index}'>{html.escape(name)}: "
-        f"<span class='{verdict_class}'>{html.escape(result.verdict)}</span></h2>",
-    ]
-    if figure("trajectories"):
-        parts.append(_image(figure("trajectories"), f"trajectories of {name}"))
-    parts += [
-        "<h3>Lyapunov function and its increment</h3>",
-        _surface_html(result, "lyapunov", f"surface-lyapunov-{index}"),
-        _surface_html(result, "increment", f"surface-increment-{index}"),
-        "<div class='figures'>",
-        _image(figure("increment_regions"), f"Delta L sign map of {name}"),
-        _image(figure("outcomes"), f"outcome map of {name}"),
-        "</div>",
-        "<h3>Violating starts (worst first)</h3>",
-    ]
+    alts = {
+        "trajectories": f"trajectories of {name}",
+        "increment_regions": f"Delta L sign map of {name}",
+        "outcomes": f"outcome map of {name}",
+        "violations": f"violating starts of {name}",
+    }
+    figures = {
+        stem: _image(path, alts.get(stem, f"{stem} of {name}"))
+        for stem, path in agent.figures.items()
+    }
     listed = violating_starts(result)
-    if listed:
-        header = list(listed[0])
-        parts.append(_html_table(header, [list(row.values()) for row in listed]))
-        parts.append(_image(figure("violations"), f"violating starts of {name}"))
-    else:
-        parts.append("<p>None: every counted start satisfies Eq. 19.</p>")
-    for section in beyond_sections(result):
-        parts.append(f"<h3 id='{section.anchor}-{index}'>{html.escape(section.title)}</h3>")
-        parts += [f"<p>{html.escape(text)}</p>" for text in section.text]
-        if section.table is not None:
-            parts.append(_html_table(*section.table))
-        for stem in section.figures:
-            if figure(stem):
-                parts.append(_image(figure(stem), f"{stem} of {name}"))
-    return parts
+    sections = [
+        {
+            "anchor": section.anchor,
+            "title": section.title,
+            "text": section.text,
+            "table": None if section.table is None else _table(*section.table),
+            "figures": [figures[stem] for stem in section.figures if stem in figures],
+        }
+        for section in beyond_sections(result)
+    ]
+    return {
+        "index": index,
+        "name": name,
+        "stable": result.stable,
+        "verdict": result.verdict,
+        "figures": figures,
+        "surfaces": [
+            Markup(_surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),
+            Markup(_surface_html(result, "increment", f"surface-increment-{index}")),
+        ],
+        "violations": _table(list(listed[0]), [list(row.values()) for row in listed])
+        if listed
+        else None,
+        "sections": sections,
+    }
 
 
 @dataclass
@@ -635,76 +658,41 @@ def beyond_sections(result: LyapunovAnalysis) -> list[Section]:
     return sections
 
 
-def _relative(path: Path, folder: Path) -> str:
-    return path.relative_to(folder).as_posix()
-
-
-def _markdown(folder, agents, comparison, figures, parameters) -> str:
+def _markdown(link, agents, comparison, figures, parameters) -> str:
+    """report.md: the tables and the conclusion, and links to the figures (``link`` gives the
+    path of a figure relative to the study folder); the user's names are escaped."""
     scenario = agents[0].analysis.scenario
+
+    def image(key: str, alt: str) -> str:
+        return f"![{alt}]({link(figures[key])})" if key in figures else ""
+
     lines = [
-        f"# Lyapunov stability report: scenario '{scenario.name}'",
+        f"# Lyapunov stability report: scenario '{markdown.escape(scenario.name)}'",
         "",
         "## Scenario",
         "",
         _md_table(["", ""], [[k, v] for k, v in scenario.summary().items()]),
         "",
-        f"![the map]({_relative(figures['scenario'], folder)})",
+        image("scenario", "the map"),
         "",
         "## Training",
         "",
-        f"![training curves]({_relative(figures['training'], folder)})"
-        if "training" in figures
-        else "No training curves: the agents were not trained in this study.",
+        image("training", "training curves")
+        or "No training curves: the agents were not trained in this study.",
         "",
-        f"![stability during training]({_relative(figures['stability'], folder)})"
-        if "stability" in figures
-        else "",
+        image("stability", "stability during training"),
         "",
         "## Comparison",
         "",
         comparison.to_markdown(),
-        f"![Delta L sign maps]({_relative(figures['comparison_sign'], folder)})",
-        f"![outcome maps]({_relative(figures['comparison_outcome'], folder)})",
+        image("comparison_sign", "Delta L sign maps"),
+        image("comparison_outcome", "outcome maps"),
         "",
     ]
     if "comparison_profiles" in figures:
-        lines += [f"![horizon profiles]({_relative(figures['comparison_profiles'], folder)})", ""]
+        lines += [image("comparison_profiles", "horizon profiles"), ""]
     for agent in agents:
-        name, result = agent.entry.name, agent.analysis
-        lines += [f"## {name}: {result.verdict}", ""]
-        for stem in (
-            "trajectories",
-            "lyapunov_surface_clipped",
-            "increment_surface_clipped",
-            "increment_regions",
-            "outcomes",
-            "violations",
-        ):
-            path = figures.get(f"{name}/{stem}")
-            if path:
-                lines.append(f"![{stem} of {name}]({_relative(path, folder)})")
-        listed = violating_starts(result)
-        lines.append("")
-        if listed:
-            lines += [
-                "Violating starts (worst first):",
-                "",
-                _md_table(list(listed[0]), [list(row.values()) for row in listed]),
-                "",
-            ]
-        else:
-            lines += ["No violating start: every counted start satisfies Eq. 19.", ""]
-        for section in beyond_sections(result):
-            lines += [f"### {section.title}", ""]
-            for text in section.text:
-                lines += [text, ""]
-            if section.table is not None:
-                lines += [_md_table(*section.table), ""]
-            for stem in section.figures:
-                path = figures.get(f"{name}/{stem}")
-                if path:
-                    lines.append(f"![{stem} of {name}]({_relative(path, folder)})")
-            lines.append("")
+        lines += _markdown_agent(link, agent)
     lines += [
         "## Parameters",
         "",
@@ -712,3 +700,44 @@ def _markdown(folder, agents, comparison, figures, parameters) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+_MARKDOWN_FIGURES = (
+    "trajectories",
+    "lyapunov_surface_clipped",
+    "increment_surface_clipped",
+    "increment_regions",
+    "outcomes",
+    "violations",
+)
+
+
+def _markdown_agent(link, agent: _Agent) -> list[str]:
+    name, result = markdown.escape(agent.entry.name), agent.analysis
+
+    def images(stems: Sequence[str]) -> list[str]:
+        return [
+            f"![{stem} of {name}]({link(agent.figures[stem])})"
+            for stem in stems
+            if stem in agent.figures
+        ]
+
+    lines = [f"## {name}: {result.verdict}", "", *images(_MARKDOWN_FIGURES), ""]
+    listed = violating_starts(result)
+    if listed:
+        lines += [
+            "Violating starts (worst first):",
+            "",
+            _md_table(list(listed[0]), [list(row.values()) for row in listed]),
+            "",
+        ]
+    else:
+        lines += ["No violating start: every counted start satisfies Eq. 19.", ""]
+    for section in beyond_sections(result):
+        lines += [f"### {section.title}", ""]
+        for text in section.text:
+            lines += [text, ""]
+        if section.table is not None:
+            lines += [_md_table(*section.table), ""]
+        lines += [*images(section.figures), ""]
+    return lines
