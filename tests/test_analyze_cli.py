@@ -160,3 +160,44 @@ def test_the_summary_json_is_plain_data(tmp_path, open_field_file):
     assert document["format"] == "lyapunav-analysis" and document["grid"]["nx"] == 8
     assert document["parameters"]["grid_step"] == 2.0
     assert set(document["statistics"]["outcomes"]) == {"goal", "exit", "collision", "none"}
+
+
+def _steer(out, *options) -> list[str]:
+    return [
+        "analyze",
+        "steer-to-target",
+        "--grid-step",
+        "2",
+        "--horizon",
+        "20",
+        *options,
+        "-o",
+        out,
+    ]
+
+
+def test_analyze_refuses_a_folder_that_is_not_an_earlier_analysis(tmp_path, capsys):
+    out = tmp_path / "notes"
+    out.mkdir()
+    (out / "thesis.tex").write_text("mine")
+    error = _fails(_steer(str(out)), capsys)
+    assert str(out) in error and "--out" in error and len(error.splitlines()) == 1
+    assert [path.name for path in out.iterdir()] == ["thesis.tex"]
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["notes"]
+
+
+def test_analyze_replaces_an_earlier_analysis_whole(tmp_path, capsys):
+    out = tmp_path / "analysis"
+    assert main(_steer(str(out), "--format", "svg")) == 0
+    assert list(out.glob("*.svg"))
+    assert main(_steer(str(out), "--theta0", "0.5")) == 0
+    assert not list(out.glob("*.svg")), "figures of the earlier analysis remain"
+    assert list(out.glob("*.png")) and load_analysis(out).parameters["theta0"] == 0.5
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["analysis"]
+
+
+def test_analyze_writes_into_an_empty_folder(tmp_path, capsys):
+    out = tmp_path / "empty"
+    out.mkdir()
+    assert main(_steer(str(out))) == 0
+    assert load_analysis(out).x.size == 8

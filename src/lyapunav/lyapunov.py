@@ -60,7 +60,7 @@ from lyapunav.certificate import (
 )
 from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, LyapunavError, located
-from lyapunav.files import atomic_path, atomic_write, read_document
+from lyapunav.files import atomic_path, atomic_write, read_document, read_marker
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
 from lyapunav.horizon import HorizonProfile
 from lyapunav.policies import (
@@ -675,6 +675,13 @@ def _json_ready(value: Any) -> Any:
 
 
 # -- loading ---------------------------------------------------------------------------------
+
+
+def is_analysis_folder(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a saved analysis (an analysis.json of this format), the result
+    that ``lyapunav analyze`` may replace whole."""
+    return read_marker(folder, JSON_NAME, FORMAT) is not None
+
 
 _GRID_DTYPES = {
     "lyapunov": "f",

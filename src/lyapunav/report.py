@@ -46,7 +46,14 @@ from markupsafe import Markup
 from lyapunav import markdown
 from lyapunav.compare import Comparison, compare_analyses
 from lyapunav.errors import LyapunavError, located
-from lyapunav.files import atomic_path, atomic_write, inside, read_document, replaced_folder
+from lyapunav.files import (
+    atomic_path,
+    atomic_write,
+    inside,
+    read_document,
+    read_marker,
+    replaced_folder,
+)
 from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
 from lyapunav.rollout import OUTCOMES, Trajectories
 from lyapunav.scenario import Scenario
@@ -115,6 +122,14 @@ def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
         agents.append(StudyAgent(**known))
     _check_agents(Path(folder), agents)
     return agents, document.get("parameters", {})
+
+
+def made_by(folder: str | Path, command: str) -> bool:
+    """Whether ``folder`` is a study written by the command ``command`` (its study.json says
+    so): the earlier result that the command may replace whole."""
+    document = read_marker(folder, STUDY_NAME, STUDY_FORMAT)
+    parameters = document.get("parameters") if document else None
+    return isinstance(parameters, dict) and parameters.get("command") == command
 
 
 def _check_agents(folder: Path, agents: Sequence[StudyAgent]) -> None:

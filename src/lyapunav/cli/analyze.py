@@ -172,6 +172,13 @@ def zones_table(result, count: int = 5) -> Table:
     return table
 
 
+#: Why ``--out`` is refused: it is not missing, empty, or an earlier analysis (replaced whole).
+OUT_PROBLEM = (
+    "--out is not empty and holds no earlier analysis (analysis.json) to replace; "
+    "give a new or empty folder"
+)
+
+
 def analyze_command(
     agent: AgentArgument,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the result and figures.")],
@@ -229,15 +236,15 @@ def analyze_command(
     seed: Annotated[int, typer.Option(help="Seed of the random starts and the search.")] = 0,
 ) -> None:
     """The Lyapunov analysis (Sec. 2.3, Eq. 19); see ANALYZE_HELP."""
-    from lyapunav.lyapunov import analyze
+    from lyapunav.files import check_output_folder, replaced_folder
+    from lyapunav.lyapunov import analyze, is_analysis_folder
     from lyapunav.plots import FIGURE_FORMATS, write_analysis_figures
     from lyapunav.rollout import simulate, trajectory_starts
 
     suffix = f".{figure_format.lower().lstrip('.')}"
     if suffix not in FIGURE_FORMATS:
         raise _option_error("--format", "must be one of png, svg, pdf")
-    if out.exists() and not out.is_dir():
-        raise _option_error("--out", f"{out} exists and is not a folder")
+    check_output_folder(out, is_analysis_folder, AnalysisError, OUT_PROBLEM)
     starts = [parse_start(text) for text in start or []]
     beyond = beyond_options(
         headings, random_starts, confidence, random_headings, counterexamples, theta0
@@ -260,8 +267,9 @@ def analyze_command(
     trajectories = simulate(
         policy, starts or trajectory_starts(result.scenario, theta0), horizon, result.scenario
     )
-    result.save(out)
-    written = write_analysis_figures(result, out, trajectories, suffix)
+    with replaced_folder(out, is_analysis_folder, AnalysisError, OUT_PROBLEM) as folder:
+        result.save(folder)
+        written = write_analysis_figures(result, folder, trajectories, suffix)
     console.print(summary_table(result))
     if result.zones:
         console.print(zones_table(result))
@@ -369,7 +377,8 @@ def trajectories_table(trajectories) -> Table:
 ANALYZE_HELP = (
     "The Lyapunov analysis (Sec. 2.3, Eq. 19) from every start of a grid over the area.\n\n"
     "Writes OUT/analysis.json, OUT/analysis.npz and the figures (Figures 8-19 and the outcome "
-    "map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0.\n\n"
+    "map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0. "
+    "OUT must be new, empty or an earlier analysis, which is then replaced whole.\n\n"
     "Beyond the grid: --headings sweeps the start heading (one compiled run; the verdict is then "
     "over all headings), --horizon-profile gives Eq. 19 at every n up to the horizon, "
     "--random-starts N gives a Clopper-Pearson bound on the violating share of the feasible "

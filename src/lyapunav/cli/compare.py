@@ -9,6 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.errors import LyapunavError
+from lyapunav.files import check_output_folder, replaced_folder
+
 console = Console()
 
 
@@ -38,6 +41,36 @@ def training_progress(items: list[str], names: list[str]) -> dict[str, Path]:
     return found
 
 
+#: Why ``--out`` is refused: it is not missing, empty, or an earlier comparison (replaced whole).
+OUT_PROBLEM = (
+    "--out is not empty and holds no earlier result of 'lyapunav compare' (its study.json) to "
+    "replace; give a new or empty folder"
+)
+
+
+def _earlier_comparison(folder: Path) -> bool:
+    from lyapunav.report import made_by  # the analysis stack loads only when a command runs
+
+    return made_by(folder, "compare")
+
+
+def _write_comparison(folder: Path, comparison, analyses, progress, report: bool) -> None:
+    """The study of a comparison: each analysis, comparison.json/.md, the figures, the report."""
+    from lyapunav.plots import save_figure
+    from lyapunav.plots.comparison import comparison_figure
+    from lyapunav.report import save_study, write_report
+
+    names = [row.name for row in comparison.rows]
+    study = dict(zip(names, analyses, strict=True))
+    save_study(folder, study, {"command": "compare"}, progress=progress)
+    comparison.save(folder)
+    for kind in ("sign", "outcome"):
+        figure = comparison_figure(analyses, names, kind)
+        save_figure(figure, folder / f"comparison_{kind}_maps.png")
+    if report:
+        write_report(folder)
+
+
 def compare_command(
     items: Annotated[
         list[str],
@@ -48,7 +81,12 @@ def compare_command(
     ],
     out: Annotated[
         Path | None,
-        typer.Option("--out", "-o", help="Folder for comparison.json/.md, figures, study."),
+        typer.Option(
+            "--out",
+            "-o",
+            help="Folder for comparison.json/.md, figures, study: new, empty or an earlier "
+            "comparison (replaced whole).",
+        ),
     ] = None,
     name: Annotated[
         list[str] | None, typer.Option("--name", help="A name per agent, in order.")
@@ -65,12 +103,13 @@ def compare_command(
     ] = False,
 ) -> None:
     """Compare agents on stability (Eq. 19) and on the navigation objectives (Sec. 3.3)."""
-    from lyapunav.compare import compare
-    from lyapunav.report import save_study, write_report
+    from lyapunav.compare import checked_names, compare
     from lyapunav.scenario import Scenario
 
-    if out is not None and out.exists() and not out.is_dir():
-        raise typer.BadParameter(f"{out} exists and is not a folder", param_hint="--out")
+    if name is not None:
+        checked_names(name, len(items), "--name")
+    if out is not None:
+        check_output_folder(out, _earlier_comparison, LyapunavError, OUT_PROBLEM)
     chosen = Scenario.resolve(scenario) if scenario is not None else None
     comparison, analyses = compare(
         items, name, chosen, grid_step=grid_step, horizon=horizon, theta0=theta0, value=value
@@ -79,29 +118,17 @@ def compare_command(
     console.print(comparison.conclusion, soft_wrap=False)
     if out is None:
         return
-    from lyapunav.plots import save_figure
-    from lyapunav.plots.comparison import comparison_figure
-
-    names = [row.name for row in comparison.rows]
-    save_study(
-        out,
-        dict(zip(names, analyses, strict=True)),
-        {"command": "compare"},
-        progress=training_progress(items, names),
-    )
-    comparison.save(out)
-    for kind in ("sign", "outcome"):
-        figure = comparison_figure(analyses, names, kind)
-        save_figure(figure, out / f"comparison_{kind}_maps.png")
-    if report:
-        write_report(out)
+    progress = training_progress(items, [row.name for row in comparison.rows])
+    with replaced_folder(out, _earlier_comparison, LyapunavError, OUT_PROBLEM) as folder:
+        _write_comparison(folder, comparison, analyses, progress, report)
     console.print(f"wrote {out}/comparison.json, comparison.md and figures", soft_wrap=True)
 
 
 def report_command(
     folder: Annotated[Path, typer.Argument(help="A study folder (with study.json).")],
 ) -> None:
-    """Rebuild report.html and report.md of a study from its saved results (no recomputing)."""
+    """Rebuild report.html and report.md of a study from its saved results (no recomputing);
+    the report's figures (FOLDER/figures) are replaced whole."""
     from lyapunav.report import write_report
 
     html_path, md_path = write_report(folder)
