@@ -111,3 +111,50 @@ def test_where_in_area():
     assert where_in_area((1, 13), area) == "the top-left of the area"
     assert where_in_area((13, 7), area) == "the right of the area"
     assert where_in_area((14, 0), area) == "the bottom-right of the area"
+
+
+def _cli(argv, capsys) -> tuple[int, str]:
+    from lyapunav.cli import main
+
+    status = main(argv)
+    return status, capsys.readouterr().err.strip()
+
+
+CHEAP = ["--grid-step", "2", "--horizon", "20"]
+
+
+def test_duplicate_names_are_refused(analyses, tmp_path, capsys):
+    argv = ["compare", "steer-to-target", "steer-to-target", "--name", "A", "--name", "A"]
+    status, error = _cli([*argv, *CHEAP, "--out", str(tmp_path / "out")], capsys)
+    assert status == 2 and "--name" in error and "'A'" in error and "twice" in error
+    assert len(error.splitlines()) == 1 and not (tmp_path / "out").exists()
+    with pytest.raises(LyapunavError, match="given twice"):
+        compare_analyses([analyses[2], analyses[2]], ["x", "x"])
+
+
+def test_colliding_default_names_are_made_distinct(analyses, tmp_path):
+    _, unstable, still = analyses
+    unstable.save(tmp_path / "a" / "runs" / "J")
+    still.save(tmp_path / "b" / "runs" / "J")
+    comparison, _ = compare([tmp_path / "a" / "runs" / "J", tmp_path / "b" / "runs" / "J"])
+    assert [row.name for row in comparison.rows] == ["runs/J", "runs/J (2)"]
+
+
+def test_compare_out_refuses_a_folder_it_did_not_write(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "data.csv").write_text("1,2\n")
+    status, error = _cli(["compare", "steer-to-target", *CHEAP, "--out", str(out)], capsys)
+    assert status == 2 and str(out) in error and len(error.splitlines()) == 1
+    assert [path.name for path in out.iterdir()] == ["data.csv"]
+
+
+def test_compare_out_replaces_an_earlier_comparison_whole(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    argv = ["compare", "steer-to-target", *CHEAP, "--out", str(out)]
+    assert _cli([*argv, "--name", "first"], capsys)[0] == 0
+    assert _cli([*argv, "--name", "second"], capsys)[0] == 0
+    assert sorted(path.name for path in (out / "agents").iterdir()) == ["second"]
+    document = json.loads((out / "comparison.json").read_text())
+    assert [agent["name"] for agent in document["agents"]] == ["second"]
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["cmp"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 
 import numpy as np
@@ -176,3 +177,110 @@ def test_html_report_in_a_real_browser_offline(study, tmp_path):
 
     pixels = np.asarray(Image.open(shot).convert("L"), float)
     assert pixels.std() > 10, "the surface screenshot is blank"
+
+
+HOSTILE = ("<img src=x onerror=alert(1)>", "<script>window.pwned = 1</script>|[x](y)")
+
+
+@pytest.fixture(scope="module")
+def hostile_study(tmp_path_factory):
+    """A study whose agents are named with markup, as a user's --name or folder name may be."""
+    from lyapunav.report import save_study
+
+    folder = tmp_path_factory.mktemp("hostile")
+    scenario = Scenario.paper()
+    result = analyze(SteerToTarget(scenario), scenario, grid_step=2.0, horizon=20)
+    save_study(folder, dict.fromkeys(HOSTILE, result), {"command": "test"})
+    write_report(folder)
+    return folder
+
+
+def test_names_are_escaped_in_both_reports(hostile_study):
+    page = (hostile_study / "report.html").read_text()
+    for name in HOSTILE:
+        assert name not in page
+    assert "&lt;img src=x onerror=alert(1)&gt;" in page
+    assert "&lt;script&gt;window.pwned = 1&lt;/script&gt;" in page
+    markdown = (hostile_study / "report.md").read_text()
+    assert "\\<img src=x onerror=alert(1)\\>" in markdown
+    assert re.search(r"(?<!\\)<(img|script)", markdown) is None  # every < is escaped
+    assert "\\<script\\>" in markdown and "\\|\\[x\\](y)" in markdown
+    header = next(line for line in markdown.splitlines() if line.startswith("| quantity |"))
+    assert header.count(" | ") == 2  # one column per agent: the | in a name does not split
+
+
+def test_names_do_not_run_in_a_browser(hostile_study):
+    playwright = _browser_or_skip()
+    with playwright.sync_playwright() as driver:
+        browser = driver.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        page = browser.new_context(offline=True).new_page()
+        dialogs = []
+        page.on("dialog", lambda dialog: (dialogs.append(dialog.message), dialog.dismiss()))
+        page.goto((hostile_study / "report.html").as_uri())
+        page.wait_for_selector("#surface-increment-1 canvas", timeout=30_000)
+        assert dialogs == []
+        assert page.evaluate("typeof window.pwned") == "undefined"
+        assert page.locator("img[src='x']").count() == 0
+        assert page.locator("nav a").nth(3).inner_text() == HOSTILE[0]
+        browser.close()
+
+
+def _study_with(tmp_path, study, change):
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    document = json.loads((copy / "study.json").read_text())
+    change(document["agents"])
+    (copy / "study.json").write_text(json.dumps(document))
+    return copy
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("analysis", "../elsewhere"),
+        ("analysis", "/tmp"),
+        ("trajectories", "agents/../../x.npz"),
+        ("progress", "link/progress.csv"),
+        ("analysis", 3),
+    ],
+)
+def test_study_paths_must_lie_inside_the_study(study, tmp_path, key, value):
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(study / "agents" / "steer", elsewhere)
+    copy = _study_with(tmp_path, study, lambda agents: agents[0].update({key: value}))
+    (copy / "link").symlink_to(elsewhere)
+    shutil.rmtree(copy / "figures")
+    with pytest.raises(ReportError) as error:
+        write_report(copy)
+    message = str(error.value)
+    assert "study.json" in message and f"key 'agents[0].{key}'" in message
+    assert "\n" not in message
+    assert not (copy / "figures").exists() and sorted(
+        p.name for p in elsewhere.iterdir()
+    ) == sorted(p.name for p in (study / "agents" / "steer").iterdir())
+
+
+def test_duplicate_names_in_a_study_are_refused(study, tmp_path):
+    copy = _study_with(tmp_path, study, lambda agents: agents[1].update(name=agents[0]["name"]))
+    with pytest.raises(ReportError, match=r"agents\[1\]\.name.*distinct"):
+        read_study(copy)
+
+
+def test_the_figures_are_replaced_whole(study, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    (copy / "figures" / "agents" / "gone").mkdir()
+    (copy / "figures" / "stale.png").write_bytes(b"old")
+    write_report(copy)
+    assert not (copy / "figures" / "stale.png").exists()
+    assert not (copy / "figures" / "agents" / "gone").exists()
+    assert sorted(path.name for path in copy.iterdir() if path.name.startswith(".")) == []
+
+
+def test_report_command_refuses_a_folder_that_is_not_a_study(tmp_path, capsys):
+    from lyapunav.cli import main
+
+    assert main(["report", str(tmp_path)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "not a study folder" in error and len(error.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
