@@ -11,6 +11,9 @@ compared (Sec. 3.3), and the report is written. The result is a study folder
     <out>/agents/seed-<k>/      each agent's analysis, figures and trajectories
     <out>/comparison.*, report.html, report.md, study.json, reproduce.json
 
+``out`` must be new or empty, as for ``lyapunav train``: unlike ``analyze`` and ``compare``, a
+rerun never replaces an earlier reproduction, since it holds the training run.
+
 ``quick`` caps the training at ``QUICK_STEPS`` agent steps per agent (where the preset allows
 more), so that the whole run fits in minutes on a 2-core CPU and still yields trained agents (the
 ``tuned`` preset learns within that budget, see its file); without it the preset's limits apply.
