@@ -49,7 +49,7 @@ OUT_PROBLEM = (
 
 
 def _earlier_comparison(folder: Path) -> bool:
-    from lyapunav.report import made_by  # the analysis stack loads only when a command runs
+    from lyapunav.study import made_by  # the analysis stack loads only when a command runs
 
     return made_by(folder, "compare")
 
