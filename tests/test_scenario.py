@@ -262,3 +262,62 @@ def test_no_free_uniform_start(tmp_path):
         d["start"].update(kind="uniform", x=[4.8, 5.2], y=[4.8, 5.2])
 
     assert "no free start" in _error(_variant(tmp_path, change))
+
+
+def _set(path: str, value):
+    """A change of the paper's data at a dotted path (``obstacles.segment.0.spacing``)."""
+
+    def change(data):
+        *parents, last = path.split(".")
+        node = data
+        for part in parents:
+            node = node[int(part)] if part.isdigit() else node[part]
+        node[last] = value
+
+    return change
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "key", "problem"),
+    [
+        ("reward.lambda_1", 1e39, "reward.lambda_1", "finite in float32"),
+        ("reward.max_reward", 1e39, "reward.max_reward", "finite in float32"),
+        ("vehicle.speed", 1e39, "vehicle.speed", "finite in float32"),
+        ("area.x", [0.0, 1e39], "area.x[1]", "finite in float32"),
+        ("target.theta", -1e39, "target.theta", "finite in float32"),
+        ("goal_radius", 1e-45, "goal_radius", "zero in float32"),
+        ("vehicle.dt", 1e-300, "vehicle.dt", "zero in float32"),
+        ("goal_radius", 1e-30, "goal_radius", "not resolvable by float32"),
+        ("collision_distance", 1e-9, "collision_distance", "not resolvable by float32"),
+        ("vehicle.dt", 1e-10, "vehicle", "not resolvable by float32"),
+        ("vehicle.speed", 1e38, "vehicle", "crosses the whole area"),
+        ("reward.lambda_1", 1e30, "reward", "beyond float32"),
+        ("reward.lambda_2", 1e37, "reward", "beyond float32"),
+        ("obstacles.segment.0.spacing", 1e-9, "obstacles", "1.4e+10 obstacle points"),
+        ("obstacles.rectangle.0.spacing", 1e-3, "obstacles", "more than 100,000"),
+    ],
+)
+def test_values_float32_cannot_hold_or_without_physical_sense(tmp_path, path, value, key, problem):
+    message = _error(_variant(tmp_path, _set(path, value)))
+    assert f"key '{key}'" in message and problem in message
+
+
+def test_too_many_integer_start_cells_refused_before_making_them(tmp_path):
+    def change(data):
+        data["area"].update(x=[0.0, 1e7], y=[0.0, 1e7])
+        data["start"].update(x=[0.0, 1e7], y=[0.0, 1e7])
+
+    message = _error(_variant(tmp_path, change))
+    assert "key 'start'" in message and "1e+14 integer start cells" in message
+
+
+def test_large_maps_load_and_classify_exactly(tmp_path):
+    """Many obstacle points load (the free test uses a k-d tree), and a start exactly at the
+    collision distance is still free."""
+
+    def change(data):
+        data["obstacles"]["points"] = [[1.0 + 0.001 * i, 13.0] for i in range(2000)]
+
+    scenario = Scenario.from_toml(_variant(tmp_path, change))
+    assert len(scenario.obstacles) > 2000
+    assert scenario.is_free(np.array([[8.1, 6.2], [8.1, 6.3]])).tolist() == [True, False]

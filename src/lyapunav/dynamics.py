@@ -12,10 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from lyapunav.scenario import Scenario
-
-#: Floor of dist_target in Eq. 13 so that the reward stays finite (SPEC.md, Decision).
-TARGET_DISTANCE_FLOOR = 1e-6
+from lyapunav.scenario import TARGET_DISTANCE_FLOOR, Scenario
 
 
 def _xy(array) -> jnp.ndarray:

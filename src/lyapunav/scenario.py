@@ -16,15 +16,52 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
+from scipy.spatial import cKDTree
 
 from lyapunav.errors import ScenarioError, located
 from lyapunav.files import parse_toml, read_toml
 
-Positive = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
+#: Every equation runs in float32: a scenario's numbers must be finite there, its positive
+#: constants must stay positive there (at least the smallest normal float32).
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)
+#: Floor of dist_target in Eq. 13 so that the reward stays finite (SPEC.md, Decision).
+TARGET_DISTANCE_FLOOR = 1e-6
+#: The most obstacle points a scenario may expand to (the paper's map has 121): each step of
+#: each rollout may measure its distance to all of them (Eq. 11).
+MAX_OBSTACLE_POINTS = 100_000
+#: The most integer training-start cells (the paper's 0..10 x 0..10 has 121).
+MAX_START_CELLS = 1_000_000
+#: A length (the step V dt, the collision distance, the goal radius) must span at least this many
+#: float32 steps at the largest coordinate of the map, or the positions cannot resolve it.
+RESOLUTION_ULPS = 64
+
+
+def _float32(value: float) -> float:
+    if abs(value) > FLOAT32_MAX:
+        raise ValueError(f"must be finite in float32, at most {FLOAT32_MAX:.4g} in magnitude")
+    return value
+
+
+def _normal(value: float) -> float:
+    if value < FLOAT32_TINY:
+        raise ValueError(f"must be at least {FLOAT32_TINY:.4g} (zero in float32 otherwise)")
+    return _float32(value)
+
+
+Number = Annotated[float, AfterValidator(_float32)]
+Positive = Annotated[float, Field(gt=0), AfterValidator(_normal)]
+NonNegative = Annotated[float, Field(ge=0), AfterValidator(_float32)]
 #: Two numbers: [low, high] or [x, y] (TOML arrays are lists).
-Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+Pair = Annotated[list[Number], Field(min_length=2, max_length=2)]
 
 
 class _Strict(BaseModel):
@@ -52,9 +89,9 @@ class AreaSpec(_Strict):
 
 
 class PoseSpec(_Strict):
-    x: float
-    y: float
-    theta: float = 0.0
+    x: Number
+    y: Number
+    theta: Number = 0.0
 
 
 class VehicleSpec(_Strict):
@@ -128,25 +165,71 @@ class ScenarioSpec(_Strict):
     start: StartSpec
 
 
+def _samples(length: float, spacing: float) -> float:
+    """Points every ``spacing`` m over ``length`` m, both ends included (a float: it may be
+    huge, and is compared with the limit before any array is made)."""
+    return math.floor(length / spacing + 1e-9) + 1.0
+
+
+def _segment_length(seg: SegmentSpec) -> float:
+    return math.hypot(seg.end[0] - seg.start[0], seg.end[1] - seg.start[1])
+
+
+def _shape_counts(spec: ObstaclesSpec) -> list[tuple[str, float]]:
+    """(key, number of points) of every listed point set and shape, before expanding it."""
+    counts = [("obstacles.points", float(len(spec.points)))]
+    counts += [
+        (f"obstacles.segment[{i}]", _samples(_segment_length(seg), seg.spacing))
+        for i, seg in enumerate(spec.segment)
+    ]
+    counts += [
+        (
+            f"obstacles.rectangle[{i}]",
+            _samples(rect.max[0] - rect.min[0], rect.spacing)
+            * _samples(rect.max[1] - rect.min[1], rect.spacing),
+        )
+        for i, rect in enumerate(spec.rectangle)
+    ]
+    return counts
+
+
+def _check_obstacle_count(spec: ObstaclesSpec, source: str) -> None:
+    """Refuse, before expanding the shapes, a map of more than MAX_OBSTACLE_POINTS points."""
+    counts = _shape_counts(spec)
+    total = sum(count for _, count in counts)
+    if total > MAX_OBSTACLE_POINTS:
+        key, largest = max(counts, key=lambda item: item[1])
+        problem = (
+            f"expands to {total:.4g} obstacle points, more than {MAX_OBSTACLE_POINTS:,} "
+            f"(the largest part, {key}, has {largest:.4g}); choose a larger spacing"
+        )
+        raise ScenarioError(located(source, "obstacles", problem))
+
+
 def _segment_points(seg: SegmentSpec) -> np.ndarray:
     start, end = np.asarray(seg.start, float), np.asarray(seg.end, float)
-    length = float(np.linalg.norm(end - start))
-    count = int(math.floor(length / seg.spacing + 1e-9)) + 1
+    length = _segment_length(seg)
+    count = int(_samples(length, seg.spacing))
     fractions = np.arange(count) * seg.spacing / length if length > 0 else np.zeros(1)
     return start + fractions[:, None] * (end - start)
 
 
 def _rectangle_points(rect: RectangleSpec) -> np.ndarray:
     axes = [
-        low + rect.spacing * np.arange(int(math.floor((high - low) / rect.spacing + 1e-9)) + 1)
+        low + rect.spacing * np.arange(int(_samples(high - low, rect.spacing)))
         for low, high in ((rect.min[0], rect.max[0]), (rect.min[1], rect.max[1]))
     ]
     grid_x, grid_y = np.meshgrid(*axes, indexing="ij")
     return np.stack([grid_x.ravel(), grid_y.ravel()], axis=-1)
 
 
-def expand_obstacles(spec: ObstaclesSpec) -> np.ndarray:
-    """All obstacle points, (N, 2), listed points first, duplicates (to 1e-9 m) removed."""
+def expand_obstacles(spec: ObstaclesSpec, source: str = "<memory>") -> np.ndarray:
+    """All obstacle points, (N, 2), listed points first, duplicates (to 1e-9 m) removed.
+
+    A map of more than :data:`MAX_OBSTACLE_POINTS` points raises ScenarioError, before any
+    array is made.
+    """
+    _check_obstacle_count(spec, source)
     parts = [np.asarray(spec.points, float).reshape(-1, 2)]
     parts += [_segment_points(seg) for seg in spec.segment]
     parts += [_rectangle_points(rect) for rect in spec.rectangle]
@@ -171,7 +254,8 @@ class Scenario:
     _key: str = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        points = expand_obstacles(self.spec.obstacles)
+        _check_start_cells(self.spec.start, self.source)
+        points = expand_obstacles(self.spec.obstacles, self.source)
         points.setflags(write=False)
         object.__setattr__(self, "obstacles", points)
         object.__setattr__(self, "_key", self.spec.model_dump_json())
@@ -286,14 +370,16 @@ class Scenario:
 
     def free_start_cells(self) -> np.ndarray:
         """For an ``integer`` start distribution, the (M, 2) integer starts that are free."""
-        start = self.spec.start
-        xs = np.arange(math.ceil(start.x[0]), math.floor(start.x[1]) + 1, dtype=float)
-        ys = np.arange(math.ceil(start.y[0]), math.floor(start.y[1]) + 1, dtype=float)
+        xs, ys = _integer_axes(self.spec.start)
         grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
         return grid[self.is_free(grid)]
 
     def is_free(self, xy: np.ndarray) -> np.ndarray:
-        """Whether positions (..., 2) are inside the area and not within the collision distance."""
+        """Whether positions (..., 2) are inside the area and not within the collision distance.
+
+        The nearest obstacle point comes from a k-d tree (fast on large maps); the distance to
+        it is then computed as everywhere else in float64, so that the classification is exact.
+        """
         xy = np.asarray(xy, float)
         x_min, x_max, y_min, y_max = self.area
         inside = (
@@ -304,8 +390,13 @@ class Scenario:
         )
         if len(self.obstacles) == 0:
             return inside
-        gaps = np.linalg.norm(xy[..., None, :] - self.obstacles, axis=-1).min(axis=-1)
+        _, nearest = self._tree.query(xy)
+        gaps = np.linalg.norm(xy - self.obstacles[nearest], axis=-1)
         return inside & (gaps >= self.collision_distance)
+
+    @functools.cached_property
+    def _tree(self) -> cKDTree:
+        return cKDTree(self.obstacles)
 
     def summary(self) -> dict[str, Any]:
         """A short description for ``lyapunav scenario check``."""
@@ -336,8 +427,68 @@ def _describe_starts(scenario: Scenario) -> str:
     return f"uniform x0 in {list(start.x)}, y0 in {list(start.y)}, {theta}"
 
 
+def _integer_axes(start: StartSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The integers of the x and y ranges of an ``integer`` start distribution."""
+    xs = np.arange(math.ceil(start.x[0]), math.floor(start.x[1]) + 1, dtype=float)
+    ys = np.arange(math.ceil(start.y[0]), math.floor(start.y[1]) + 1, dtype=float)
+    return xs, ys
+
+
+def _check_start_cells(start: StartSpec, source: str) -> None:
+    """Refuse, before making them, more than MAX_START_CELLS integer start cells."""
+    if start.kind != "integer":
+        return
+    count = 1.0
+    for low, high in (start.x, start.y):
+        count *= max(0.0, math.floor(high) - math.ceil(low) + 1.0)
+    if count > MAX_START_CELLS:
+        problem = (
+            f"{count:.4g} integer start cells, more than {MAX_START_CELLS:,}; "
+            'use kind = "uniform" or smaller ranges'
+        )
+        raise ScenarioError(located(source, "start", problem))
+
+
+def _check_float32(scenario: Scenario) -> None:
+    """The lengths must be resolvable by float32 positions at the map's largest coordinate, and
+    the reward (Eq. 13, whose target term is largest at the distance floor) finite in float32."""
+    spec, src = scenario.spec, scenario.source
+    coordinates = [*scenario.area, *scenario.target[:2], *np.abs(scenario.obstacles).ravel()]
+    largest = np.float32(max(abs(value) for value in coordinates))
+    resolution = RESOLUTION_ULPS * float(np.spacing(largest))
+    step = float(np.float32(spec.vehicle.speed) * np.float32(spec.vehicle.dt))
+    lengths = (
+        ("vehicle", "the step speed x dt", step),
+        ("collision_distance", "the collision distance", spec.collision_distance),
+        ("goal_radius", "the goal radius", spec.goal_radius),
+    )
+    x_min, x_max, y_min, y_max = scenario.area
+    diagonal = math.hypot(x_max - x_min, y_max - y_min)
+    if not step <= diagonal:
+        problem = f"the step speed x dt, {step:.4g} m, crosses the whole area ({diagonal:g} m)"
+        raise ScenarioError(located(src, "vehicle", problem))
+    for key, name, length in lengths:
+        if not resolution <= length:
+            problem = (
+                f"{name}, {length:.4g} m, is not resolvable by float32 positions at "
+                f"coordinates up to {float(largest):g} m (at least {resolution:.3g} m, "
+                f"{RESOLUTION_ULPS} float32 steps there)"
+            )
+            raise ScenarioError(located(src, key, problem))
+    from_target = spec.reward.lambda_1 / TARGET_DISTANCE_FLOOR**2
+    from_obstacles = spec.reward.lambda_2 * scenario.max_obstacle_distance**2
+    if not from_target + from_obstacles <= FLOAT32_MAX:
+        problem = (
+            f"the reward (Eq. 13) reaches {from_target + from_obstacles:.4g} (lambda_1 / "
+            f"{TARGET_DISTANCE_FLOOR:g}^2 + lambda_2 x the largest obstacle distance^2), "
+            "beyond float32"
+        )
+        raise ScenarioError(located(src, "reward", problem))
+
+
 def _check_geometry(scenario: Scenario) -> None:
     """Cross-field checks that a schema cannot express."""
+    _check_float32(scenario)
     spec, src = scenario.spec, scenario.source
     x_min, x_max, y_min, y_max = scenario.area
     target = spec.target
