@@ -175,3 +175,68 @@ def test_trajectory_starts_are_free(paper):
     starts = trajectory_starts(paper, theta0=0.5)
     assert starts.shape[1] == 3 and len(starts) >= 10
     assert paper.is_free(starts[:, :2]).all() and np.all(starts[:, 2] == np.float32(0.5))
+
+
+class BrokenInBand:
+    """Steers at the target, but returns ``bad`` (NaN or inf) where 6 < x < 8: finite at the
+    probes of check_actions (the target and the area's corner), broken along the way."""
+
+    def __init__(self, scenario, bad: float):
+        self.steer = SteerToTarget(scenario)
+        self.actor_params = {**self.steer.actor_params, "bad": jnp.float32(bad)}
+
+    def actor_apply(self, params, observation):
+        bearing = self.steer.actor_apply(params, observation)
+        in_band = (observation[..., 0] > 6.0) & (observation[..., 0] < 8.0)
+        return jnp.where(in_band, params["bad"], bearing)
+
+
+def _expected_breaks(scenario, starts, steps):
+    """(starts, first step) at which the broken policy acts in the band, from the finite twin's
+    recorded states: step k acts on s_{k-1}, while the rollout still runs."""
+    twin = simulate(SteerToTarget(scenario), starts, steps, scenario)
+    x = twin.states[:, :-1, 0]
+    running = np.arange(steps)[None] < twin.end_step[:, None]
+    broken = running & (x > 6.0) & (x < 8.0)
+    hit = broken.any(axis=1)
+    return int(hit.sum()), int(np.argmax(broken[hit], axis=1).min()) + 1
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_simulate_refuses_non_finite_actions(paper, bad):
+    from lyapunav.policies import NonFiniteActionError
+
+    starts = np.array([[1.0, 11.0, 0.0], [1.0, 12.0, 0.0], [11.0, 2.0, 0.0]], np.float32)
+    count, step = _expected_breaks(paper, starts, 60)
+    assert count == 2  # the third start never crosses the band
+    with pytest.raises(NonFiniteActionError) as info:
+        simulate(BrokenInBand(paper, bad), starts, 60, paper)
+    message = str(info.value)
+    assert "\n" not in message
+    assert f"from {count:,} of 3 starts, first at step {step}," in message
+
+
+def test_simulate_through_act_refuses_nan_actions(paper):
+    from lyapunav.policies import NonFiniteActionError
+
+    class HostBroken:
+        def act(self, observation):
+            bearing = SteerToTarget(paper).act(observation)
+            return np.where((observation[:, 0] > 6) & (observation[:, 0] < 8), np.nan, bearing)
+
+    with pytest.raises(NonFiniteActionError, match="non-finite action"):
+        simulate(HostBroken(), [1.0, 11.0, 0.0], 60, paper)
+
+
+@pytest.mark.parametrize(
+    ("steps", "starts", "problem"),
+    [
+        (10_000_000, [[1.0, 1.0, 0.0]], "at most 100,000 steps"),
+        (100_000, np.ones((600, 3)), "more than 5e+07"),
+        ("200", [[1.0, 1.0, 0.0]], "positive whole number"),
+        (None, [[1.0, 1.0, 0.0]], "positive whole number"),
+    ],
+)
+def test_simulate_refuses_what_it_cannot_hold_up_front(paper, steps, starts, problem):
+    with pytest.raises(AnalysisError, match=problem):
+        simulate(SteerToTarget(paper), starts, steps, paper)

@@ -71,12 +71,14 @@ from lyapunav.policies import (
 from lyapunav.rollout import (
     OUTCOMES,
     Profile,
+    check_finite_actions,
+    checked_horizon,
     checked_steps,
     closed_loop,
     outcome_codes,
     policy_action,
 )
-from lyapunav.scenario import Scenario
+from lyapunav.scenario import FLOAT32_MAX, Scenario
 
 #: What the Lyapunov function is built from (Sec. 2.3 text; Figure 4's pseudocode).
 VALUES = ("reward", "critic")
@@ -84,8 +86,16 @@ VALUES = ("reward", "critic")
 CONNECTIVITY = 4
 #: Starts evaluated by one compiled call; larger grids run chunk by chunk.
 DEFAULT_CHUNK = 32768
-#: The largest grid analysed (about 50 bytes per start are kept).
+#: The most starts of one analysis, grid or random (about 50 bytes per start are kept): the
+#: 0.01 m grid of the paper's area at 8 headings has 12.7 million.
 MAX_STARTS = 16_000_000
+#: The most closed-loop steps of one run (starts x horizon; the 0.01 m grid at 8 headings and
+#: n = 200 needs 2.5e9): beyond, a run takes hours even on a GPU.
+MAX_START_STEPS = 1e10
+#: The most obstacle distances (Eq. 11) one run may need: starts x horizon x obstacle points,
+#: the bound with every start checked at every step (3.1e11 for the 0.01 m grid at 8 headings
+#: on the paper's map, whose 121 points are few).
+MAX_DISTANCE_WORK = 2e12
 #: Zones listed in analysis.json (all are in the label grid of analysis.npz).
 JSON_ZONES = 1000
 
@@ -105,9 +115,15 @@ _FOUR_NEIGHBOURS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=bool)
 # -- the grid of starts ----------------------------------------------------------------------
 
 
+def grid_count(low: float, high: float, step: float) -> float:
+    """The points of :func:`grid_axis` (a float: it is compared with the limits before any
+    array is made, and may be huge)."""
+    return math.floor((high - low) / step + 1e-9) + 1.0
+
+
 def grid_axis(low: float, high: float, step: float) -> np.ndarray:
     """{low, low + step, ...} up to high (Decision (grid)): 141 points for [0, 14] by 0.1."""
-    count = int(math.floor((high - low) / step + 1e-9)) + 1
+    count = int(grid_count(low, high, step))
     # Rounded to 1e-10 m so that 0.1 * 6 reads 0.6, not 0.6000000000000001.
     return np.minimum(np.round(low + step * np.arange(count), 10), high)
 
@@ -185,6 +201,7 @@ def _evaluate(
         "reached_goal": summary.reached_goal,
         "goal_step": summary.goal_step,
         "infeasible": infeasible,
+        "nonfinite_step": summary.nonfinite_step,
     }
     if profile:
         out["last_break"] = summary.last_break
@@ -282,6 +299,7 @@ def evaluate_starts(
                 pieces.setdefault(name, []).append(np.asarray(array)[:filled])
             bar.advance(task, filled)
     result = {name: np.concatenate(parts) for name, parts in pieces.items()}
+    check_finite_actions(starts, result.pop("nonfinite_step"))
     if profile:
         result["holding"] = holding
     return result
@@ -893,14 +911,25 @@ def _number(value: Any, name: str) -> float:
     return float(value)
 
 
-def _checked_grid_step(grid_step: Any, scenario: Scenario) -> float:
-    step = _number(grid_step, "grid step")
+def checked_max_reward(value: Any, name: str = "max reward") -> float:
+    """MaxReward of Eq. 19: positive (L = MaxReward - value(s_0) must be able to be > 0) and
+    finite in float32, in which the values it is compared with are computed."""
+    peak = _number(value, name)
+    if not 0 < peak <= FLOAT32_MAX:
+        raise AnalysisError(
+            f"{name} must be > 0 and at most {FLOAT32_MAX:.4g} (float32), got {value!r}"
+        )
+    return peak
+
+
+def _checked_grid_step(grid_step: Any, scenario: Scenario, name: str = "grid step") -> float:
+    step = _number(grid_step, name)
     x_min, x_max, y_min, y_max = scenario.area
     if step <= 0:
-        raise AnalysisError(f"grid step must be > 0 m, got {step:g}")
+        raise AnalysisError(f"{name} must be > 0 m, got {step:g}")
     if step > min(x_max - x_min, y_max - y_min):
         raise AnalysisError(
-            f"grid step {step:g} m is larger than the area ({x_max - x_min:g} m x "
+            f"{name} {step:g} m is larger than the area ({x_max - x_min:g} m x "
             f"{y_max - y_min:g} m of scenario '{scenario.name}')"
         )
     return step
@@ -910,6 +939,37 @@ def _checked_count(count: Any, name: str) -> int:
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count <= 0:
         raise AnalysisError(f"{name} must be a positive whole number, got {count!r}")
     return int(count)
+
+
+def grid_size(scenario: Scenario, grid_step: float, headings: int = 1) -> str:
+    """``"nx x ny starts"`` (and the headings) of a grid, for the messages of the limits."""
+    x_min, x_max, y_min, y_max = scenario.area
+    nx, ny = grid_count(x_min, x_max, grid_step), grid_count(y_min, y_max, grid_step)
+    text = f"{nx:.7g} x {ny:.7g} starts" + (f" x {headings} headings" if headings > 1 else "")
+    return text + f" ({nx * ny * headings:.3g})"
+
+
+def check_workload(starts: float, horizon: int, scenario: Scenario, what: str, fix: str) -> None:
+    """Refuse, before any work, a run beyond :data:`MAX_STARTS`, :data:`MAX_START_STEPS` or
+    :data:`MAX_DISTANCE_WORK`; the message gives the estimate (``what`` describes the starts,
+    ``fix`` what to change)."""
+    points = max(1, len(scenario.obstacles))
+    steps = starts * horizon
+    if starts > MAX_STARTS:
+        problem = f"more than {MAX_STARTS:,}"
+    elif steps > MAX_START_STEPS:
+        problem = (
+            f"at horizon {horizon:,} need {steps:.3g} closed-loop steps, more than "
+            f"{MAX_START_STEPS:.3g}"
+        )
+    elif steps * points > MAX_DISTANCE_WORK:
+        problem = (
+            f"at horizon {horizon:,} with {points:,} obstacle points need up to "
+            f"{steps * points:.3g} obstacle distances (Eq. 11), more than {MAX_DISTANCE_WORK:.3g}"
+        )
+    else:
+        return
+    raise AnalysisError(f"{what} {problem}; {fix}")
 
 
 def analyze(
@@ -959,11 +1019,11 @@ def analyze(
     began = time.perf_counter()
     scenario = resolve_scenario(policy, scenario)
     step = _checked_grid_step(grid_step, scenario)
-    horizon = checked_steps(horizon, "horizon")
+    horizon = checked_horizon(horizon)
     theta0 = _number(theta0, "theta0")
     if value not in VALUES:
         raise AnalysisError(f"value must be one of {', '.join(VALUES)}, got {value!r}")
-    peak = scenario.max_reward if max_reward is None else _number(max_reward, "max reward")
+    peak = scenario.max_reward if max_reward is None else checked_max_reward(max_reward)
     chunk = checked_steps(chunk_size, "chunk size")
     thetas = checked_headings(headings, theta0)
     if random_starts is not None:
@@ -975,18 +1035,13 @@ def analyze(
         counterexamples = checked_budget(counterexamples)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise AnalysisError(f"seed must be a whole number, got {seed!r}")
+    swept = [theta0] if thetas is None else list(thetas)
+    _check_analysis_workload(scenario, step, len(swept), horizon, random_starts)
     runner = compiled(policy)
     check_actions(runner, scenario)
     if value == "critic":
         _check_critic(runner, scenario)
     x, y = start_grid(scenario, step)
-    swept = [theta0] if thetas is None else list(thetas)
-    if x.size * y.size * len(swept) > MAX_STARTS:
-        raise AnalysisError(
-            f"grid step {step:g} m gives {x.size} x {y.size} starts"
-            + (f" x {len(swept)} headings" if thetas is not None else "")
-            + f", more than {MAX_STARTS:,}; choose a larger step"
-        )
     starts = np.concatenate([grid_starts(x, y, heading) for heading in swept])
     out = evaluate_starts(
         runner,
@@ -1064,6 +1119,17 @@ def analyze(
             value=value,
         )
     return dataclasses.replace(result, **sections, elapsed_s=time.perf_counter() - began)
+
+
+def _check_analysis_workload(scenario, step, headings, horizon, random_starts) -> None:
+    """The grid (and the random starts) within the limits of :func:`check_workload`."""
+    x_min, x_max, y_min, y_max = scenario.area
+    starts = grid_count(x_min, x_max, step) * grid_count(y_min, y_max, step) * headings
+    what = f"grid step {step:g} m gives {grid_size(scenario, step, headings)},"
+    check_workload(starts, horizon, scenario, what, "choose a larger step or a shorter horizon")
+    if random_starts is not None:
+        what = f"{random_starts:,} random starts,"
+        check_workload(random_starts, horizon, scenario, what, "choose fewer")
 
 
 def _random_start_check(

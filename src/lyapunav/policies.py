@@ -33,6 +33,10 @@ from lyapunav.scenario import Scenario
 ACTION_BOUND = math.pi
 
 
+class NonFiniteActionError(AnalysisError):
+    """The policy returned NaN or an infinity as an action: its rollouts have no outcome."""
+
+
 @runtime_checkable
 class Policy(Protocol):
     """Anything that maps a batch of observations (N, 4) to steering directions (N,) in radians."""
@@ -234,7 +238,7 @@ def check_actions(policy: Any, scenario: Scenario) -> None:
             "(2, 4); expected (2,)"
         )
     if not np.isfinite(actions).all():
-        raise AnalysisError(f"policy {name} returned non-finite actions {actions.tolist()}")
+        raise NonFiniteActionError(f"policy {name} returned non-finite actions {actions.tolist()}")
 
 
 def check_scenario(policy: Any, scenario: Scenario) -> None:
@@ -288,6 +292,7 @@ __all__ = [
     "CompiledPolicy",
     "HostPolicy",
     "MLPPolicy",
+    "NonFiniteActionError",
     "Policy",
     "SteerToTarget",
     "check_actions",

@@ -46,13 +46,24 @@ import numpy as np
 
 from lyapunav import dynamics
 from lyapunav.errors import AnalysisError
-from lyapunav.policies import ACTION_BOUND, check_actions, compiled, resolve_scenario
+from lyapunav.policies import (
+    ACTION_BOUND,
+    NonFiniteActionError,
+    check_actions,
+    compiled,
+    resolve_scenario,
+)
 from lyapunav.scenario import Scenario
 
 #: Navigation outcomes (SPEC.md), by code: the arrays store the index into this tuple.
 OUTCOMES = ("none", "goal", "exit", "collision")
 NONE, GOAL, EXIT, COLLISION = range(len(OUTCOMES))
 
+#: The longest closed loop, in steps: 500 times the paper's n = 200 and 100 times an episode of
+#: Table 4; the vehicle crosses the paper's area 700 times on the way.
+MAX_HORIZON = 100_000
+#: The most states one :func:`simulate` records (starts x (steps + 1), 12 bytes each).
+MAX_RECORDED_STATES = 50_000_000
 #: Slack (m) kept between a skipped check and the collision distance, far above float32 rounding.
 _CLEARANCE_SLACK = 1e-3
 #: Steps between two selections of the starts whose collisions must be checked.
@@ -93,6 +104,7 @@ class LoopSummary(NamedTuple):
     value_end: jax.Array | None = None  # (N,)
     last_break: jax.Array | None = None  # (N,) int32
     holding: jax.Array | None = None  # (n,) int32
+    nonfinite_step: jax.Array | None = None  # (N,) int32: first step with a NaN or inf action
 
 
 class _Loop(NamedTuple):
@@ -105,6 +117,7 @@ class _Loop(NamedTuple):
     end_step: jax.Array  # (N,) int32
     termination: jax.Array  # (N,) int8: NONE while running
     slot_start: jax.Array  # (N,) int32: the index, among the starts given, of each slot
+    nonfinite_step: jax.Array  # (N,) int32: first step whose action was NaN or inf; -1: none
     # the horizon profile (None without one)
     value_start: jax.Array | None = None  # (N,) value(s_0)
     tracked: jax.Array | None = None  # (N,) bool
@@ -126,10 +139,15 @@ class _Loop(NamedTuple):
         return self.permuted(jnp.argsort(self.slot_start))
 
 
+def raw_action(actor_apply, actor_params, scenario: Scenario, state: jax.Array) -> jax.Array:
+    """a = pi(s) (Eq. 16) on the observation of s, as the policy returns it (float32)."""
+    return jnp.asarray(actor_apply(actor_params, dynamics.observe(scenario, state)), jnp.float32)
+
+
 def policy_action(actor_apply, actor_params, scenario: Scenario, state: jax.Array) -> jax.Array:
     """a = pi(s) (Eq. 16) on the observation of s, clipped to the action space [-pi, pi]."""
-    action = actor_apply(actor_params, dynamics.observe(scenario, state))
-    return jnp.clip(jnp.asarray(action, jnp.float32), -ACTION_BOUND, ACTION_BOUND)
+    action = raw_action(actor_apply, actor_params, scenario, state)
+    return jnp.clip(action, -ACTION_BOUND, ACTION_BOUND)
 
 
 def _check_sizes(count: int) -> tuple[int, ...]:
@@ -206,6 +224,7 @@ def _start(scenario: Scenario, starts: jax.Array, steps: int, profile: Profile |
         end_step=jnp.where(running, steps, 0).astype(jnp.int32),
         termination=termination.astype(jnp.int8),
         slot_start=jnp.arange(count, dtype=jnp.int32),
+        nonfinite_step=jnp.full(count, -1, jnp.int32),
     )
     if profile is None:
         return loop
@@ -334,7 +353,9 @@ def closed_loop(
         was_running = loop.running
         newly = was_running & (loop.goal_step < 0) & dynamics.reached_goal(scenario, loop.state)
         goal_step = jnp.where(newly, step_index - 1, loop.goal_step)
-        action = policy_action(actor_apply, actor_params, scenario, loop.state)
+        raw = raw_action(actor_apply, actor_params, scenario, loop.state)
+        action = jnp.clip(raw, -ACTION_BOUND, ACTION_BOUND)
+        first_bad = was_running & ~jnp.isfinite(raw) & (loop.nonfinite_step < 0)
         critic_values = None
         if profile is not None and not by_reward:  # Q(s_{j-1}, pi(s_{j-1})) for step j - 1
             critic_values = jnp.asarray(profile.critic(loop.state, action), jnp.float32)
@@ -364,6 +385,7 @@ def closed_loop(
             goal_step=goal_step,
             end_step=jnp.where(stop, step_index, loop.end_step),
             termination=termination.astype(jnp.int8),
+            nonfinite_step=jnp.where(first_bad, step_index, loop.nonfinite_step),
         )
         return loop, ((loop.state if record else None), holding)
 
@@ -410,7 +432,13 @@ def closed_loop(
     goal_step = jnp.where(newly, steps, loop.goal_step)
     path = jnp.concatenate(paths) if record else None
     summary = LoopSummary(
-        loop.state, loop.end_step, loop.termination, goal_step >= 0, path, goal_step
+        loop.state,
+        loop.end_step,
+        loop.termination,
+        goal_step >= 0,
+        path,
+        goal_step,
+        nonfinite_step=loop.nonfinite_step,
     )
     if profile is None:
         return summary
@@ -438,6 +466,22 @@ def _finish_profile(scenario, actor_apply, actor_params, profile, loop, holdings
     )
 
 
+def check_finite_actions(starts: np.ndarray, nonfinite_step: np.ndarray) -> None:
+    """Refuse rollouts in which the policy returned NaN or inf: they have no outcome (a NaN
+    state never collides, leaves or arrives), so counting them as ``none`` or ``goal`` would be
+    wrong. The message names how many starts, the first step and a start where it happened."""
+    bad = np.flatnonzero(np.asarray(nonfinite_step) >= 0)
+    if bad.size == 0:
+        return
+    first = bad[np.argmin(np.asarray(nonfinite_step)[bad])]
+    x, y, theta = (float(value) for value in np.asarray(starts)[first])
+    raise NonFiniteActionError(
+        f"the policy returned a non-finite action (NaN or inf) from {bad.size:,} of "
+        f"{len(nonfinite_step):,} starts, first at step {int(nonfinite_step[first])}, e.g. from "
+        f"(x, y, theta) = ({x:.6g}, {y:.6g}, {theta:.6g}); their rollouts have no outcome"
+    )
+
+
 def outcome_codes(termination, reached_goal):
     """The navigation outcome code per start: GOAL if reached, else how the rollout ended."""
     return np.where(np.asarray(reached_goal), GOAL, np.asarray(termination)).astype(np.int8)
@@ -446,6 +490,9 @@ def outcome_codes(termination, reached_goal):
 @functools.partial(jax.jit, static_argnames=("scenario", "actor_apply", "steps"))
 def _trajectories(actor_params, starts, *, scenario, actor_apply, steps):
     return closed_loop(scenario, actor_apply, actor_params, starts, steps, record=True)
+
+
+_reward = jax.jit(dynamics.reward, static_argnums=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -526,8 +573,9 @@ class Trajectories:
         return self.states.shape[1] - 1
 
     def rewards(self) -> np.ndarray:
-        """reward(s_k) (Eq. 13) along every trajectory, (N, steps+1)."""
-        return np.asarray(dynamics.reward(self.scenario, self.states[..., :2]), np.float64)
+        """reward(s_k) (Eq. 13) along every trajectory, (N, steps+1); compiled, so that the
+        distances to every obstacle point are reduced on the fly, not held in memory."""
+        return np.asarray(_reward(self.scenario, self.states[..., :2]), np.float64)
 
     def lyapunov(self, max_reward: float | None = None) -> np.ndarray:
         """L(s_k) = MaxReward - reward(s_k) (Eq. 19) along every trajectory, (N, steps+1)."""
@@ -553,10 +601,24 @@ def checked_starts(starts) -> np.ndarray:
 
 
 def checked_steps(steps, name: str = "steps") -> int:
-    """A positive whole number of steps."""
-    if isinstance(steps, bool) or not float(steps).is_integer() or steps <= 0:
+    """A positive whole number of steps (an int, or a float with a whole value)."""
+    whole = isinstance(steps, int | np.integer) or (
+        isinstance(steps, float | np.floating) and float(steps).is_integer()
+    )
+    if isinstance(steps, bool) or not whole or steps <= 0:
         raise AnalysisError(f"{name} must be a positive whole number of steps, got {steps!r}")
     return int(steps)
+
+
+def checked_horizon(steps, name: str = "horizon") -> int:
+    """A number of closed-loop steps, at most :data:`MAX_HORIZON`."""
+    steps = checked_steps(steps, name)
+    if steps > MAX_HORIZON:
+        raise AnalysisError(
+            f"{name} must be at most {MAX_HORIZON:,} steps (the vehicle travels "
+            f"{MAX_HORIZON:,} x V dt), got {steps:,}"
+        )
+    return steps
 
 
 def trajectory_starts(scenario: Scenario, theta0: float = 0.0, per_axis: int = 4) -> np.ndarray:
@@ -579,8 +641,14 @@ def simulate(
     ``act``; ``scenario``: a Scenario, ``"paper"``, a file, or None for the policy's own (an
     agent's training scenario) or the paper's. Figures 9 and 14 draw such trajectories.
     """
-    steps = checked_steps(steps)
+    steps = checked_horizon(steps, "steps")
     starts = checked_starts(starts)
+    states = starts.shape[0] * (steps + 1)
+    if states > MAX_RECORDED_STATES:
+        raise AnalysisError(
+            f"{starts.shape[0]:,} starts x {steps + 1:,} states are {states:.3g} states to "
+            f"record, more than {MAX_RECORDED_STATES:.3g}; choose fewer starts or steps"
+        )
     scenario = resolve_scenario(policy, scenario)
     runner = compiled(policy)
     check_actions(runner, scenario)
@@ -591,6 +659,7 @@ def simulate(
         actor_apply=runner.actor_apply,
         steps=steps,
     )
+    check_finite_actions(starts, summary.nonfinite_step)
     path = np.moveaxis(np.asarray(summary.path), 0, 1)
     states = np.concatenate([starts[:, None], path], axis=1)
     codes = outcome_codes(summary.termination, summary.reached_goal)
@@ -614,6 +683,7 @@ __all__ = [
     "LoopSummary",
     "Profile",
     "Trajectories",
+    "check_finite_actions",
     "closed_loop",
     "outcome_codes",
     "policy_action",
