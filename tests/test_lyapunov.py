@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import paper_data
+from helpers import BrokenInBand
 from lyapunav import Scenario, analyze, load_analysis
 from lyapunav.errors import AnalysisError
 from lyapunav.lyapunov import (
@@ -353,3 +354,54 @@ def test_not_a_policy_and_a_mismatched_scenario():
     data["target"] = {"x": 2.0, "y": 2.0, "theta": 0.0}
     with pytest.raises(AnalysisError, match="does not match the observation"):
         analyze(SteerToTarget(), Scenario.from_dict(data, source="t.toml"), grid_step=1.0)
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"max_reward": 0.0}, "max reward must be > 0"),
+        ({"max_reward": -1.0}, "max reward must be > 0"),
+        ({"max_reward": 1e39}, r"at most 3.403e\+38 \(float32\)"),
+        ({"grid_step": 1e-300}, r"1.4e\+301 x 1.4e\+301 starts \(inf\), more than 16,000,000"),
+        ({"grid_step": 1e-4}, r"140001 x 140001 starts \(1.96e\+10\)"),
+        ({"grid_step": 0.01, "horizon": 50_000}, r"need 9.81e\+10 closed-loop steps"),
+        ({"horizon": 10_000_000}, "horizon must be at most 100,000 steps"),
+        ({"horizon": "200"}, "horizon must be a positive whole number"),
+        ({"random_starts": 10**8}, "100,000,000 random starts, more than 16,000,000"),
+    ],
+)
+def test_requests_beyond_float32_or_the_machine_are_refused_up_front(options, match):
+    with pytest.raises(AnalysisError, match=match) as error:
+        analyze(SteerToTarget(), **options)
+    assert "\n" not in str(error.value)
+
+
+def test_obstacle_work_is_estimated_up_front():
+    data = paper_data()
+    data["obstacles"]["points"] = [[1.0 + 0.0001 * i, 13.0] for i in range(90_000)]
+    scenario = Scenario.from_dict(data, source="dense.toml")
+    with pytest.raises(AnalysisError, match=r"with 90,1\d\d obstacle points need up to"):
+        analyze(SteerToTarget(scenario), scenario, grid_step=0.02)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"headings": 3},
+        # a grid that misses the band, one step: only the random starts meet it
+        {"random_starts": 200, "grid_step": 4.5, "horizon": 1},
+        {"counterexamples": 64, "grid_step": 4.5, "horizon": 1},
+    ],
+)
+def test_an_analysis_refuses_a_policy_that_returns_nan(paper, options):
+    """Analyze, the heading sweep, the random-start certificate and the search: a NaN action
+    at any step is an error naming the starts and the step, never a ``none`` or ``goal``."""
+    from lyapunav.policies import NonFiniteActionError
+
+    policy = BrokenInBand(paper, float("nan"))
+    options = {"grid_step": 1.0, "horizon": 40, **options}
+    if "horizon" in options and options["horizon"] == 1:  # the grid alone passes
+        analyze(policy, paper, grid_step=4.5, horizon=1)
+    with pytest.raises(NonFiniteActionError, match=r"from [\d,]+ of [\d,]+ starts, first at step"):
+        analyze(policy, paper, **options)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import paper_data
+from helpers import BrokenInBand
 from lyapunav import Scenario, dynamics, simulate
 from lyapunav.env import NavigationFunctional
 from lyapunav.errors import AnalysisError
@@ -175,20 +176,6 @@ def test_trajectory_starts_are_free(paper):
     starts = trajectory_starts(paper, theta0=0.5)
     assert starts.shape[1] == 3 and len(starts) >= 10
     assert paper.is_free(starts[:, :2]).all() and np.all(starts[:, 2] == np.float32(0.5))
-
-
-class BrokenInBand:
-    """Steers at the target, but returns ``bad`` (NaN or inf) where 6 < x < 8: finite at the
-    probes of check_actions (the target and the area's corner), broken along the way."""
-
-    def __init__(self, scenario, bad: float):
-        self.steer = SteerToTarget(scenario)
-        self.actor_params = {**self.steer.actor_params, "bad": jnp.float32(bad)}
-
-    def actor_apply(self, params, observation):
-        bearing = self.steer.actor_apply(params, observation)
-        in_band = (observation[..., 0] > 6.0) & (observation[..., 0] < 8.0)
-        return jnp.where(in_band, params["bad"], bearing)
 
 
 def _expected_breaks(scenario, starts, steps):

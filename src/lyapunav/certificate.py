@@ -15,14 +15,18 @@ is on the share of the feasible start space (x, y, theta).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import jax
 import numpy as np
 from scipy.stats import beta
 
+from lyapunav import dynamics
 from lyapunav.errors import AnalysisError
+from lyapunav.rollout import distance_batch
 from lyapunav.scenario import Scenario
 
 #: Rejection rounds before giving up on a scenario with (almost) no feasible area.
@@ -130,8 +134,6 @@ def random_feasible_starts(
 
     ``theta``: the start heading; None draws it uniformly in [-pi, pi) too.
     """
-    from lyapunav import dynamics
-
     x_min, x_max, y_min, y_max = scenario.area
     kept: list[np.ndarray] = []
     have = 0
@@ -145,7 +147,7 @@ def random_feasible_starts(
         ).astype(np.float32)
         headings = rng.uniform(-math.pi, math.pi, draws) if theta is None else np.full(draws, theta)
         starts = np.concatenate([xy, headings[:, None].astype(np.float32)], axis=1)
-        free = ~np.asarray(dynamics.collided(scenario, xy) | dynamics.outside(scenario, xy))
+        free = _feasible(scenario, xy)
         kept.append(starts[free][:wanted])
         have += kept[-1].shape[0]
     if have < count:
@@ -154,6 +156,20 @@ def random_feasible_starts(
             "starts found outside the obstacles' collision distance"
         )
     return np.concatenate(kept)
+
+
+def _feasible(scenario: Scenario, xy: np.ndarray) -> np.ndarray:
+    """Not in collision and inside the area, in float32 as the rollout sees it; in batches, so
+    that the obstacle distances of a large draw stay within memory."""
+    block = distance_batch(scenario, len(xy))
+    return np.concatenate(
+        [~np.asarray(_infeasible(scenario, xy[i : i + block])) for i in range(0, len(xy), block)]
+    )
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _infeasible(scenario: Scenario, xy):
+    return dynamics.collided(scenario, xy) | dynamics.outside(scenario, xy)
 
 
 @dataclass(frozen=True, eq=False)

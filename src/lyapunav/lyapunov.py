@@ -75,6 +75,7 @@ from lyapunav.rollout import (
     checked_horizon,
     checked_steps,
     closed_loop,
+    distance_batch,
     outcome_codes,
     policy_action,
 )
@@ -260,13 +261,14 @@ def evaluate_starts(
     max_reward: float | None = None,
 ) -> dict[str, np.ndarray]:
     """Run :func:`_evaluate` over the starts chunk by chunk (the last chunk padded), so that the
-    memory is bounded by the chunk, not the grid; one compiled program serves every chunk.
+    memory is bounded by the chunk, not the grid; one compiled program serves every chunk. On a
+    large map the chunk is smaller (:func:`~lyapunav.rollout.distance_batch`).
 
     ``profile``: also the horizon profile over the counted starts (L > 0 for ``max_reward``):
     ``last_break`` per start and ``holding`` (horizon,), summed over the chunks.
     """
     total = starts.shape[0]
-    size = min(chunk, total)
+    size = min(distance_batch(scenario, chunk), total)
     pieces: dict[str, list[np.ndarray]] = {}
     kwargs = {
         "scenario": scenario,

@@ -64,6 +64,9 @@ NONE, GOAL, EXIT, COLLISION = range(len(OUTCOMES))
 MAX_HORIZON = 100_000
 #: The most states one :func:`simulate` records (starts x (steps + 1), 12 bytes each).
 MAX_RECORDED_STATES = 50_000_000
+#: Starts x obstacle points per compiled batch at most: the distances of Eq. 11 are held in
+#: memory (about 16 bytes a pair), so large maps run in smaller batches.
+DISTANCE_PAIRS = 1 << 24
 #: Slack (m) kept between a skipped check and the collision distance, far above float32 rounding.
 _CLEARANCE_SLACK = 1e-3
 #: Steps between two selections of the starts whose collisions must be checked.
@@ -148,6 +151,12 @@ def policy_action(actor_apply, actor_params, scenario: Scenario, state: jax.Arra
     """a = pi(s) (Eq. 16) on the observation of s, clipped to the action space [-pi, pi]."""
     action = raw_action(actor_apply, actor_params, scenario, state)
     return jnp.clip(action, -ACTION_BOUND, ACTION_BOUND)
+
+
+def distance_batch(scenario: Scenario, wanted: int) -> int:
+    """The largest batch of starts, at most ``wanted``, whose obstacle distances fit in
+    :data:`DISTANCE_PAIRS`."""
+    return max(1, min(wanted, DISTANCE_PAIRS // max(1, len(scenario.obstacles))))
 
 
 def _check_sizes(count: int) -> tuple[int, ...]:
@@ -685,6 +694,7 @@ __all__ = [
     "Trajectories",
     "check_finite_actions",
     "closed_loop",
+    "distance_batch",
     "outcome_codes",
     "policy_action",
     "simulate",
