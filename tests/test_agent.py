@@ -255,3 +255,88 @@ def test_the_wide_preset_widens_the_critic_only():
     assert parameter_count(actor) == 2851  # Table 2
     assert trainer.networks.critic_hidden == 64 and parameter_count(critic) > 301
     assert Preset.shipped("tuned").critic.hidden_units is None  # the paper's 10 units
+
+
+def _in_networks(path: str, value=None, *, drop: bool = False, append=None):
+    """A change of agent.json's ``networks`` spec at a dotted path (``actor.layers.2.1``)."""
+
+    def change(document):
+        *parents, last = path.split(".")
+        node = document["networks"]
+        for part in parents:
+            node = node[int(part)] if part.isdigit() else node[part]
+        key = int(last) if last.isdigit() else last
+        if drop:
+            node.pop(key)
+        elif append is not None:
+            node[key].append(append)
+        else:
+            node[key] = value
+
+    return change
+
+
+@pytest.mark.parametrize(
+    ("change", "key", "problem"),
+    [
+        (_in_networks("actor.layers.1", drop=True), "networks.actor.layers", "expected"),
+        (_in_networks("actor.layers", append=["ActorFC4", 1]), "networks.actor.layers", "expected"),
+        (
+            _in_networks("critic.common_path.0", drop=True),
+            "networks.critic.common_path",
+            "expected",
+        ),
+        (_in_networks("actor.layers.2.1", 40), "networks.actor.layers[2][1]", "is 40, expected 50"),
+        (_in_networks("critic.action_path.0.1", 7), "networks.critic.action_path[0][1]", "is 7"),
+        (
+            _in_networks("actor.layers.4.0", "ActorSigmoid"),
+            "networks.actor.layers[4][0]",
+            "is 'Act",
+        ),
+        (_in_networks("actor.layers.0.1", 0), "networks.actor.layers[0][1]", "at least 1 unit"),
+        (_in_networks("actor.layers.0.1", "50"), "networks.actor.layers[0][1]", "at least 1 unit"),
+        (_in_networks("critic.observation_path", []), "networks.critic.observation_path[0]", "mis"),
+        (_in_networks("actor", drop=True), "networks.actor", "missing"),
+        (
+            _in_networks("input_scaling.observation_scale.1", 0.0),
+            "networks.input_scaling.observation_scale[1]",
+            "must be positive",
+        ),
+        (
+            _in_networks("input_scaling.observation_scale.0", -7.0),
+            "networks.input_scaling.observation_scale[0]",
+            "must be positive",
+        ),
+        (
+            _in_networks("input_scaling.observation_scale", [1.0, 1.0, 1.0]),
+            "networks.input_scaling.observation_scale",
+            "must list 4 numbers (x, y, theta, rel_pos), got 3 entries",
+        ),
+        (
+            _in_networks("input_scaling.observation_offset.2", "pi"),
+            "networks.input_scaling.observation_offset[2]",
+            "must be a number",
+        ),
+        (
+            _in_networks("input_scaling.observation_offset.2", 1e39),
+            "networks.input_scaling.observation_offset[2]",
+            "finite in float32",
+        ),
+        (
+            _in_networks("input_scaling.action_scale", 0),
+            "networks.input_scaling.action_scale",
+            "pos",
+        ),
+        (
+            _in_networks("input_scaling.action_scale", drop=True),
+            "networks.input_scaling.action_scale",
+            "mis",
+        ),
+        (_in_networks("input_scaling", [1, 2]), "networks.input_scaling", "must be a table"),
+        (lambda d: d.pop("networks"), "networks", "missing"),
+    ],
+)
+def test_a_network_spec_that_does_not_fit_is_one_line_naming_the_key(saved, change, key, problem):
+    _rewrite(saved[0], change)
+    message = _error(saved[0])
+    assert "agent.json" in message and f"key '{key}'" in message and problem in message

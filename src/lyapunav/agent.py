@@ -44,6 +44,7 @@ from lyapunav.networks import (
     InputScaling,
     Networks,
     Params,
+    SpecError,
 )
 from lyapunav.scenario import Scenario
 
@@ -297,6 +298,16 @@ def _check_tensors(
         raise AgentFileError(located(source, None, f"unexpected tensor '{unexpected[0]}'"))
 
 
+def _networks(document: dict[str, Any], json_path: Path) -> Networks:
+    """The networks of the ``networks`` spec; a spec that does not describe them (layers,
+    widths, input scaling) raises AgentFileError naming the key."""
+    try:
+        return Networks.from_spec(_field(document, json_path, "networks"))
+    except SpecError as exc:
+        key = "networks" + (f".{exc.key}" if exc.key else "")
+        raise AgentFileError(located(json_path, key, exc.problem)) from None
+
+
 def load_agent(path: str | Path) -> Agent:
     """Load an agent from its folder, its ``agent.json`` or its ``agent.safetensors``.
 
@@ -309,8 +320,7 @@ def load_agent(path: str | Path) -> Agent:
         scenario = Scenario.from_dict(
             _field(document, json_path, "scenario"), source=f"{json_path}: scenario"
         )
-        _field(document, json_path, "networks", "input_scaling")
-        networks = Networks.from_spec(document["networks"])
+        networks = _networks(document, json_path)
     except (LyapunavError, KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, AgentFileError):
             raise

@@ -44,7 +44,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from lyapunav.scenario import Scenario
+from lyapunav.scenario import FLOAT32_MAX, FLOAT32_TINY, Scenario
 
 #: The observation (SPEC.md, Observation): (x, y, theta, RelPos).
 OBSERVATION_NAMES = ("x", "y", "theta", "rel_pos")
@@ -73,11 +73,109 @@ class InputScaling:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> InputScaling:
+        """The scaling of :meth:`to_dict`; a value that cannot normalize (not 4 finite offsets,
+        a scale that is not positive and finite in float32) raises :class:`SpecError`."""
+        if not isinstance(data, dict):
+            raise SpecError(None, f"must be a table of {', '.join(_SCALING_KEYS)}")
         return cls(
-            observation_offset=tuple(float(v) for v in data["observation_offset"]),
-            observation_scale=tuple(float(v) for v in data["observation_scale"]),
-            action_scale=float(data["action_scale"]),
+            observation_offset=_numbers(data, "observation_offset", positive=False),
+            observation_scale=_numbers(data, "observation_scale", positive=True),
+            action_scale=_number("action_scale", _present(data, "action_scale"), positive=True),
         )
+
+
+_SCALING_KEYS = ("observation_offset", "observation_scale", "action_scale")
+
+
+class SpecError(ValueError):
+    """A network spec that does not describe these networks: the key (dotted, or None for the
+    whole spec) and the problem."""
+
+    def __init__(self, key: str | None, problem: str):
+        super().__init__(f"{key}: {problem}" if key else problem)
+        self.key, self.problem = key, problem
+
+
+def _number(key: str, value: Any, positive: bool) -> float:
+    """A finite float32 number (positive and normal when ``positive``: it divides)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SpecError(key, f"must be a number, got {value!r}")
+    if not abs(value) <= FLOAT32_MAX:
+        raise SpecError(key, f"must be finite in float32, got {value!r}")
+    if positive and not value >= FLOAT32_TINY:
+        raise SpecError(key, f"must be positive (it divides the input), got {value!r}")
+    return float(value)
+
+
+def _present(data: dict[str, Any], key: str) -> Any:
+    if key not in data:
+        raise SpecError(key, "missing")
+    return data[key]
+
+
+def _numbers(data: dict[str, Any], key: str, positive: bool) -> tuple[float, ...]:
+    values = _present(data, key)
+    if not isinstance(values, list) or len(values) != OBSERVATION_SIZE:
+        got = f"{len(values)} entries" if isinstance(values, list) else repr(values)
+        problem = (
+            f"must list {OBSERVATION_SIZE} numbers ({', '.join(OBSERVATION_NAMES)}), got {got}"
+        )
+        raise SpecError(key, problem)
+    return tuple(_number(f"{key}[{i}]", value, positive) for i, value in enumerate(values))
+
+
+def _scaling(spec: dict[str, Any]) -> InputScaling:
+    """The input scaling of a spec; its errors name the key under ``input_scaling``."""
+    if "input_scaling" not in spec:
+        raise SpecError("input_scaling", "missing")
+    try:
+        return InputScaling.from_dict(spec["input_scaling"])
+    except SpecError as exc:
+        key = _key(["input_scaling", *([exc.key] if exc.key else [])])
+        raise SpecError(key, exc.problem) from None
+
+
+def _width(spec: dict[str, Any], *path: str | int) -> int:
+    """The width of the first dense layer of a path of the spec: a positive whole number."""
+    value: Any = spec
+    for depth, part in enumerate(path):
+        key = _key(path[: depth + 1])
+        if isinstance(part, int):
+            if not isinstance(value, list) or len(value) <= part:
+                raise SpecError(key, "missing")
+        elif not isinstance(value, dict) or part not in value:
+            raise SpecError(key, "missing")
+        value = value[part]
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise SpecError(_key(path), f"must be a width of at least 1 unit, got {value!r}")
+    return value
+
+
+def _key(path) -> str:
+    text = ""
+    for part in path:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else part)
+    return text
+
+
+def _first_difference(given: Any, expected: Any, key: str) -> tuple[str, Any, Any] | None:
+    """The first place (dotted key, given, expected) where two spec parts differ."""
+    if isinstance(expected, dict) and isinstance(given, dict):
+        for name in expected:
+            if name not in given:
+                return f"{key}.{name}", "missing", expected[name]
+            found = _first_difference(given[name], expected[name], f"{key}.{name}")
+            if found:
+                return found
+        return None
+    if isinstance(expected, list) and isinstance(given, list) and len(given) == len(expected):
+        for index, (mine, theirs) in enumerate(zip(given, expected, strict=True)):
+            found = _first_difference(mine, theirs, f"{key}[{index}]")
+            if found:
+                return found
+        return None
+    same = type(given) is type(expected) or {type(given), type(expected)} <= {int, float}
+    return None if same and given == expected else (key, given, expected)
 
 
 def input_scaling(scenario: Scenario, kind: ScalingKind) -> InputScaling:
@@ -177,15 +275,31 @@ class Networks:
 
     @classmethod
     def from_spec(cls, spec: dict[str, Any]) -> Networks:
-        """The networks an ``agent.json`` describes (:meth:`spec`); sizes default to the paper's
-        (files written before the sizes were configurable)."""
-        layers = [layer[0] for layer in spec["actor"]["layers"]]
-        return cls(
-            InputScaling.from_dict(spec["input_scaling"]),
-            int(spec["actor"]["layers"][0][1]),
-            int(spec["critic"]["observation_path"][0][1]),
-            "direction" if "ActorAtan2" in layers else "angle",
-        )
+        """The networks an ``agent.json`` describes (:meth:`spec`).
+
+        The widths are read from the first layer of each network and the encoding from the
+        actor's head; the whole layer lists must then be those of :meth:`spec` (same layers,
+        same widths everywhere), and the input scaling must be able to normalize. Anything else
+        raises :class:`SpecError` naming the key (``actor.layers[2]``) and the problem.
+        """
+        if not isinstance(spec, dict):
+            raise SpecError(None, "must be a table with actor, critic and input_scaling")
+        actor_width = _width(spec, "actor", "layers", 0, 1)
+        critic_width = _width(spec, "critic", "observation_path", 0, 1)
+        layers = spec["actor"]["layers"]
+        heads = [layer[0] for layer in layers if isinstance(layer, list) and layer]
+        encoding = "direction" if "ActorAtan2" in heads else "angle"
+        networks = cls(_scaling(spec), actor_width, critic_width, encoding)
+        expected = networks.spec()
+        for part in ("actor", "critic"):
+            found = _first_difference(spec[part], expected[part], part)
+            if found:
+                key, given, wanted = found
+                problem = (
+                    f"is {given!r}, expected {wanted!r} (the layers of Tables 1-2 at these widths)"
+                )
+                raise SpecError(key, "missing" if given == "missing" else problem)
+        return networks
 
     def init(self, key: jax.Array) -> tuple[Params, Params]:
         """Fresh (actor_params, critic_params), Glorot-uniform weights and zero biases."""
