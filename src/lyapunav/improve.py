@@ -82,6 +82,10 @@ from lyapunav.compare import NAVIGATION_THRESHOLD
 from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder
 from lyapunav.focus import DEFAULT_SHARE, check_share, focus_mask
+from lyapunav.lyapunov import analyze, check_grid_workload, checked_grid_step
+from lyapunav.presets import Preset
+from lyapunav.rollout import checked_horizon
+from lyapunav.scenario import Scenario
 from lyapunav.tracking import StabilityMetrics, TrackingSpec
 
 FORMAT = "lyapunav-improve"
@@ -162,30 +166,64 @@ class ImproveResult:
 
 def judge(name: str, agent: Agent, grid_step: float, horizon: int, folder: Path) -> Judged:
     """Analyze an agent on the judging grid and save the analysis in ``folder``."""
-    from lyapunav.lyapunov import analyze
-
     analysis = analyze(agent, grid_step=grid_step, horizon=horizon, progress=False)
     analysis.save(folder)
     episodes, steps = agent.metadata.get("episodes", 0), agent.metadata.get("steps", 0)
     return Judged(name, agent, analysis, StabilityMetrics.of(analysis, episodes, steps))
 
 
-def _check(rounds: int, steps: int, seeds: int) -> None:
+def _check(rounds: int, steps: int, seeds: int, seed: int) -> None:
     for option, value in (("--rounds", rounds), ("--steps", steps), ("--seeds", seeds)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise PresetError(located("--seed", None, f"must be a whole number >= 0 (got {seed!r})"))
+    last = seed + (rounds + 1) * seeds - 1  # round r trains seeds seed + r * seeds onwards
+    if last >= 2**32:
+        problem = f"round {rounds} would train seed {last:,}, beyond 2**32 - 1"
+        raise PresetError(located("--seed", None, problem))
 
 
 def _check_trust_region(overrides, anchor_weight: float, anchored_share: float) -> None:
     if "agent.anchor_weight" in (overrides or {}):
         problem = "is set by --anchor-weight (the free seeds have none)"
         raise PresetError(located("--set agent.anchor_weight", None, problem))
-    if not anchor_weight >= 0:
-        problem = f"must be 0 (off) or positive (got {anchor_weight!r})"
+    for option, value in (("--anchor-weight", anchor_weight), ("--anchored-share", anchored_share)):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise PresetError(located(option, None, f"must be a number (got {value!r})"))
+    if not 0 <= anchor_weight < math.inf:
+        problem = f"must be 0 (off) or a finite positive weight (got {anchor_weight!r})"
         raise PresetError(located("--anchor-weight", None, problem))
     if not 0 <= anchored_share <= 1:
         problem = f"must be between 0 and 1 (got {anchored_share!r})"
         raise PresetError(located("--anchored-share", None, problem))
+
+
+def checked_judging(
+    grid_step: Any, horizon: Any, scenario: Scenario | None = None
+) -> tuple[float, int]:
+    """``--grid-step`` and ``--horizon`` of the judging analysis, named so in the messages; with
+    the scenario, also against its area and the limits of the analysis."""
+    step = checked_grid_step(grid_step, scenario, "--grid-step")
+    horizon = checked_horizon(horizon, "--horizon")
+    if scenario is not None:
+        check_grid_workload(scenario, step, 1, horizon, name="--grid-step")
+    return step, horizon
+
+
+def _check_tracking(tracking: TrackingSpec, scenario: Scenario) -> None:
+    """The tracking analysis must run on the agent's map, within the limits of the analysis."""
+    if tracking.enabled:
+        step = checked_grid_step(tracking.grid_step, scenario, "--track-grid-step")
+        check_grid_workload(scenario, step, 1, tracking.horizon, name="--track-grid-step")
+
+
+def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str) -> None:
+    """The retraining's preset (the agent's, with the overrides) must resolve before a file is
+    written, since the first retraining starts only after the first analysis is saved."""
+    if "preset" not in agent.metadata:
+        raise PresetError(located(source, "preset", "has no training preset to retrain with"))
+    Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset").with_overrides(overrides)
 
 
 def improve(
@@ -218,15 +256,26 @@ def improve(
     from lyapunav import training
 
     began = time.perf_counter()
-    _check(rounds, steps, seeds)
+    _check(rounds, steps, seeds, seed)
     _check_trust_region(overrides, anchor_weight, anchored_share)
     check_share(focus_share)
+    grid_step, horizon = checked_judging(grid_step, horizon)
     if tracking is None:  # every TRACK_EVERY episodes on the judging grid
         tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
     out = Path(out)
     require_empty_folder(out, PresetError, "already exists and is not empty")
-    say = log or (lambda message: None)
     start = agent if isinstance(agent, Agent) else load_agent(agent)
+    checked_judging(grid_step, horizon, start.scenario)
+    _check_tracking(tracking, start.scenario)
+    source = str(start.path / "agent.json") if start.path else "the agent"
+    retraining = {
+        **retraining_overrides(horizon, steps, anchored=True),
+        **(overrides or {}),
+        "training.max_total_steps": steps,
+        "agent.anchor_weight": anchor_weight,
+    }
+    _check_retraining(start, retraining, source)
+    say = log or (lambda message: None)
     best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis")
     say(_line(best))
     history: list[dict[str, Any]] = []

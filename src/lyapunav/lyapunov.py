@@ -924,11 +924,15 @@ def checked_max_reward(value: Any, name: str = "max reward") -> float:
     return peak
 
 
-def _checked_grid_step(grid_step: Any, scenario: Scenario, name: str = "grid step") -> float:
+def checked_grid_step(grid_step: Any, scenario: Scenario | None, name: str = "grid step") -> float:
+    """A grid step in m: a positive number, at most the scenario's area (when given); ``name``
+    is the option the message names."""
     step = _number(grid_step, name)
-    x_min, x_max, y_min, y_max = scenario.area
     if step <= 0:
         raise AnalysisError(f"{name} must be > 0 m, got {step:g}")
+    if scenario is None:
+        return step
+    x_min, x_max, y_min, y_max = scenario.area
     if step > min(x_max - x_min, y_max - y_min):
         raise AnalysisError(
             f"{name} {step:g} m is larger than the area ({x_max - x_min:g} m x "
@@ -1020,7 +1024,7 @@ def analyze(
     """
     began = time.perf_counter()
     scenario = resolve_scenario(policy, scenario)
-    step = _checked_grid_step(grid_step, scenario)
+    step = checked_grid_step(grid_step, scenario)
     horizon = checked_horizon(horizon)
     theta0 = _number(theta0, "theta0")
     if value not in VALUES:
@@ -1038,7 +1042,7 @@ def analyze(
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise AnalysisError(f"seed must be a whole number, got {seed!r}")
     swept = [theta0] if thetas is None else list(thetas)
-    _check_analysis_workload(scenario, step, len(swept), horizon, random_starts)
+    check_grid_workload(scenario, step, len(swept), horizon, random_starts)
     runner = compiled(policy)
     check_actions(runner, scenario)
     if value == "critic":
@@ -1123,11 +1127,19 @@ def analyze(
     return dataclasses.replace(result, **sections, elapsed_s=time.perf_counter() - began)
 
 
-def _check_analysis_workload(scenario, step, headings, horizon, random_starts) -> None:
-    """The grid (and the random starts) within the limits of :func:`check_workload`."""
+def check_grid_workload(
+    scenario: Scenario,
+    step: float,
+    headings: int,
+    horizon: int,
+    random_starts: int | None = None,
+    name: str = "grid step",
+) -> None:
+    """The grid (and the random starts) within the limits of :func:`check_workload`; ``name``
+    is the option of the step, for the message."""
     x_min, x_max, y_min, y_max = scenario.area
     starts = grid_count(x_min, x_max, step) * grid_count(y_min, y_max, step) * headings
-    what = f"grid step {step:g} m gives {grid_size(scenario, step, headings)},"
+    what = f"{name} {step:g} m gives {grid_size(scenario, step, headings)},"
     check_workload(starts, horizon, scenario, what, "choose a larger step or a shorter horizon")
     if random_starts is not None:
         what = f"{random_starts:,} random starts,"
@@ -1203,6 +1215,10 @@ __all__ = [
     "LyapunovAnalysis",
     "Zone",
     "analyze",
+    "check_grid_workload",
+    "check_workload",
+    "checked_grid_step",
+    "checked_max_reward",
     "grid_axis",
     "grid_starts",
     "load_analysis",

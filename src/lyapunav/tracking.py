@@ -22,6 +22,8 @@ stable and navigating.
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -31,6 +33,8 @@ import numpy as np
 
 from lyapunav.ddpg import NO_SNAPSHOT, Tracking
 from lyapunav.errors import PresetError, located
+from lyapunav.policies import NonFiniteActionError
+from lyapunav.rollout import MAX_HORIZON
 from lyapunav.scenario import Scenario
 
 DEFAULT_EVERY = 50
@@ -52,11 +56,16 @@ class TrackingSpec:
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 0:
             problem = f"must be 0 (off) or a positive number of episodes (got {self.every!r})"
             raise PresetError(located("--track-every", None, problem))
-        if not self.grid_step > 0:
-            problem = f"must be positive (got {self.grid_step!r})"
+        step = self.grid_step
+        if isinstance(step, bool) or not isinstance(step, int | float) or not 0 < step < math.inf:
+            problem = f"must be a positive number of m (got {step!r})"
             raise PresetError(located("--track-grid-step", None, problem))
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            problem = f"must be a positive number of steps (got {self.horizon!r})"
+        horizon = self.horizon
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            problem = f"must be a positive number of steps (got {horizon!r})"
+            raise PresetError(located("--track-horizon", None, problem))
+        if horizon > MAX_HORIZON:
+            problem = f"must be at most {MAX_HORIZON:,} steps (got {horizon:,})"
             raise PresetError(located("--track-horizon", None, problem))
 
     @property
@@ -169,6 +178,22 @@ def analyze_snapshot(policy: Any, scenario: Scenario, spec: TrackingSpec) -> Any
     return analyze(policy, scenario, grid_step=spec.grid_step, horizon=spec.horizon, progress=False)
 
 
+def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> StabilityMetrics | None:
+    """The metrics of a snapshot, or None (with a warning) when its actor returned NaN or inf
+    (a diverged update): such a snapshot has no outcome to count, so it is skipped (not a
+    best-stable candidate, empty cells in progress.csv) and the training goes on."""
+    try:
+        analysis = analyze_snapshot(policy, scenario, spec)
+    except NonFiniteActionError as exc:
+        warnings.warn(
+            f"stability tracking skipped the snapshot of episode {int(episode)}: {exc}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    return StabilityMetrics.of(analysis, episode, total_steps)
+
+
 @jax.jit
 def _update(tracking: Tracking, done, violating, navigating, next_episode) -> Tracking:
     """Consume the analyzed snapshots (``done``) and keep the better ones as best-stable."""
@@ -201,22 +226,21 @@ def track(
     if not members:
         return tracking, {}, set()
     steps = np.asarray(tracking.total_steps)
+    size = waiting.shape[0]
+    done = np.zeros(size, bool)
+    violating = np.full(size, NO_SNAPSHOT, np.int32)
+    navigating = np.full(size, -1, np.int32)
     metrics = {}
     for index in members:
         policy = TrackedActor(
             networks, scenario, member(tracking.actor, index), member(tracking.critic, index)
         )
-        metrics[index] = StabilityMetrics.of(
-            analyze_snapshot(policy, scenario, spec), waiting[index], steps[index]
-        )
-    size = waiting.shape[0]
-    done = np.zeros(size, bool)
-    violating = np.full(size, NO_SNAPSHOT, np.int32)
-    navigating = np.full(size, -1, np.int32)
-    for index, found in metrics.items():
-        done[index] = True
-        violating[index] = found.violating
-        navigating[index] = found.navigating
+        found = _snapshot_metrics(policy, scenario, spec, waiting[index], steps[index])
+        done[index] = True  # a skipped snapshot is consumed too, never better than any
+        if found is not None:
+            metrics[index] = found
+            violating[index] = found.violating
+            navigating[index] = found.navigating
     before = np.asarray(tracking.best_episode)
     next_episode = np.where(done, waiting + spec.every, NO_SNAPSHOT).astype(np.int32)
     updated = _update(tracking, done, violating, navigating, next_episode)

@@ -66,11 +66,14 @@ def improve_command(
 
     use_fast_cpu_settings()
     from lyapunav.cli.train import _Display
-    from lyapunav.improve import improve
+    from lyapunav.improve import checked_judging, improve
     from lyapunav.presets import parse_override
     from lyapunav.tracking import TrackingSpec
 
     overrides = dict(parse_override(text) for text in settings or [])
+    # --grid-step and --horizon first, so that a bad one is not blamed on the tracking options
+    # that default to them
+    grid_step, horizon = checked_judging(grid_step, horizon)
     log = (lambda message: None) if quiet else (lambda message: console.print(message))
     with _Display(quiet) as display:
         result = improve(
