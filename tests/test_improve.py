@@ -11,7 +11,7 @@ import pytest
 
 from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
-from lyapunav.errors import PresetError
+from lyapunav.errors import LyapunavError, PresetError
 from lyapunav.focus import focus_mask
 from lyapunav.improve import (
     ANCHOR_WEIGHT,
@@ -20,7 +20,7 @@ from lyapunav.improve import (
     improve,
     retraining_runs,
 )
-from lyapunav.tracking import StabilityMetrics
+from lyapunav.tracking import StabilityMetrics, TrackingSpec
 from test_focus import SMALL
 from test_tracking import GRID_STEP, HORIZON, SEEDS, TRACKING, same_weights, undertrained
 
@@ -152,10 +152,26 @@ def test_improve_refuses_bad_options_before_writing(start, tmp_path):
         ({"steps": 0}, "--steps"),
         ({"seeds": 0}, "--seeds"),
         ({"focus_share": 1.5}, "--focus-share"),
+        ({"focus_share": float("nan")}, "--focus-share"),
+        ({"seed": -1}, "--seed"),
+        ({"seed": 2**32 - 2}, "--seed: round 3 would train seed"),
+        ({"anchor_weight": float("inf")}, "--anchor-weight"),
+        ({"anchor_weight": float("nan")}, "--anchor-weight"),
+        ({"anchored_share": float("nan")}, "--anchored-share"),
+        ({"grid_step": 0.0}, "--grid-step must be > 0"),
+        ({"grid_step": float("nan")}, "--grid-step must be finite"),
+        ({"grid_step": 20.0}, "--grid-step 20 m is larger than the area"),
+        ({"grid_step": 1e-4}, r"--grid-step 0.0001 m gives \d+ x \d+ starts"),
+        ({"horizon": 0}, "--horizon must be a positive whole number"),
+        ({"horizon": 10**7}, "--horizon must be at most 100,000"),
+        ({"tracking": TrackingSpec(5, 1e-4, 200)}, "--track-grid-step 0.0001 m gives"),
+        ({"overrides": {"agent.bogus": 1}}, "agent.bogus"),
+        ({"overrides": {"training.max_episodes": -5}}, "training.max_episodes"),
     ):
-        with pytest.raises(PresetError, match=option):
+        with pytest.raises(LyapunavError, match=option) as error:
             improve(start, out=tmp_path / "never", **options)
-    assert not (tmp_path / "never").exists()
+        assert "\n" not in str(error.value)
+        assert not (tmp_path / "never").exists(), option
     used = tmp_path / "used"
     used.mkdir()
     (used / "notes.txt").write_text("mine")
@@ -203,6 +219,10 @@ def test_cli_improve(start, tmp_path, capsys):
         (["--anchor-weight", "-1"], "--anchor-weight"),
         (["--set", "agent.anchor_weight=5.0"], "--anchor-weight"),
         (["--anchored-share", "1.5"], "--anchored-share"),
+        (["--grid-step", "0"], "--grid-step must be > 0"),
+        (["--horizon", "0"], "--horizon must be"),
+        (["--track-grid-step", "0"], "--track-grid-step"),
+        (["--track-every", "-1"], "--track-every"),
     ],
 )
 def test_cli_improve_refuses_a_bad_trust_region(start, tmp_path, capsys, extra, named):
