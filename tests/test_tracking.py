@@ -16,6 +16,7 @@ import pytest
 import safetensors.numpy
 
 from conftest import small_data
+from helpers import BrokenInBand
 from lyapunav import Scenario, load_agent, load_analysis, training
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
@@ -271,9 +272,24 @@ def test_bad_tracking_options():
         ({"every": -1}, "--track-every"),
         ({"grid_step": 0.0}, "--track-grid-step"),
         ({"horizon": 0}, "--track-horizon"),
+        ({"grid_step": float("nan")}, "--track-grid-step"),
+        ({"grid_step": float("inf")}, "--track-grid-step"),
+        ({"grid_step": "0.5"}, "--track-grid-step"),
+        ({"horizon": 10**7}, "--track-horizon: must be at most 100,000"),
     ):
         with pytest.raises(PresetError, match=option):
             TrackingSpec(**options)
+
+
+def test_a_snapshot_whose_actor_returns_nan_is_skipped_with_a_warning(paper):
+    """A diverged snapshot has no outcome to count: no metrics, a warning, training goes on."""
+    from lyapunav.tracking import _snapshot_metrics
+
+    spec = TrackingSpec(5, 1.0, 40)
+    with pytest.warns(RuntimeWarning, match="skipped the snapshot of episode 7: .*non-finite"):
+        assert _snapshot_metrics(BrokenInBand(paper, float("nan")), paper, spec, 7, 70) is None
+    healthy = _snapshot_metrics(BrokenInBand(paper, 0.0), paper, spec, 7, 70)
+    assert healthy is not None and healthy.episode == 7
 
 
 # -- continuing an agent, with focused starts -----------------------------------------------
