@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import BrokenInBand
 from lyapunav import LyapunavError
 from lyapunav.falsify import falsify
 from lyapunav.lyapunov import analyze
@@ -85,3 +86,35 @@ def test_no_counterexample_for_a_stable_policy(wall):
 def test_bad_budget(wall):
     with pytest.raises(LyapunavError, match="budget"):
         falsify(SteerToTarget(wall), wall, budget=10)
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"max_reward": 0.0}, "max reward must be > 0"),
+        ({"max_reward": -1.0}, "max reward must be > 0"),
+        ({"max_reward": 1e39}, "float32"),
+        ({"horizon": 10**7}, "horizon must be at most 100,000"),
+        ({"budget": 10**9}, "a budget of 1,000,000,000 rollouts, more than 16,000,000"),
+    ],
+)
+def test_bad_search_requests_are_refused_up_front(paper, options, match):
+    with pytest.raises(LyapunavError, match=match) as error:
+        falsify(SteerToTarget(paper), paper, **options)
+    assert "\n" not in str(error.value)
+
+
+def test_the_search_refuses_a_policy_that_returns_nan(paper):
+    from lyapunav.policies import NonFiniteActionError
+
+    with pytest.raises(NonFiniteActionError, match="first at step 1,"):
+        falsify(BrokenInBand(paper, float("nan")), paper, horizon=1, budget=64)
+
+
+@pytest.mark.parametrize("grid_step", ["nan", "inf", "-1"])
+def test_cli_falsify_refuses_a_grid_step_that_is_not_a_length(grid_step, capsys):
+    from lyapunav.cli import main
+
+    assert main(["falsify", "steer-to-target", "--grid-step", grid_step]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lyapunav: error: --grid-step")

@@ -29,9 +29,21 @@ import numpy as np
 from lyapunav import dynamics
 from lyapunav.eq19 import lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
-from lyapunav.lyapunov import LyapunovAnalysis, evaluate_starts
+from lyapunav.lyapunov import (
+    LyapunovAnalysis,
+    check_workload,
+    checked_max_reward,
+    evaluate_starts,
+)
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
-from lyapunav.rollout import OUTCOMES, Trajectories, checked_steps, outcome_codes, simulate
+from lyapunav.rollout import (
+    OUTCOMES,
+    Trajectories,
+    checked_horizon,
+    checked_steps,
+    outcome_codes,
+    simulate,
+)
 from lyapunav.scenario import Scenario
 
 #: The objective of an infeasible or peak start, below any Delta L of a feasible one.
@@ -266,6 +278,12 @@ def checked_budget(budget: Any) -> int:
     return budget
 
 
+def check_search(scenario: Scenario, horizon: int, budget: int) -> None:
+    """The search within the limits of the analysis (:func:`lyapunav.lyapunov.check_workload`)."""
+    what = f"a budget of {budget:,} rollouts,"
+    check_workload(budget, horizon, scenario, what, "choose a smaller budget")
+
+
 def _distinct(
     pool: dict[str, np.ndarray], separation: float, limit: int, analysis=None
 ) -> list[int]:
@@ -304,18 +322,19 @@ def falsify(
     distance (m) between two reported counterexamples; ``value``: ``"reward"`` (Sec. 2.3) or
     ``"critic"`` (Figure 4), as in :func:`lyapunav.analyze`.
     """
-    horizon = checked_steps(horizon, "horizon")
+    horizon = checked_horizon(horizon)
     budget = checked_budget(budget)
     if theta is not None and (isinstance(theta, bool) or not math.isfinite(float(theta))):
         raise AnalysisError(f"theta must be a finite angle in rad, got {theta!r}")
     if value not in ("reward", "critic"):
         raise AnalysisError(f"value must be one of reward, critic, got {value!r}")
     scenario = resolve_scenario(policy, scenario)
+    peak = scenario.max_reward if max_reward is None else checked_max_reward(max_reward)
+    check_search(scenario, horizon, budget)
     runner = compiled(policy)
     check_actions(runner, scenario)
     if value == "critic" and not has_critic(runner):
         raise AnalysisError("value 'critic' needs a policy with a critic")
-    peak = scenario.max_reward if max_reward is None else float(max_reward)
     rng = np.random.default_rng(seed)
     low, high = _bounds(scenario, theta)
     evaluate = _Evaluator(runner, scenario, horizon, peak, batch=POPULATION * RUNS)

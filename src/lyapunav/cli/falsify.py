@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -63,10 +64,12 @@ def falsify_command(
     """Search (x, y, theta) for starts with L > 0 and Delta_n L >= 0 that a grid can miss."""
     from lyapunav.cli.analyze import _option_error
     from lyapunav.errors import LyapunavError
-    from lyapunav.falsify import checked_budget, falsify
+    from lyapunav.falsify import check_search, checked_budget, falsify
     from lyapunav.lyapunov import _to_json, analyze
     from lyapunav.plots import save_figure
     from lyapunav.plots.trajectories import trajectories_figure
+    from lyapunav.policies import resolve_scenario
+    from lyapunav.rollout import checked_horizon
 
     if out is not None and out.exists() and not out.is_dir():
         raise _option_error("--out", f"{out} exists and is not a folder")
@@ -74,9 +77,10 @@ def falsify_command(
         checked_budget(budget)
     except LyapunavError as exc:
         raise _option_error("--budget", str(exc)) from None
-    if grid_step < 0:
+    if not 0 <= grid_step < math.inf:
         raise _option_error("--grid-step", f"must be >= 0 m (0: no grid), got {grid_step:g}")
     policy, chosen = _policy_and_scenario(agent, scenario)
+    check_search(resolve_scenario(policy, chosen), checked_horizon(horizon), budget)
     grid = None
     if grid_step > 0:
         grid = analyze(
