@@ -219,7 +219,7 @@ def test_simulate_through_act_refuses_nan_actions(paper):
     ("steps", "starts", "problem"),
     [
         (10_000_000, [[1.0, 1.0, 0.0]], "at most 100,000 steps"),
-        (100_000, np.ones((600, 3)), "more than 5e+07"),
+        (100_000, np.ones((600, 3)), r"6e\+07 states to record, more than 5e\+07"),
         ("200", [[1.0, 1.0, 0.0]], "positive whole number"),
         (None, [[1.0, 1.0, 0.0]], "positive whole number"),
     ],

@@ -172,7 +172,7 @@ def _samples(length: float, spacing: float) -> float:
 
 
 def _segment_length(seg: SegmentSpec) -> float:
-    return math.hypot(seg.end[0] - seg.start[0], seg.end[1] - seg.start[1])
+    return float(np.linalg.norm(np.asarray(seg.end, float) - np.asarray(seg.start, float)))
 
 
 def _shape_counts(spec: ObstaclesSpec) -> list[tuple[str, float]]:
