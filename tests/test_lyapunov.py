@@ -361,13 +361,15 @@ def test_not_a_policy_and_a_mismatched_scenario():
     [
         ({"max_reward": 0.0}, "max reward must be > 0"),
         ({"max_reward": -1.0}, "max reward must be > 0"),
-        ({"max_reward": 1e39}, r"at most 3.403e\+38 \(float32\)"),
+        ({"max_reward": 1e39}, "max reward must be finite in float32"),
         ({"grid_step": 1e-300}, r"1.4e\+301 x 1.4e\+301 starts \(inf\), more than 16,000,000"),
         ({"grid_step": 1e-4}, r"140001 x 140001 starts \(1.96e\+10\)"),
         ({"grid_step": 0.01, "horizon": 50_000}, r"need 9.81e\+10 closed-loop steps"),
         ({"horizon": 10_000_000}, "horizon must be at most 100,000 steps"),
         ({"horizon": "200"}, "horizon must be a positive whole number"),
         ({"random_starts": 10**8}, "100,000,000 random starts, more than 16,000,000"),
+        ({"theta0": 1e39}, "theta0 must be finite in float32"),
+        ({"headings": [0.0, 1e39]}, r"headings: 1e\+39 is not a finite angle \(in float32\)"),
     ],
 )
 def test_requests_beyond_float32_or_the_machine_are_refused_up_front(options, match):

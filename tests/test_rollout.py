@@ -222,6 +222,7 @@ def test_simulate_through_act_refuses_nan_actions(paper):
         (100_000, np.ones((600, 3)), r"6e\+07 states to record, more than 5e\+07"),
         ("200", [[1.0, 1.0, 0.0]], "positive whole number"),
         (None, [[1.0, 1.0, 0.0]], "positive whole number"),
+        (10, [[1.0, 1e39, 0.0]], r"finite numbers \(in float32\)"),
     ],
 )
 def test_simulate_refuses_what_it_cannot_hold_up_front(paper, steps, starts, problem):

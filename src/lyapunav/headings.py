@@ -31,6 +31,7 @@ import numpy as np
 from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
+from lyapunav.scenario import FLOAT32_MAX
 
 #: The per-start arrays of a sweep, (K, ny, nx) (final_state (K, ny, nx, 3)), by name.
 SWEEP_ARRAYS = (
@@ -74,8 +75,8 @@ def checked_headings(headings: Any, theta0: float) -> np.ndarray | None:
     for value in values:
         if isinstance(value, bool) or not isinstance(value, int | float | np.number):
             raise AnalysisError(f"headings: {value!r} is not an angle in rad")
-        if not math.isfinite(float(value)):
-            raise AnalysisError(f"headings: {value!r} is not a finite angle")
+        if not abs(float(value)) <= FLOAT32_MAX:
+            raise AnalysisError(f"headings: {value!r} is not a finite angle (in float32)")
         angles.append(float(value))
     if len(set(angles)) != len(angles):
         twice = next(angle for angle in angles if angles.count(angle) > 1)

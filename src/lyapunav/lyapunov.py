@@ -906,10 +906,13 @@ def _check_consistent(result: LyapunovAnalysis, document: dict, json_path: Path)
 
 
 def _number(value: Any, name: str) -> float:
+    """A number finite in float32, in which the rollouts compute."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.number):
         raise AnalysisError(f"{name} must be a number, got {value!r}")
     if not math.isfinite(float(value)):
         raise AnalysisError(f"{name} must be finite, got {value!r}")
+    if abs(float(value)) > FLOAT32_MAX:
+        raise AnalysisError(f"{name} must be finite in float32, got {value!r}")
     return float(value)
 
 

@@ -53,7 +53,7 @@ from lyapunav.policies import (
     compiled,
     resolve_scenario,
 )
-from lyapunav.scenario import Scenario
+from lyapunav.scenario import FLOAT32_MAX, Scenario
 
 #: Navigation outcomes (SPEC.md), by code: the arrays store the index into this tuple.
 OUTCOMES = ("none", "goal", "exit", "collision")
@@ -604,8 +604,8 @@ def checked_starts(starts) -> np.ndarray:
         array = array[None]
     if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
         raise AnalysisError(f"starts must have shape (N, 3) as (x, y, theta), got {array.shape}")
-    if not np.isfinite(array).all():
-        raise AnalysisError("starts must be finite numbers")
+    if not (np.abs(array) <= FLOAT32_MAX).all():
+        raise AnalysisError("starts must be finite numbers (in float32)")
     return array.astype(np.float32)
 
 
