@@ -339,7 +339,7 @@ def test_a_version_1_analysis_still_loads(everything, tmp_path):
     folder = plain.save(tmp_path / "old")
     document = json.loads((folder / JSON_NAME).read_text())
     document["format_version"] = 1
-    for key in ("headings", "horizon_profile", "certificate", "counterexamples"):
+    for key in ("headings", "horizon_profile", "certificate", "counterexamples", "grids_sha256"):
         document.pop(key)
     (folder / JSON_NAME).write_text(json.dumps(document))
     grids = dict(np.load(folder / GRIDS_NAME))
@@ -351,9 +351,14 @@ def test_a_version_1_analysis_still_loads(everything, tmp_path):
 
 
 def _damage_npz(folder, change):
+    """Change the grids in a file without the sha256 (as written before analysis.json recorded
+    it), so that the checks of the sections themselves are reached."""
     grids = dict(np.load(folder / GRIDS_NAME))
     change(grids)
     np.savez(folder / GRIDS_NAME, **grids)
+    document = json.loads((folder / JSON_NAME).read_text())
+    document.pop("grids_sha256")
+    (folder / JSON_NAME).write_text(json.dumps(document))
 
 
 @pytest.mark.parametrize(
