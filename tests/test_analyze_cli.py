@@ -101,11 +101,11 @@ def _fails(argv, capsys) -> str:
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        (["--grid-step", "0"], "grid step must be > 0"),
-        (["--grid-step", "-1"], "grid step must be > 0"),
+        (["--grid-step", "0"], "(--grid-step) must be > 0"),
+        (["--grid-step", "-1"], "(--grid-step) must be > 0"),
         (["--grid-step", "15"], "larger than the area"),
         (["--horizon", "0"], "horizon"),
-        (["--value", "q"], "value must be one of"),
+        (["--value", "q"], "(--value) must be one of"),
         (["--value", "critic"], "needs a critic"),
         (["--start", "1,2,x"], "X,Y,THETA"),
         (["--format", "jpg"], "png, svg, pdf"),

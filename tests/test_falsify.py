@@ -91,10 +91,10 @@ def test_bad_budget(wall):
 @pytest.mark.parametrize(
     ("options", "match"),
     [
-        ({"max_reward": 0.0}, "max reward must be > 0"),
-        ({"max_reward": -1.0}, "max reward must be > 0"),
+        ({"max_reward": 0.0}, r"max_reward \(--max-reward\) must be > 0"),
+        ({"max_reward": -1.0}, r"max_reward \(--max-reward\) must be > 0"),
         ({"max_reward": 1e39}, "float32"),
-        ({"horizon": 10**7}, "horizon must be at most 100,000"),
+        ({"horizon": 10**7}, r"horizon \(--horizon\) must be at most 100,000"),
         ({"budget": 10**9}, "a budget of 1,000,000,000 rollouts, more than 16,000,000"),
     ],
 )

@@ -371,8 +371,8 @@ def test_shape_mismatch_in_the_grids_is_reported(paper_coarse, tmp_path):
 @pytest.mark.parametrize(
     ("options", "match"),
     [
-        ({"grid_step": 0.0}, "grid step must be > 0"),
-        ({"grid_step": -0.1}, "grid step must be > 0"),
+        ({"grid_step": 0.0}, r"grid_step \(--grid-step\) must be > 0"),
+        ({"grid_step": -0.1}, r"grid_step \(--grid-step\) must be > 0"),
         ({"grid_step": 20.0}, "larger than the area"),
         ({"grid_step": float("nan")}, "finite"),
         ({"grid_step": "0.1"}, "number"),
@@ -380,8 +380,8 @@ def test_shape_mismatch_in_the_grids_is_reported(paper_coarse, tmp_path):
         ({"horizon": -3}, "horizon"),
         ({"horizon": 2.5}, "horizon"),
         ({"theta0": float("inf")}, "theta0"),
-        ({"value": "q"}, "value must be one of"),
-        ({"max_reward": float("nan")}, "max reward"),
+        ({"value": "q"}, r"value \(--value\) must be one of"),
+        ({"max_reward": float("nan")}, "max_reward"),
         ({"grid_step": 0.001}, "larger step"),
     ],
 )
@@ -403,16 +403,16 @@ def test_not_a_policy_and_a_mismatched_scenario():
 @pytest.mark.parametrize(
     ("options", "match"),
     [
-        ({"max_reward": 0.0}, "max reward must be > 0"),
-        ({"max_reward": -1.0}, "max reward must be > 0"),
-        ({"max_reward": 1e39}, "max reward must be finite in float32"),
+        ({"max_reward": 0.0}, r"max_reward \(--max-reward\) must be > 0"),
+        ({"max_reward": -1.0}, r"max_reward \(--max-reward\) must be > 0"),
+        ({"max_reward": 1e39}, r"max_reward \(--max-reward\) must be finite in float32"),
         ({"grid_step": 1e-300}, r"1.4e\+301 x 1.4e\+301 starts \(inf\), more than 16,000,000"),
         ({"grid_step": 1e-4}, r"140001 x 140001 starts \(1.96e\+10\)"),
         ({"grid_step": 0.01, "horizon": 50_000}, r"need 9.81e\+10 closed-loop steps"),
-        ({"horizon": 10_000_000}, "horizon must be at most 100,000 steps"),
-        ({"horizon": "200"}, "horizon must be a positive whole number"),
+        ({"horizon": 10_000_000}, r"horizon \(--horizon\) must be at most 100,000 steps"),
+        ({"horizon": "200"}, r"horizon \(--horizon\) must be a positive whole number"),
         ({"random_starts": 10**8}, "100,000,000 random starts, more than 16,000,000"),
-        ({"theta0": 1e39}, "theta0 must be finite in float32"),
+        ({"theta0": 1e39}, r"theta0 \(--theta0\) must be finite in float32"),
         ({"headings": [0.0, 1e39]}, r"headings: 1e\+39 is not a finite angle \(in float32\)"),
     ],
 )

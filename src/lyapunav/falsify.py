@@ -34,6 +34,7 @@ from lyapunav.lyapunov import (
     check_workload,
     checked_max_reward,
     evaluate_starts,
+    option,
 )
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
 from lyapunav.rollout import (
@@ -322,14 +323,17 @@ def falsify(
     distance (m) between two reported counterexamples; ``value``: ``"reward"`` (Sec. 2.3) or
     ``"critic"`` (Figure 4), as in :func:`lyapunav.analyze`.
     """
-    horizon = checked_horizon(horizon)
+    horizon = checked_horizon(horizon, option("horizon"))
     budget = checked_budget(budget)
     if theta is not None and (isinstance(theta, bool) or not math.isfinite(float(theta))):
-        raise AnalysisError(f"theta must be a finite angle in rad, got {theta!r}")
+        raise AnalysisError(f"theta (--theta0) must be a finite angle in rad, got {theta!r}")
     if value not in ("reward", "critic"):
-        raise AnalysisError(f"value must be one of reward, critic, got {value!r}")
+        raise AnalysisError(f"{option('value')} must be one of reward, critic, got {value!r}")
     scenario = resolve_scenario(policy, scenario)
-    peak = scenario.max_reward if max_reward is None else checked_max_reward(max_reward)
+    if max_reward is None:
+        peak = scenario.max_reward
+    else:
+        peak = checked_max_reward(max_reward, option("max_reward"))
     check_search(scenario, horizon, budget)
     runner = compiled(policy)
     check_actions(runner, scenario)

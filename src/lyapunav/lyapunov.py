@@ -1013,6 +1013,12 @@ def check_workload(starts: float, horizon: int, scenario: Scenario, what: str, f
     raise AnalysisError(f"{what} {problem}; {fix}")
 
 
+def option(parameter: str) -> str:
+    """How a message names an option: the API's parameter and the command line's flag, so that
+    the user finds the one they gave (``grid_step (--grid-step)``)."""
+    return f"{parameter} (--{parameter.replace('_', '-')})"
+
+
 def analyze(
     policy: Any,
     scenario: Scenario | str | Path | None = None,
@@ -1059,13 +1065,16 @@ def analyze(
     """
     began = time.perf_counter()
     scenario = resolve_scenario(policy, scenario)
-    step = checked_grid_step(grid_step, scenario)
-    horizon = checked_horizon(horizon)
-    theta0 = _number(theta0, "theta0")
+    step = checked_grid_step(grid_step, scenario, option("grid_step"))
+    horizon = checked_horizon(horizon, option("horizon"))
+    theta0 = _number(theta0, option("theta0"))
     if value not in VALUES:
-        raise AnalysisError(f"value must be one of {', '.join(VALUES)}, got {value!r}")
-    peak = scenario.max_reward if max_reward is None else checked_max_reward(max_reward)
-    chunk = checked_steps(chunk_size, "chunk size")
+        raise AnalysisError(f"{option('value')} must be one of {', '.join(VALUES)}, got {value!r}")
+    if max_reward is None:
+        peak = scenario.max_reward
+    else:
+        peak = checked_max_reward(max_reward, option("max_reward"))
+    chunk = checked_steps(chunk_size, option("chunk_size"))
     thetas = checked_headings(headings, theta0)
     if random_starts is not None:
         random_starts = _checked_count(random_starts, "random starts")
@@ -1075,7 +1084,7 @@ def analyze(
 
         counterexamples = checked_budget(counterexamples)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-        raise AnalysisError(f"seed must be a whole number, got {seed!r}")
+        raise AnalysisError(f"{option('seed')} must be a whole number, got {seed!r}")
     swept = [theta0] if thetas is None else list(thetas)
     check_grid_workload(scenario, step, len(swept), horizon, random_starts)
     runner = compiled(policy)
