@@ -167,6 +167,7 @@ def test_improve_refuses_bad_options_before_writing(start, tmp_path):
         ({"tracking": TrackingSpec(5, 1e-4, 200)}, "--track-grid-step 0.0001 m gives"),
         ({"overrides": {"agent.bogus": 1}}, "agent.bogus"),
         ({"overrides": {"training.max_episodes": -5}}, "training.max_episodes"),
+        ({"overrides": {"actor.hidden_units": 64}}, "networks.*differ from the preset"),
     ):
         with pytest.raises(LyapunavError, match=option) as error:
             improve(start, out=tmp_path / "never", **options)

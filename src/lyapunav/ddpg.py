@@ -431,6 +431,17 @@ def _stacked(tree, size: int):
 # -- the trainer -------------------------------------------------------------------------------
 
 
+def preset_networks(preset: Preset, scenario: Scenario) -> Networks:
+    """The actor and critic a preset trains on a scenario (Tables 1-2, the preset's widths,
+    input scaling and action encoding)."""
+    return Networks(
+        input_scaling(scenario, preset.inputs.observation_scaling),
+        preset.actor.hidden_units or ACTOR_HIDDEN,
+        preset.critic.hidden_units or CRITIC_HIDDEN,
+        preset.inputs.action_encoding,
+    )
+
+
 class DDPG:
     """The compiled DDPG trainer for one preset and one scenario.
 
@@ -443,13 +454,8 @@ class DDPG:
     ):
         self.preset = preset
         self.scenario = Scenario.resolve(scenario)
-        self.scaling = input_scaling(self.scenario, preset.inputs.observation_scaling)
-        self.networks = Networks(
-            self.scaling,
-            preset.actor.hidden_units or ACTOR_HIDDEN,
-            preset.critic.hidden_units or CRITIC_HIDDEN,
-            preset.inputs.action_encoding,
-        )
+        self.networks = preset_networks(preset, self.scenario)
+        self.scaling = self.networks.scaling
         self.env = NavigationFunctional(self.scenario, preset.training.max_steps_per_episode)
         #: whether episodes may start from a focus (:mod:`lyapunav.focus`); without, the program
         #: draws from the scenario's start distribution only, and ``state.focus`` is ignored

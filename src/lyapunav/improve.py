@@ -77,6 +77,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lyapunav import training
 from lyapunav.agent import Agent, load_agent, save_agent, to_json
 from lyapunav.compare import NAVIGATION_THRESHOLD
 from lyapunav.errors import PresetError, located
@@ -223,7 +224,8 @@ def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str) -> N
     written, since the first retraining starts only after the first analysis is saved."""
     if "preset" not in agent.metadata:
         raise PresetError(located(source, "preset", "has no training preset to retrain with"))
-    Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset").with_overrides(overrides)
+    preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
+    training.check_networks_fit(agent, preset.with_overrides(overrides), source)
 
 
 def improve(
@@ -253,8 +255,6 @@ def improve(
     ``anchored_share`` of the seeds (:func:`retraining_runs`; 0: every seed free);
     ``grid_step`` and ``horizon``: the judging analysis.
     """
-    from lyapunav import training
-
     began = time.perf_counter()
     _check(rounds, steps, seeds, seed)
     _check_trust_region(overrides, anchor_weight, anchored_share)

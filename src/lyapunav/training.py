@@ -73,6 +73,7 @@ from lyapunav.ddpg import (
     StepLog,
     TrainState,
     limits_of,
+    preset_networks,
     stop_reason,
 )
 from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
@@ -922,12 +923,7 @@ def train_from(
         tracking,
         origin,
     )
-    if run.trainer.networks != agent.networks:
-        problem = (
-            "the agent's networks (input scaling, layer sizes) differ from the preset's "
-            "(inputs.observation_scaling, actor/critic.hidden_units)"
-        )
-        raise PresetError(located(source, "networks", problem))
+    check_networks_fit(agent, resolved, source)
     _check_options(run.seeds, chunk_steps, checkpoint_every)
     _fresh_folder(run.run_dir)
     state = run.trainer.init_population(run.seeds, start_focus)
@@ -941,6 +937,17 @@ def train_from(
         )
     run.state = state._replace(tracking=tracking_state)
     return _start(run, tensorboard, progress)
+
+
+def check_networks_fit(agent: Agent, preset: Preset, source: object) -> None:
+    """A preset can continue an agent only if it trains the agent's networks (input scaling,
+    layer sizes, action encoding) on the agent's scenario."""
+    if preset_networks(preset, agent.scenario) != agent.networks:
+        problem = (
+            "the agent's networks (input scaling, layer sizes) differ from the preset's "
+            "(inputs.observation_scaling, actor/critic.hidden_units)"
+        )
+        raise PresetError(located(source, "networks", problem))
 
 
 def _preset(preset: Preset | str | Path | None, overrides: dict[str, Any] | None) -> Preset:
