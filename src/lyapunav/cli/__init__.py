@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # the machine's fault (a full disk, a read-only folder), not a bug
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lyapunav: error: {where}{os_problem(exc)}", file=sys.stderr)
-        return 1
+        return 2
     except (typer.Abort, KeyboardInterrupt):
         print("lyapunav: interrupted", file=sys.stderr)
         return 130
