@@ -99,6 +99,7 @@ def test_paper_preset_warns_about_its_learn_rate(tmp_path, capsys):
         (["--preset", "nowhere.toml"], "nowhere.toml: no such preset file"),
         (["--scenario", "nowhere.toml"], "nowhere.toml"),
         (["--chunk-steps", "0"], "--chunk-steps"),
+        (["--seeds", "100000"], "--seeds: 100,000 agents with agent.experience_buffer_length"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args, fragment):

@@ -356,3 +356,10 @@ def test_train_into_a_run_whose_setup_was_cut_short_starts_it_afresh(tmp_path, f
     assert (out / "run.json").exists() and len(list((out / "checkpoint").iterdir())) == 2
     with pytest.raises(PresetError, match="holds a training run; continue it with --resume"):
         run(out)
+
+
+def test_a_population_beyond_the_memory_is_refused_with_the_estimate():
+    preset = Preset.resolve("tuned")  # 1,000,000 transitions of 11 float32 per agent
+    training.check_memory(10, preset, memory=2**31)  # 0.4 GiB of buffers, 1.2 GiB held
+    with pytest.raises(PresetError, match=r"--seeds: 20 agents .* about 2\.5 GiB \(0\.8 GiB"):
+        training.check_memory(20, preset, memory=2**31)

@@ -219,13 +219,15 @@ def _check_tracking(tracking: TrackingSpec, scenario: Scenario) -> None:
         check_grid_workload(scenario, step, 1, tracking.horizon, name="--track-grid-step")
 
 
-def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str) -> None:
+def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str, seeds: int) -> None:
     """The retraining's preset (the agent's, with the overrides) must resolve before a file is
     written, since the first retraining starts only after the first analysis is saved."""
     if "preset" not in agent.metadata:
         raise PresetError(located(source, "preset", "has no training preset to retrain with"))
     preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
-    training.check_networks_fit(agent, preset.with_overrides(overrides), source)
+    preset = preset.with_overrides(overrides)
+    training.check_networks_fit(agent, preset, source)
+    training.check_memory(seeds, preset)
 
 
 def improve(
@@ -274,7 +276,7 @@ def improve(
         "training.max_total_steps": steps,
         "agent.anchor_weight": anchor_weight,
     }
-    _check_retraining(start, retraining, source)
+    _check_retraining(start, retraining, source, seeds)
     say = log or (lambda message: None)
     best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis")
     say(_line(best))

@@ -52,6 +52,7 @@ import functools
 import hashlib
 import json
 import math
+import os
 import shutil
 import signal
 import time
@@ -70,6 +71,7 @@ from lyapunav.ddpg import (
     DDPG,
     OUTCOMES,
     STOP_REASONS,
+    TRANSITION_WIDTH,
     StepLog,
     TrainState,
     limits_of,
@@ -753,6 +755,31 @@ def _read_document(path: Path, expected_format: str, error: type[LyapunavError])
 # -- the API ------------------------------------------------------------------------------------
 
 
+def physical_memory() -> int | None:
+    """This machine's memory in bytes, where the operating system says (None elsewhere)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_memory(seeds: int, preset: Preset, memory: int | None = None) -> None:
+    """Refuse a population whose replay buffers (Table 3's experience buffer, float32 rows of
+    :data:`~lyapunav.ddpg.TRANSITION_WIDTH`) would not fit in memory: the state is held on the
+    device, copied to the host and serialized while a checkpoint is written, three copies."""
+    memory = physical_memory() if memory is None else memory
+    length = preset.agent.experience_buffer_length
+    buffers = seeds * length * TRANSITION_WIDTH * 4
+    if memory is not None and 3 * buffers > memory:
+        problem = (
+            f"{seeds:,} agents with agent.experience_buffer_length = {length:,} need about "
+            f"{3 * buffers / 2**30:.1f} GiB ({buffers / 2**30:.1f} GiB of replay buffers, held "
+            f"three times while a checkpoint is written), more than this machine's "
+            f"{memory / 2**30:.1f} GiB; train fewer seeds at once or set a shorter buffer"
+        )
+        raise PresetError(located("--seeds", None, problem))
+
+
 def _check_options(seeds: Sequence[int], chunk_steps: int, checkpoint_every: int) -> None:
     if len(seeds) < 1:
         raise PresetError(located("--seeds", None, "must be at least 1"))
@@ -858,6 +885,7 @@ def train(
         tracking,
     )
     _check_options(run.seeds, chunk_steps, checkpoint_every)
+    check_memory(len(run.seeds), run.preset)
     _fresh_folder(run.run_dir)
     state = run._with_preset_limits(run.trainer.init_population(run.seeds))
     run.state = state._replace(tracking=arm(state.tracking, run.tracking, state.record.episodes))
@@ -925,6 +953,7 @@ def train_from(
     )
     check_networks_fit(agent, resolved, source)
     _check_options(run.seeds, chunk_steps, checkpoint_every)
+    check_memory(len(run.seeds), run.preset)
     _fresh_folder(run.run_dir)
     state = run.trainer.init_population(run.seeds, start_focus)
     state = run._with_preset_limits(
