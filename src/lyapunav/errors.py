@@ -36,6 +36,12 @@ def located(source: object, field: str | None, problem: str) -> str:
     return ": ".join(parts)
 
 
+def option(parameter: str) -> str:
+    """How a message names an option: the API's parameter and the command line's flag, so that
+    the user finds the one they gave (``grid_step (--grid-step)``)."""
+    return f"{parameter} (--{parameter.replace('_', '-')})"
+
+
 class AnalysisError(LyapunavError):
     """An analysis request or an analysis folder is invalid (bad option, policy or file)."""
 

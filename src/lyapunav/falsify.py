@@ -28,13 +28,12 @@ import numpy as np
 
 from lyapunav import dynamics
 from lyapunav.eq19 import lyapunov_function, lyapunov_increment
-from lyapunav.errors import AnalysisError
+from lyapunav.errors import AnalysisError, option
 from lyapunav.lyapunov import (
     LyapunovAnalysis,
     check_workload,
     checked_max_reward,
     evaluate_starts,
-    option,
 )
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
 from lyapunav.rollout import (
@@ -273,7 +272,7 @@ def _off_grid(starts: np.ndarray, analysis: LyapunovAnalysis | None) -> np.ndarr
 
 def checked_budget(budget: Any) -> int:
     """A budget of rollouts for the search: a whole number of at least two CMA-ES populations."""
-    budget = checked_steps(budget, "budget")
+    budget = checked_steps(budget, "budget", "rollouts")
     if budget < 2 * POPULATION:
         raise AnalysisError(f"budget must be at least {2 * POPULATION} rollouts, got {budget}")
     return budget

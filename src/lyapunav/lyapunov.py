@@ -59,7 +59,7 @@ from lyapunav.certificate import (
     random_feasible_starts,
 )
 from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
-from lyapunav.errors import AnalysisError, LyapunavError, located
+from lyapunav.errors import AnalysisError, LyapunavError, located, option
 from lyapunav.files import atomic_path, atomic_write, read_document, read_marker
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
 from lyapunav.horizon import HorizonProfile
@@ -1011,12 +1011,6 @@ def check_workload(starts: float, horizon: int, scenario: Scenario, what: str, f
     else:
         return
     raise AnalysisError(f"{what} {problem}; {fix}")
-
-
-def option(parameter: str) -> str:
-    """How a message names an option: the API's parameter and the command line's flag, so that
-    the user finds the one they gave (``grid_step (--grid-step)``)."""
-    return f"{parameter} (--{parameter.replace('_', '-')})"
 
 
 def analyze(

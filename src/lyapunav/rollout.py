@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lyapunav import dynamics
-from lyapunav.errors import AnalysisError
+from lyapunav.errors import AnalysisError, option
 from lyapunav.policies import (
     ACTION_BOUND,
     NonFiniteActionError,
@@ -609,13 +609,13 @@ def checked_starts(starts) -> np.ndarray:
     return array.astype(np.float32)
 
 
-def checked_steps(steps, name: str = "steps") -> int:
-    """A positive whole number of steps (an int, or a float with a whole value)."""
+def checked_steps(steps, name: str = "steps", unit: str = "steps") -> int:
+    """A positive whole number of ``unit`` (an int, or a float with a whole value)."""
     whole = isinstance(steps, int | np.integer) or (
         isinstance(steps, float | np.floating) and float(steps).is_integer()
     )
     if isinstance(steps, bool) or not whole or steps <= 0:
-        raise AnalysisError(f"{name} must be a positive whole number of steps, got {steps!r}")
+        raise AnalysisError(f"{name} must be a positive whole number of {unit}, got {steps!r}")
     return int(steps)
 
 
@@ -650,7 +650,7 @@ def simulate(
     ``act``; ``scenario``: a Scenario, ``"paper"``, a file, or None for the policy's own (an
     agent's training scenario) or the paper's. Figures 9 and 14 draw such trajectories.
     """
-    steps = checked_horizon(steps, "steps")
+    steps = checked_horizon(steps, option("steps"))
     starts = checked_starts(starts)
     states = starts.shape[0] * (steps + 1)
     if states > MAX_RECORDED_STATES:

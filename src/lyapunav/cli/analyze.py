@@ -343,7 +343,7 @@ def simulate_command(
     _figure_path(out)
     if values is not None and values.suffix.lower() not in (".png", ".svg", ".pdf"):
         raise _option_error("--values", "must end in .png, .svg or .pdf")
-    steps = checked_steps(steps)
+    steps = checked_steps(steps, "--steps")
     policy, chosen = _policy_and_scenario(agent, scenario)
     trajectories = simulate(policy, starts, steps, chosen)
     save_figure(trajectories_figure(trajectories), out)

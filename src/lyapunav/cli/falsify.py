@@ -80,7 +80,7 @@ def falsify_command(
     if not 0 <= grid_step < math.inf:
         raise _option_error("--grid-step", f"must be >= 0 m (0: no grid), got {grid_step:g}")
     policy, chosen = _policy_and_scenario(agent, scenario)
-    check_search(resolve_scenario(policy, chosen), checked_horizon(horizon), budget)
+    check_search(resolve_scenario(policy, chosen), checked_horizon(horizon, "--horizon"), budget)
     grid = None
     if grid_step > 0:
         grid = analyze(
