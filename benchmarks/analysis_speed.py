@@ -32,7 +32,8 @@ import numpy as np
 
 from lyapunav import Scenario, analyze, dynamics
 from lyapunav.env import NavigationEnv
-from lyapunav.lyapunov import _evaluate, grid_starts, start_grid
+from lyapunav.evaluate import _evaluate
+from lyapunav.lyapunov import grid_starts, start_grid
 from lyapunav.policies import MLPPolicy
 
 HORIZON = 200

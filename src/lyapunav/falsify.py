@@ -22,20 +22,14 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from lyapunav import dynamics
 from lyapunav.eq19 import lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
-from lyapunav.lyapunov import (
-    LyapunovAnalysis,
-    check_workload,
-    checked_max_reward,
-    evaluate_starts,
-    option,
-)
+from lyapunav.evaluate import check_workload, checked_max_reward, evaluate_starts, option
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
 from lyapunav.rollout import (
     OUTCOMES,
@@ -46,6 +40,28 @@ from lyapunav.rollout import (
     simulate,
 )
 from lyapunav.scenario import Scenario
+
+
+class GridAnalysis(Protocol):
+    """What the search reads from a grid analysis (:class:`lyapunav.lyapunov.LyapunovAnalysis`)
+    to seed itself from the worst grid cells and to report only starts off the grid; the search
+    needs no more of it, so it does not depend on the module that builds it."""
+
+    x: np.ndarray
+    y: np.ndarray
+
+    @property
+    def lyapunov_increment(self) -> np.ndarray: ...
+
+    @property
+    def counted(self) -> np.ndarray: ...
+
+    @property
+    def start_heading(self) -> np.ndarray: ...
+
+    @property
+    def grid_headings(self) -> np.ndarray: ...
+
 
 #: The objective of an infeasible or peak start, below any Delta L of a feasible one.
 _EXCLUDED = -1e9
@@ -211,7 +227,7 @@ def _bounds(scenario: Scenario, theta: float | None) -> tuple[np.ndarray, np.nda
     return np.array([x_min, y_min, theta]), np.array([x_max, y_max, theta])
 
 
-def _seeds_from_grid(analysis: LyapunovAnalysis, count: int) -> np.ndarray:
+def _seeds_from_grid(analysis: GridAnalysis, count: int) -> np.ndarray:
     """The counted grid starts with the largest Delta L, as (x, y, theta) at the heading of the
     grid start (with a heading sweep, the worst heading of the position)."""
     increment = np.where(np.isnan(analysis.lyapunov_increment), np.inf, analysis.lyapunov_increment)
@@ -259,7 +275,7 @@ def _cma_runs(evaluate, seeds, sigma, low, high, budget, rng, pool) -> None:
         strategies = [es for es in strategies if not es.stop()]
 
 
-def _off_grid(starts: np.ndarray, analysis: LyapunovAnalysis | None) -> np.ndarray:
+def _off_grid(starts: np.ndarray, analysis: GridAnalysis | None) -> np.ndarray:
     """Whether each start is not a start of the grid analysis (position and heading, any of
     the headings of a sweep)."""
     if analysis is None:
@@ -280,7 +296,7 @@ def checked_budget(budget: Any) -> int:
 
 
 def check_search(scenario: Scenario, horizon: int, budget: int) -> None:
-    """The search within the limits of the analysis (:func:`lyapunav.lyapunov.check_workload`)."""
+    """The search within the limits of the analysis (:func:`lyapunav.evaluate.check_workload`)."""
     what = f"a budget of {budget:,} rollouts,"
     check_workload(budget, horizon, scenario, what, "choose a smaller budget")
 
@@ -308,7 +324,7 @@ def falsify(
     horizon: int = 200,
     budget: int = 20_000,
     theta: float | None = None,
-    analysis: LyapunovAnalysis | None = None,
+    analysis: GridAnalysis | None = None,
     max_reward: float | None = None,
     seed: int = 0,
     separation: float = 0.1,

@@ -4,7 +4,7 @@ The paper's grid starts every rollout at one heading, theta0 = 0 (Sec. 2.3, Figu
 heading enters the first observation (x, y, theta, RelPos) and so the first action; a policy may
 keep its promise at one heading and break it at another. The sweep runs the grid at K headings,
 all K x ny x nx starts as one batch of the same compiled closed loop (the headings stacked as more
-starts, :func:`lyapunav.lyapunov.evaluate_starts`), and reports per position the worst
+starts, :func:`lyapunav.evaluate.evaluate_starts`), and reports per position the worst
 Delta_n L over the headings and the heading that gives it.
 
 **Decision (headings).** ``K`` headings are theta0 + 2 pi k / K, k = 0..K-1 (theta0 first); an
