@@ -20,7 +20,8 @@ from lyapunav.plots import (
     violations_figure,
     write_analysis_figures,
 )
-from lyapunav.plots.analysis import interest_range, worst_violations
+from lyapunav.plots.analysis import worst_violations
+from lyapunav.plots.grids import interest_range
 from lyapunav.policies import SteerToTarget
 
 PNG = b"\x89PNG\r\n\x1a\n"

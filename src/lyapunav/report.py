@@ -158,7 +158,7 @@ def _surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
     import plotly.graph_objects as go
     import plotly.io as pio
 
-    from lyapunav.plots.analysis import interest_range
+    from lyapunav.plots.grids import interest_range
 
     if quantity == "lyapunov":
         values, title, floor = result.lyapunov, "L = MaxReward - value(s0)", None

@@ -19,6 +19,8 @@ from matplotlib import colors
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Rectangle
 
+from lyapunav.plots.beyond import beyond_figures
+from lyapunav.plots.grids import colour_norm, interest_range, map_image
 from lyapunav.plots.maps import FIGURE_FORMATS, draw_scenario, save_figure
 from lyapunav.plots.trajectories import (
     OUTCOME_STYLE,
@@ -49,49 +51,8 @@ def _label(result, quantity: str) -> str:
     return text
 
 
-def interest_range(
-    values: np.ndarray, counted: np.ndarray, floor: float | None = None
-) -> tuple[float, float]:
-    """The range of the counted values, its lower end raised to ``floor``, widened by 5%.
-
-    For Delta L the floor is -MaxReward: a counted start has reward(s_0) < MaxReward, so
-    Delta L < -MaxReward means that s_n lies in the target peak (reward(s_n) > MaxReward, the
-    1 / dist_target^2 of Eq. 13 growing without bound), which is where the rest would be lost.
-    """
-    finite = values[counted & np.isfinite(values)]
-    if finite.size == 0:
-        return (-1.0, 1.0)
-    low, high = float(finite.min()), float(finite.max())
-    if floor is not None:
-        low = min(max(low, floor), high)
-    margin = 0.05 * (high - low) or 1.0
-    return low - margin, high + margin
-
-
 def _floor(result, quantity: str) -> float | None:
     return -result.max_reward if quantity == "increment" else None
-
-
-def _grid_extent(result) -> tuple[float, float, float, float]:
-    x, y = result.x, result.y
-    half_x = (x[1] - x[0]) / 2 if x.size > 1 else 0.5
-    half_y = (y[1] - y[0]) / 2 if y.size > 1 else 0.5
-    return (x[0] - half_x, x[-1] + half_x, y[0] - half_y, y[-1] + half_y)
-
-
-def _map_image(axes, result, values: np.ndarray, **style):
-    """Grid values as an image under the map (origin at the lower left, cells centred)."""
-    image = axes.imshow(
-        values, origin="lower", extent=_grid_extent(result), interpolation="nearest", **style
-    )
-    draw_scenario(axes, result.scenario)
-    return image
-
-
-def _norm(quantity: str, low: float, high: float) -> colors.Normalize:
-    if quantity == "increment" and low < 0 < high:
-        return colors.TwoSlopeNorm(vcenter=0.0, vmin=low, vmax=high)
-    return colors.Normalize(vmin=low, vmax=high)
 
 
 def surface_figure(result, quantity: str = "lyapunov", clip_peak: bool = False) -> Figure:
@@ -117,7 +78,7 @@ def surface_figure(result, quantity: str = "lyapunov", clip_peak: bool = False) 
         grid_y,
         values[::stride, ::stride],
         cmap=cmap,
-        norm=_norm(quantity, low, high),
+        norm=colour_norm(quantity, low, high),
         linewidth=0,
         antialiased=False,
     )
@@ -141,13 +102,13 @@ def increment_regions_figure(result) -> Figure:
     positive = np.where(counted & ~(increment < 0), increment, np.nan)
     finite = positive[np.isfinite(positive)]
     high = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
-    image = _map_image(positive_axes, result, positive, cmap="Reds", vmin=0.0, vmax=high)
+    image = map_image(positive_axes, result, positive, cmap="Reds", vmin=0.0, vmax=high)
     figure.colorbar(image, ax=positive_axes, shrink=0.8, label="Delta L >= 0")
     count = int(np.sum(counted & ~(increment < 0)))
     positive_axes.set_title(f"(a) Delta_n L >= 0: {count} starts")
     negative = np.where(counted & (increment < 0), increment, np.nan)
     low, _ = interest_range(negative, counted & (increment < 0), -result.max_reward)
-    image = _map_image(
+    image = map_image(
         negative_axes, result, np.clip(negative, low, 0.0), cmap="Blues_r", vmin=low, vmax=0.0
     )
     label = f"Delta L < 0 (clipped at {low:.4g})"
@@ -169,7 +130,7 @@ def violations_figure(result, labels: int = 10) -> Figure:
         finite = values[np.isfinite(values)]
         low = float(finite.min()) if finite.size else 0.0
         high = float(finite.max()) if finite.size else 1.0
-        image = _map_image(axes, result, values, cmap="autumn_r", vmin=low, vmax=max(high, low))
+        image = map_image(axes, result, values, cmap="autumn_r", vmin=low, vmax=max(high, low))
         figure.colorbar(image, ax=axes, shrink=0.8, label="Delta L of the violating starts")
         labelled = _label_worst(axes, result, labels)
         _box_zones(axes, result)
@@ -245,7 +206,7 @@ def outcome_figure(result) -> Figure:
     codes = np.where(result.infeasible, len(OUTCOMES), result.outcome).astype(float)
     palette = [OUTCOME_STYLE[name][0] for name in OUTCOMES] + ["0.8"]
     figure, axes = plt.subplots(figsize=(8, 6.5))
-    _map_image(
+    map_image(
         axes,
         result,
         codes,
@@ -285,8 +246,6 @@ def write_analysis_figures(
     """Write every figure of :data:`ANALYSIS_FIGURES` to ``folder`` (and, given trajectories,
     ``trajectories`` and ``trajectory_values``, Figures 9/14 and 8), and those of the sections
     beyond the grid that the result holds (:mod:`lyapunav.plots.beyond`). Returns the paths."""
-    from lyapunav.plots.beyond import beyond_figures
-
     if suffix not in FIGURE_FORMATS:
         raise ValueError(f"figure format must be one of {', '.join(FIGURE_FORMATS)}")
     folder = Path(folder)
@@ -312,7 +271,6 @@ def write_analysis_figures(
 __all__ = [
     "ANALYSIS_FIGURES",
     "increment_regions_figure",
-    "interest_range",
     "outcome_figure",
     "surface_figure",
     "violations_figure",

@@ -26,7 +26,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from lyapunav.horizon import NEVER, NOT_COUNTED
-from lyapunav.plots.analysis import _map_image, _norm, interest_range
+from lyapunav.plots.grids import colour_norm, interest_range, map_image
 from lyapunav.plots.maps import draw_scenario
 from lyapunav.plots.trajectories import trajectories_figure
 
@@ -53,12 +53,12 @@ def heading_worst_figure(result) -> Figure:
     figure, (worst_axes, heading_axes) = plt.subplots(1, 2, figsize=(13, 5.5))
     increment = np.where(result.counted, result.lyapunov_increment, np.nan)
     low, high = _increment_scale(result, increment, result.counted)
-    image = _map_image(
+    image = map_image(
         worst_axes,
         result,
         np.clip(increment, low, high),
         cmap="coolwarm",
-        norm=_norm("increment", low, high),
+        norm=colour_norm("increment", low, high),
     )
     figure.colorbar(image, ax=worst_axes, shrink=0.8, label="worst Delta L over the headings")
     _outline(worst_axes, result, result.violating)
@@ -72,7 +72,7 @@ def heading_worst_figure(result) -> Figure:
     else:
         palette = colors.ListedColormap([palette(k) for k in range(sweep.count)])
     index = np.where(result.counted, sweep.worst_index, np.nan)
-    _map_image(heading_axes, result, index, cmap=palette, vmin=-0.5, vmax=sweep.count - 0.5)
+    map_image(heading_axes, result, index, cmap=palette, vmin=-0.5, vmax=sweep.count - 0.5)
     _outline(heading_axes, result, result.violating)
     if sweep.count <= 12:
         handles = [
@@ -99,13 +99,13 @@ def heading_maps_figure(result) -> Figure:
     )
     increment = np.where(sweep.counted, sweep.lyapunov_increment, np.nan)
     low, high = _increment_scale(result, increment, sweep.counted)
-    norm = _norm("increment", low, high)
+    norm = colour_norm("increment", low, high)
     image = None
     for k, axes in enumerate(grid.ravel()):
         if k >= shown:
             axes.set_visible(False)
             continue
-        image = _map_image(
+        image = map_image(
             axes, result, np.clip(increment[k], low, high), cmap="coolwarm", norm=norm
         )
         _outline(axes, result, sweep.violating[k])
@@ -130,11 +130,11 @@ def stable_horizon_figure(result) -> Figure:
     stable_from = profile.position_stable_from
     figure, axes = plt.subplots(figsize=(8, 6.5))
     values = np.where(stable_from > 0, stable_from, np.nan).astype(float)
-    image = _map_image(axes, result, values, cmap="viridis", vmin=1, vmax=profile.horizon)
+    image = map_image(axes, result, values, cmap="viridis", vmin=1, vmax=profile.horizon)
     figure.colorbar(image, ax=axes, shrink=0.8, label="smallest stable n")
     never = stable_from == NEVER
     if never.any():
-        _map_image(
+        map_image(
             axes,
             result,
             np.where(never, 1.0, np.nan),

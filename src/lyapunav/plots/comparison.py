@@ -17,7 +17,7 @@ from matplotlib import colors
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from lyapunav.plots.analysis import _map_image
+from lyapunav.plots.grids import map_image
 from lyapunav.plots.trajectories import OUTCOME_STYLE
 from lyapunav.rollout import OUTCOMES
 
@@ -56,7 +56,7 @@ def draw_categorical(axes, result, kind: str) -> np.ndarray:
     codes = sign_codes(result) if kind == "sign" else outcome_codes_map(result)
     categories = _categories(kind)
     palette = colors.ListedColormap([colour for _, colour in categories])
-    _map_image(
+    map_image(
         axes, result, codes.astype(float), cmap=palette, vmin=-0.5, vmax=len(categories) - 0.5
     )
     return np.bincount(codes.ravel(), minlength=len(categories))
