@@ -17,6 +17,7 @@ import safetensors.numpy
 import lyapunav
 from lyapunav import training
 from lyapunav.cli import main
+from lyapunav.cli.common import Display
 
 #: The configuration of test_train_run.SMALL, so that both share one compiled trainer.
 SMALL = [
@@ -146,11 +147,7 @@ def test_help_lists_the_options(capsys):
 
 
 def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch):
-    import signal
-
-    from lyapunav.cli import train as command
-
-    show, reports = command._Display.__call__, []
+    show, reports = Display.__call__, []
 
     def show_then_interrupt(self, report):
         show(self, report)
@@ -158,7 +155,7 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch)
         if len(reports) == 2:  # after the first chunk
             os.kill(os.getpid(), signal.SIGINT)
 
-    monkeypatch.setattr(command._Display, "__call__", show_then_interrupt)
+    monkeypatch.setattr(Display, "__call__", show_then_interrupt)
     out = tmp_path / "stopped"
     assert train("--steps", "100000", *SMALL, "--out", str(out), "--quiet") == 130
     assert f"lyapunav train --resume {out}" in capsys.readouterr().err

@@ -500,7 +500,7 @@ class LyapunovAnalysis:
             with open(temporary, "wb") as handle:
                 np.savez_compressed(handle, **self.grids())
             digest = hashlib.sha256(temporary.read_bytes()).hexdigest()
-        atomic_write(folder / JSON_NAME, _to_json({**self.summary(), GRIDS_SHA256: digest}))
+        atomic_write(folder / JSON_NAME, to_json({**self.summary(), GRIDS_SHA256: digest}))
         return folder
 
     @classmethod
@@ -509,7 +509,9 @@ class LyapunovAnalysis:
         return load_analysis(folder)
 
 
-def _to_json(data: Any) -> str:
+def to_json(data: Any) -> str:
+    """``data`` as the JSON of analysis.json: NumPy numbers as numbers, NaN and infinities as
+    null (strict JSON has neither), indented, with a final newline."""
     return json.dumps(_json_ready(data), indent=2, allow_nan=False) + "\n"
 
 

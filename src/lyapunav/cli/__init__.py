@@ -1,6 +1,7 @@
 """The command line: thin, it parses, calls the API and prints (DESIGN.md).
 
-Each group of commands lives in its own module of this package and is registered below.
+Each group of commands lives in its own module of this package, which adds them with its
+``register(app)``; :mod:`lyapunav.cli.common` holds what the commands share.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import typer
 from typer import exceptions as typer_exceptions
 
 from lyapunav import __version__
+from lyapunav.cli import analyze, compare, falsify, improve, reproduce, scenario, train
 from lyapunav.errors import LyapunavError
 from lyapunav.files import os_problem
 
@@ -42,14 +44,9 @@ def _root(
 
 
 def _register_commands() -> None:
-    """Every module of this package that defines ``register(app)`` adds its commands."""
-    import importlib
-    import pkgutil
-
-    for module_info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"{__name__}.{module_info.name}")
-        if hasattr(module, "register"):
-            module.register(app)
+    """Each command module of this package adds its commands to the app."""
+    for module in (analyze, compare, falsify, improve, reproduce, scenario, train):
+        module.register(app)
 
 
 _register_commands()

@@ -10,25 +10,25 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.errors import AnalysisError
+from lyapunav.certificate import checked_confidence
+from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
+from lyapunav.cli.falsify import counterexample_table
+from lyapunav.errors import AnalysisError, LyapunavError
+from lyapunav.falsify import checked_budget
+from lyapunav.files import check_output_folder, replaced_folder
+from lyapunav.headings import checked_headings, parse_headings
+from lyapunav.lyapunov import analyze, is_analysis_folder
+from lyapunav.plots import (
+    FIGURE_FORMATS,
+    save_figure,
+    trajectories_figure,
+    trajectory_values_figure,
+    write_analysis_figures,
+)
+from lyapunav.rollout import checked_steps, simulate, trajectory_starts
 
 console = Console()
 
-AgentArgument = Annotated[
-    str,
-    typer.Argument(
-        help="Agent folder, agent.json or agent.safetensors; or 'steer-to-target', the "
-        "reference policy that steers straight at the target."
-    ),
-]
-ScenarioOption = Annotated[
-    Path | None,
-    typer.Option(
-        "--scenario",
-        "-s",
-        help="Scenario TOML file or 'paper' (default: the agent's training scenario).",
-    ),
-]
 StartOption = Annotated[
     list[str] | None,
     typer.Option(
@@ -36,11 +36,6 @@ StartOption = Annotated[
         help="A start X,Y,THETA (m, m, rad; THETA may be left out: 0). Repeat for more.",
     ),
 ]
-
-
-def _option_error(option: str, problem: str) -> AnalysisError:
-    """A bad option value: one line, exit status 2 (like every user error)."""
-    return AnalysisError(f"{option}: {problem}")
 
 
 def parse_start(text: str) -> tuple[float, float, float]:
@@ -53,25 +48,16 @@ def parse_start(text: str) -> tuple[float, float, float]:
     if len(numbers) == 2:
         numbers.append(0.0)
     if len(numbers) != 3 or not all(math.isfinite(number) for number in numbers):
-        raise _option_error(
+        raise option_error(
             "--start", f"{text!r} is not X,Y,THETA (three numbers separated by commas)"
         )
     return tuple(numbers)
 
 
 def _figure_path(out: Path) -> None:
-    from lyapunav.plots import FIGURE_FORMATS
 
     if out.suffix.lower() not in FIGURE_FORMATS:
-        raise _option_error("--out", f"must end in one of {', '.join(FIGURE_FORMATS)}")
-
-
-def _policy_and_scenario(agent: str, scenario: Path | None):
-    from lyapunav.policies import load_policy
-    from lyapunav.scenario import Scenario
-
-    chosen = Scenario.resolve(scenario) if scenario is not None else None
-    return load_policy(agent, chosen), chosen
+        raise option_error("--out", f"must end in one of {', '.join(FIGURE_FORMATS)}")
 
 
 def _value(entry: dict) -> str:
@@ -236,20 +222,16 @@ def analyze_command(
     seed: Annotated[int, typer.Option(help="Seed of the random starts and the search.")] = 0,
 ) -> None:
     """The Lyapunov analysis (Sec. 2.3, Eq. 19); see ANALYZE_HELP."""
-    from lyapunav.files import check_output_folder, replaced_folder
-    from lyapunav.lyapunov import analyze, is_analysis_folder
-    from lyapunav.plots import FIGURE_FORMATS, write_analysis_figures
-    from lyapunav.rollout import simulate, trajectory_starts
 
     suffix = f".{figure_format.lower().lstrip('.')}"
     if suffix not in FIGURE_FORMATS:
-        raise _option_error("--format", "must be one of png, svg, pdf")
+        raise option_error("--format", "must be one of png, svg, pdf")
     check_output_folder(out, is_analysis_folder, AnalysisError, OUT_PROBLEM)
     starts = [parse_start(text) for text in start or []]
     beyond = beyond_options(
         headings, random_starts, confidence, random_headings, counterexamples, theta0
     )
-    policy, chosen = _policy_and_scenario(agent, scenario)
+    policy, chosen = policy_and_scenario(agent, scenario)
     result = analyze(
         policy,
         chosen,
@@ -274,8 +256,6 @@ def analyze_command(
     if result.zones:
         console.print(zones_table(result))
     if result.counterexamples is not None and result.counterexamples.found:
-        from lyapunav.cli.falsify import counterexample_table
-
         console.print(counterexample_table(result.counterexamples))
     console.print(
         f"wrote {out}/analysis.json, analysis.npz and {len(written)} figures", soft_wrap=True
@@ -286,10 +266,6 @@ def beyond_options(
     headings, random_starts, confidence, random_headings, counterexamples, theta0
 ) -> dict:
     """Check the options beyond the grid before any work; one-line errors (exit status 2)."""
-    from lyapunav.certificate import checked_confidence
-    from lyapunav.errors import LyapunavError
-    from lyapunav.falsify import checked_budget
-    from lyapunav.headings import checked_headings, parse_headings
 
     options: dict = {}
     try:
@@ -298,25 +274,25 @@ def beyond_options(
             checked_headings(options["headings"], theta0)
     except LyapunavError as exc:
         problem = str(exc).removeprefix("--headings: ").removeprefix("headings: ")
-        raise _option_error("--headings", problem) from None
+        raise option_error("--headings", problem) from None
     if random_starts is not None:
         if random_starts <= 0:
-            raise _option_error("--random-starts", f"N must be > 0, got {random_starts}")
+            raise option_error("--random-starts", f"N must be > 0, got {random_starts}")
         options["random_starts"] = random_starts
     elif confidence is not None or random_headings:
         flag = "--confidence" if confidence is not None else "--random-headings"
-        raise _option_error(flag, "needs --random-starts N")
+        raise option_error(flag, "needs --random-starts N")
     if confidence is not None:
         try:
             options["confidence"] = checked_confidence(confidence)
         except LyapunavError as exc:
-            raise _option_error("--confidence", str(exc)) from None
+            raise option_error("--confidence", str(exc)) from None
     options["random_headings"] = random_headings
     if counterexamples is not None:
         try:
             options["counterexamples"] = checked_budget(counterexamples)
         except LyapunavError as exc:
-            raise _option_error("--counterexamples", str(exc)) from None
+            raise option_error("--counterexamples", str(exc)) from None
     return options
 
 
@@ -334,17 +310,15 @@ def simulate_command(
     scenario: ScenarioOption = None,
 ) -> None:
     """Closed-loop trajectories from given starts; see SIMULATE_HELP."""
-    from lyapunav.plots import save_figure, trajectories_figure, trajectory_values_figure
-    from lyapunav.rollout import checked_steps, simulate
 
     if not start:
-        raise _option_error("--start", "give at least one start X,Y,THETA")
+        raise option_error("--start", "give at least one start X,Y,THETA")
     starts = [parse_start(text) for text in start]
     _figure_path(out)
     if values is not None and values.suffix.lower() not in (".png", ".svg", ".pdf"):
-        raise _option_error("--values", "must end in .png, .svg or .pdf")
+        raise option_error("--values", "must end in .png, .svg or .pdf")
     steps = checked_steps(steps)
-    policy, chosen = _policy_and_scenario(agent, scenario)
+    policy, chosen = policy_and_scenario(agent, scenario)
     trajectories = simulate(policy, starts, steps, chosen)
     save_figure(trajectories_figure(trajectories), out)
     if values is not None:

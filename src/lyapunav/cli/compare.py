@@ -9,8 +9,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.compare import checked_names, compare
 from lyapunav.errors import LyapunavError
 from lyapunav.files import check_output_folder, replaced_folder
+from lyapunav.plots import save_figure
+from lyapunav.plots.comparison import comparison_figure
+from lyapunav.report import save_study, write_report
+from lyapunav.scenario import Scenario
+from lyapunav.study import made_by
 
 console = Console()
 
@@ -49,16 +55,12 @@ OUT_PROBLEM = (
 
 
 def _earlier_comparison(folder: Path) -> bool:
-    from lyapunav.study import made_by  # the analysis stack loads only when a command runs
 
     return made_by(folder, "compare")
 
 
 def _write_comparison(folder: Path, comparison, analyses, progress, report: bool) -> None:
     """The study of a comparison: each analysis, comparison.json/.md, the figures, the report."""
-    from lyapunav.plots import save_figure
-    from lyapunav.plots.comparison import comparison_figure
-    from lyapunav.report import save_study, write_report
 
     names = [row.name for row in comparison.rows]
     study = dict(zip(names, analyses, strict=True))
@@ -103,8 +105,6 @@ def compare_command(
     ] = False,
 ) -> None:
     """Compare agents on stability (Eq. 19) and on the navigation objectives (Sec. 3.3)."""
-    from lyapunav.compare import checked_names, compare
-    from lyapunav.scenario import Scenario
 
     if name is not None:
         checked_names(name, len(items), "--name")
@@ -129,7 +129,6 @@ def report_command(
 ) -> None:
     """Rebuild report.html and report.md of a study from its saved results (no recomputing);
     the report's figures (FOLDER/figures) are replaced whole."""
-    from lyapunav.report import write_report
 
     html_path, md_path = write_report(folder)
     console.print(f"wrote {html_path} and {md_path}", soft_wrap=True)

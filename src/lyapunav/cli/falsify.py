@@ -10,7 +10,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.cli.analyze import AgentArgument, ScenarioOption, _policy_and_scenario
+from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
+from lyapunav.errors import LyapunavError
+from lyapunav.falsify import check_search, checked_budget, falsify
+from lyapunav.files import atomic_write
+from lyapunav.lyapunov import analyze, to_json
+from lyapunav.plots import save_figure
+from lyapunav.plots.trajectories import trajectories_figure
+from lyapunav.policies import resolve_scenario
+from lyapunav.rollout import checked_horizon
 
 console = Console()
 
@@ -62,24 +70,16 @@ def falsify_command(
     ] = None,
 ) -> None:
     """Search (x, y, theta) for starts with L > 0 and Delta_n L >= 0 that a grid can miss."""
-    from lyapunav.cli.analyze import _option_error
-    from lyapunav.errors import LyapunavError
-    from lyapunav.falsify import check_search, checked_budget, falsify
-    from lyapunav.lyapunov import _to_json, analyze
-    from lyapunav.plots import save_figure
-    from lyapunav.plots.trajectories import trajectories_figure
-    from lyapunav.policies import resolve_scenario
-    from lyapunav.rollout import checked_horizon
 
     if out is not None and out.exists() and not out.is_dir():
-        raise _option_error("--out", f"{out} exists and is not a folder")
+        raise option_error("--out", f"{out} exists and is not a folder")
     try:
         checked_budget(budget)
     except LyapunavError as exc:
-        raise _option_error("--budget", str(exc)) from None
+        raise option_error("--budget", str(exc)) from None
     if not 0 <= grid_step < math.inf:
-        raise _option_error("--grid-step", f"must be >= 0 m (0: no grid), got {grid_step:g}")
-    policy, chosen = _policy_and_scenario(agent, scenario)
+        raise option_error("--grid-step", f"must be >= 0 m (0: no grid), got {grid_step:g}")
+    policy, chosen = policy_and_scenario(agent, scenario)
     check_search(resolve_scenario(policy, chosen), checked_horizon(horizon), budget)
     grid = None
     if grid_step > 0:
@@ -101,9 +101,8 @@ def falsify_command(
     console.print(result.statement(), soft_wrap=False)
     if out is None:
         return
-    from lyapunav.files import atomic_write
 
-    atomic_write(out / "falsify.json", _to_json(result.to_dict()))
+    atomic_write(out / "falsify.json", to_json(result.to_dict()))
     if result.trajectories is not None:
         figure = trajectories_figure(result.trajectories, "Counterexamples to Eq. 19")
         save_figure(figure, out / "counterexamples.png")

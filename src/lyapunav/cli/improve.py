@@ -9,6 +9,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.cli.common import Display
+from lyapunav.ddpg import use_fast_cpu_settings
+from lyapunav.improve import checked_judging, improve
+from lyapunav.presets import parse_override
+from lyapunav.tracking import TrackingSpec
+
 console = Console(stderr=True)
 
 
@@ -62,20 +68,15 @@ def improve_command(
     Stops when the agent is stable and reaches the goal or exits from at least 90% of the
     feasible starts, or after --rounds rounds. The best agent is OUT/best.
     """
-    from lyapunav.ddpg import use_fast_cpu_settings
 
     use_fast_cpu_settings()
-    from lyapunav.cli.train import _Display
-    from lyapunav.improve import checked_judging, improve
-    from lyapunav.presets import parse_override
-    from lyapunav.tracking import TrackingSpec
 
     overrides = dict(parse_override(text) for text in settings or [])
     # --grid-step and --horizon first, so that a bad one is not blamed on the tracking options
     # that default to them
     grid_step, horizon = checked_judging(grid_step, horizon)
     log = (lambda message: None) if quiet else (lambda message: console.print(message))
-    with _Display(quiet) as display:
+    with Display(quiet) as display:
         result = improve(
             agent,
             out=out,

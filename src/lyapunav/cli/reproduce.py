@@ -8,6 +8,14 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from lyapunav.cli.common import Display
+from lyapunav.cli.compare import comparison_table
+from lyapunav.compare import compare_analyses
+from lyapunav.ddpg import use_fast_cpu_settings
+from lyapunav.lyapunov import load_analysis
+from lyapunav.report import read_study
+from lyapunav.reproduce import reproduce
+
 console = Console(stderr=True)
 
 
@@ -44,18 +52,11 @@ def reproduce_command(
 ) -> None:
     """Train two agents on the paper's map, simulate, analyze, compare and write the report."""
     chosen_seeds = _seeds(seeds)
-    from lyapunav.ddpg import use_fast_cpu_settings
 
     use_fast_cpu_settings()
-    from lyapunav.cli.compare import comparison_table
-    from lyapunav.cli.train import _Display
-    from lyapunav.compare import compare_analyses
-    from lyapunav.lyapunov import load_analysis
-    from lyapunav.report import read_study
-    from lyapunav.reproduce import reproduce
 
     log = (lambda message: None) if quiet else (lambda message: console.print(message))
-    with _Display(quiet) as display:
+    with Display(quiet) as display:
         result = reproduce(
             out,
             preset=preset,

@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.plots import FIGURE_FORMATS, save_figure, scenario_figure
 from lyapunav.scenario import Scenario
 
 app = typer.Typer(help="Draw and validate scenario files (maps).", no_args_is_help=True)
@@ -34,7 +35,6 @@ def show(
     ] = Path("map.png"),
 ) -> None:
     """Draw the map as in Figure 6: obstacles as crosses, the target as a circle, the exit."""
-    from lyapunav.plots import FIGURE_FORMATS, save_figure, scenario_figure
 
     scenario = Scenario.resolve(file)
     if out.suffix.lower() not in FIGURE_FORMATS:

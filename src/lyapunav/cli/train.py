@@ -9,67 +9,15 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
-console = Console(stderr=True)
-
-
-def _format_seconds(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    minutes, secs = divmod(int(seconds), 60)
-    hours, minutes = divmod(minutes, 60)
-    return f"{hours}:{minutes:02d}:{secs:02d}"
-
-
-class _Display:
-    """The rich progress display (MATLAB's "Verbose"): one row per agent and a total line."""
-
-    def __init__(self, quiet: bool):
-        self.progress = Progress(
-            TextColumn("{task.fields[label]}"),
-            BarColumn(bar_width=24),
-            TextColumn("{task.fields[info]}"),
-            console=console,
-            disable=quiet,
-        )
-        self.total: int | None = None
-        self.tasks: dict[int, int] = {}
-
-    def __enter__(self):
-        self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc):
-        self.progress.__exit__(*exc)
-
-    def _task(self, key, label: str, total: int) -> int:
-        if key not in self.tasks:
-            self.tasks[key] = self.progress.add_task("", total=total, label=label, info="")
-        return self.tasks[key]
-
-    def __call__(self, report) -> None:
-        total = self._task("all", "all     ", report.max_episodes)
-        for agent in report.agents:
-            status = "" if agent.training else f"  [green]{agent.stop_reason}[/green]"
-            self.progress.update(
-                self._task(agent.seed, f"seed {agent.seed:>3}", report.max_episodes),
-                completed=agent.episodes,
-                info=(
-                    f"episode {agent.episodes:>6}/{report.max_episodes}  "
-                    f"avg return {agent.average_return:>10.4g}  sigma {agent.sigma:.4f}{status}"
-                ),
-            )
-        steps = sum(agent.total_steps for agent in report.agents)
-        self.progress.update(
-            total,
-            completed=min(agent.episodes for agent in report.agents),
-            info=(
-                f"{report.steps_per_second:,.0f} steps/s  {steps:,} steps  "
-                f"elapsed {_format_seconds(report.elapsed)}  ETA {_format_seconds(report.eta)}"
-            ),
-        )
+from lyapunav import training
+from lyapunav.cli.common import Display, console
+from lyapunav.ddpg import use_fast_cpu_settings
+from lyapunav.errors import PresetError, located
+from lyapunav.presets import Preset, PresetWarning, parse_override
+from lyapunav.tracking import TrackingSpec
+from lyapunav.training import RESUMABLE_FIELDS
 
 
 def _summary(result) -> Table:
@@ -121,9 +69,6 @@ _COUNT_OPTIONS = ("--max-episodes", "--max-steps-per-episode", "--steps")
 
 def _overrides(settings: list[str], limits: dict[str, float | None], resuming: bool) -> dict:
     """The preset overrides of --set and of the limit options, each checked under its name."""
-    from lyapunav.errors import PresetError, located
-    from lyapunav.presets import parse_override
-    from lyapunav.training import RESUMABLE_FIELDS
 
     not_resumable = f"cannot change when resuming (only {', '.join(RESUMABLE_FIELDS)})"
     overrides = {}
@@ -236,11 +181,6 @@ def train(
     a checkpoint that --resume OUT continues and exits with status 130 or 143. --from AGENT
     --focus ANALYSIS retrains an agent where an analysis found it unstable or colliding.
     """
-    from lyapunav import training
-    from lyapunav.ddpg import use_fast_cpu_settings
-    from lyapunav.errors import PresetError
-    from lyapunav.presets import Preset, PresetWarning
-    from lyapunav.tracking import TrackingSpec
 
     use_fast_cpu_settings()  # before JAX's first computation
 
@@ -267,7 +207,7 @@ def train(
             resolved = None
     for warning in caught:
         console.print(f"[yellow]warning:[/yellow] {warning.message}", soft_wrap=True)
-    display = _Display(quiet)
+    display = Display(quiet)
     try:
         with display, warnings.catch_warnings():
             warnings.simplefilter("ignore", PresetWarning)  # printed above

@@ -1,0 +1,117 @@
+"""What the commands share: the AGENT argument and --scenario option, the one-line error of a bad
+option, loading the policy and scenario they name, and the progress display of training.
+
+It defines no ``register``: it adds no command of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn
+
+from lyapunav.errors import AnalysisError
+from lyapunav.policies import load_policy
+from lyapunav.scenario import Scenario
+
+#: The console of progress displays and messages: stderr, so that stdout carries only results.
+console = Console(stderr=True)
+
+AgentArgument = Annotated[
+    str,
+    typer.Argument(
+        help="Agent folder, agent.json or agent.safetensors; or 'steer-to-target', the "
+        "reference policy that steers straight at the target."
+    ),
+]
+ScenarioOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--scenario",
+        "-s",
+        help="Scenario TOML file or 'paper' (default: the agent's training scenario).",
+    ),
+]
+
+
+def option_error(option: str, problem: str) -> AnalysisError:
+    """A bad option value: one line, exit status 2 (like every user error)."""
+    return AnalysisError(f"{option}: {problem}")
+
+
+def policy_and_scenario(agent: str, scenario: Path | None) -> tuple[Any, Scenario | None]:
+    """The policy of AGENT and the scenario of --scenario (None: the agent's own, resolved later
+    by the API)."""
+    chosen = Scenario.resolve(scenario) if scenario is not None else None
+    return load_policy(agent, chosen), chosen
+
+
+def _format_seconds(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    minutes, secs = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}"
+
+
+class Display:
+    """The rich progress display (MATLAB's "Verbose"): one row per agent and a total line."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.progress = Progress(
+            TextColumn("{task.fields[label]}"),
+            BarColumn(bar_width=24),
+            TextColumn("{task.fields[info]}"),
+            console=console,
+            disable=quiet,
+        )
+        self.total: int | None = None
+        self.tasks: dict[int, int] = {}
+
+    def __enter__(self) -> Display:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.__exit__(*exc)
+
+    def _task(self, key, label: str, total: int) -> int:
+        if key not in self.tasks:
+            self.tasks[key] = self.progress.add_task("", total=total, label=label, info="")
+        return self.tasks[key]
+
+    def __call__(self, report: Any) -> None:
+        total = self._task("all", "all     ", report.max_episodes)
+        for agent in report.agents:
+            status = "" if agent.training else f"  [green]{agent.stop_reason}[/green]"
+            self.progress.update(
+                self._task(agent.seed, f"seed {agent.seed:>3}", report.max_episodes),
+                completed=agent.episodes,
+                info=(
+                    f"episode {agent.episodes:>6}/{report.max_episodes}  "
+                    f"avg return {agent.average_return:>10.4g}  sigma {agent.sigma:.4f}{status}"
+                ),
+            )
+        steps = sum(agent.total_steps for agent in report.agents)
+        self.progress.update(
+            total,
+            completed=min(agent.episodes for agent in report.agents),
+            info=(
+                f"{report.steps_per_second:,.0f} steps/s  {steps:,} steps  "
+                f"elapsed {_format_seconds(report.elapsed)}  ETA {_format_seconds(report.eta)}"
+            ),
+        )
+
+
+__all__ = [
+    "AgentArgument",
+    "Display",
+    "ScenarioOption",
+    "console",
+    "option_error",
+    "policy_and_scenario",
+]
