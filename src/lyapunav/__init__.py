@@ -6,7 +6,10 @@ over Deep Deterministic Policy Gradient", Mathematics 2023, 11, 132.
 
 from __future__ import annotations
 
+import importlib
 from importlib.metadata import PackageNotFoundError, version
+
+import gymnasium
 
 from lyapunav.errors import LyapunavError, ScenarioError
 from lyapunav.scenario import Scenario
@@ -20,8 +23,6 @@ ENV_ID = "lyapunav/Navigation-v0"
 
 
 def _register() -> None:
-    import gymnasium
-
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(
             id=ENV_ID, entry_point="lyapunav.env:NavigationEnv", max_episode_steps=1000
@@ -42,8 +43,6 @@ _LAZY |= {
 
 def __getattr__(name: str):
     if name in _LAZY:
-        import importlib
-
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'lyapunav' has no attribute {name!r}")
 

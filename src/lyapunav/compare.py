@@ -34,7 +34,8 @@ import numpy as np
 from lyapunav import markdown
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write
-from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, load_analysis
+from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, analyze, load_analysis
+from lyapunav.policies import load_policy
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario import Scenario
 
@@ -292,8 +293,6 @@ def load_or_analyze(
 ) -> tuple[str, LyapunovAnalysis]:
     """(name, analysis) of an analysis, an analysis folder, an agent folder, a built-in policy
     name (``steer-to-target``) or a policy object; policies are analyzed on ``scenario``."""
-    from lyapunav.lyapunov import analyze
-    from lyapunav.policies import load_policy
 
     if isinstance(item, LyapunovAnalysis):
         return item.policy.get("name") or "analysis", item

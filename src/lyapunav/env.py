@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from lyapunav import dynamics
+from lyapunav.plots import MapRenderer
 from lyapunav.scenario import Scenario
 
 #: Small margin on the observation bounds for float32 rounding.
@@ -283,7 +284,6 @@ class NavigationEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from lyapunav.plots import MapRenderer
 
         if self._renderer is None:
             self._renderer = MapRenderer(self.scenario)

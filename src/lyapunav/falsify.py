@@ -24,6 +24,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import cma
 import numpy as np
 
 from lyapunav import dynamics
@@ -242,7 +243,6 @@ def _seeds_from_grid(analysis: GridAnalysis, count: int) -> np.ndarray:
 
 def _cma_runs(evaluate, seeds, sigma, low, high, budget, rng, pool) -> None:
     """CMA-ES from each seed, all runs' generations evaluated as one batch, until the budget."""
-    import cma
 
     free = high > low
     if not free.any():

@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
+from lyapunav import __version__
 from lyapunav.certificate import (
     Certificate,
     RandomStartCheck,
@@ -463,7 +464,6 @@ class LyapunovAnalysis:
 
     def summary(self) -> dict[str, Any]:
         """The content of analysis.json (without the grids)."""
-        from lyapunav import __version__
 
         zones = self.zones
         return {

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lyapunav.agent import load_agent
 from lyapunav.errors import AnalysisError
 from lyapunav.scenario import Scenario
 
@@ -281,7 +282,6 @@ def load_policy(spec: str | Path, scenario: Scenario | None = None) -> Any:
     name = str(spec)
     if name in BUILTIN_POLICIES and not Path(name).exists():
         return BUILTIN_POLICIES[name](scenario)
-    from lyapunav.agent import load_agent
 
     return load_agent(spec)
 

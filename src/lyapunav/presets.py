@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from lyapunav.errors import PresetError, located
 from lyapunav.files import parse_toml, read_toml
-from lyapunav.scenario import _describe
+from lyapunav.scenario import validation_problem
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -172,7 +172,7 @@ class Preset(_Strict):
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            raise PresetError(_describe(exc, source)) from None
+            raise PresetError(validation_problem(exc, source)) from None
 
     @classmethod
     def resolve(cls, preset: Preset | str | Path | None) -> Preset:

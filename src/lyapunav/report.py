@@ -39,13 +39,22 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
+import matplotlib.pyplot as plt
 import numpy as np
+import plotly.graph_objects as go
+import plotly.io as pio
 from markupsafe import Markup
+from plotly.offline import get_plotlyjs
 
 from lyapunav import markdown
 from lyapunav.compare import Comparison, compare_analyses
 from lyapunav.files import atomic_write, replaced_folder
 from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
+from lyapunav.plots import save_figure, scenario_figure
+from lyapunav.plots.analysis import write_analysis_figures
+from lyapunav.plots.beyond import holding_share_figure
+from lyapunav.plots.comparison import comparison_figure
+from lyapunav.plots.grids import interest_range
 from lyapunav.rollout import OUTCOMES, Trajectories
 from lyapunav.study import (
     STUDY_FORMAT,
@@ -81,7 +90,6 @@ def _column(progress: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarr
 
 def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
     """Returns of the training episodes and their moving average, one colour per agent."""
-    import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(figsize=(8, 4.5))
     for index, (name, progress) in enumerate(curves.items()):
@@ -118,7 +126,6 @@ def tracked(progress: dict[str, np.ndarray]) -> np.ndarray | None:
 def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
     """The stability tracked during training against the episodes: the violating share of the
     counted starts and the goal-or-exit share of the feasible starts, on the tracking grid."""
-    import matplotlib.pyplot as plt
 
     figure, (violating, navigating) = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
     for index, (name, progress) in enumerate(curves.items()):
@@ -155,10 +162,6 @@ def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
 
 def _surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
     """A plotly 3-D surface of L or Delta L over the counted starts, clipped to their range."""
-    import plotly.graph_objects as go
-    import plotly.io as pio
-
-    from lyapunav.plots.grids import interest_range
 
     if quantity == "lyapunov":
         values, title, floor = result.lyapunov, "L = MaxReward - value(s0)", None
@@ -263,9 +266,6 @@ def write_figures(folder: Path, agents: list[_Agent]) -> dict[str, Path]:
     """Draw every figure of the report from the saved results into ``folder``, the study's
     figures first (returned, name -> path), each agent's under ``agents/NAME`` (kept in
     ``agent.figures``, stem -> path)."""
-    from lyapunav.plots import save_figure, scenario_figure
-    from lyapunav.plots.analysis import write_analysis_figures
-    from lyapunav.plots.comparison import comparison_figure
 
     scenario = agents[0].analysis.scenario
     figures = {"scenario": save_figure(scenario_figure(scenario), folder / "scenario.png")}
@@ -287,8 +287,6 @@ def write_figures(folder: Path, agents: list[_Agent]) -> dict[str, Path]:
         path = folder / f"comparison_{kind}_maps.png"
         figures[f"comparison_{kind}"] = save_figure(comparison_figure(analyses, names, kind), path)
     if any(result.profile is not None for result in analyses):
-        from lyapunav.plots.beyond import holding_share_figure
-
         path = folder / "comparison_profiles.png"
         figures["comparison_profiles"] = save_figure(holding_share_figure(analyses, names), path)
     for agent, stem in zip(agents, folder_names(names), strict=True):
@@ -354,7 +352,6 @@ _STUDY_FIGURES = {
 
 
 def _html_page(agents, comparison, figures, parameters) -> str:
-    from plotly.offline import get_plotlyjs
 
     scenario = agents[0].analysis.scenario
     nav = [("scenario", "Scenario"), ("training", "Training"), ("comparison", "Comparison")]

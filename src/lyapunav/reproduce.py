@@ -28,9 +28,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lyapunav.agent import load_agent
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
+from lyapunav.lyapunov import analyze
+from lyapunav.presets import Preset
+from lyapunav.report import save_study, write_report
+from lyapunav.rollout import simulate, trajectory_starts
 from lyapunav.scenario import Scenario
+from lyapunav.training import AGENT_KINDS, train
 
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
 QUICK_STEPS = 150_000
@@ -55,7 +61,6 @@ class Reproduction:
 
 def quick_overrides(preset: str | Path) -> dict[str, Any]:
     """The preset overrides of ``--quick``: at most ``QUICK_STEPS`` agent steps per agent."""
-    from lyapunav.presets import Preset
 
     limit = Preset.resolve(preset).training.max_total_steps
     return {} if 0 < limit <= QUICK_STEPS else {"training.max_total_steps": QUICK_STEPS}
@@ -81,11 +86,6 @@ def reproduce(
     returns), ``best`` (by moving-average return) or ``best-stable`` (by the stability tracked
     during training, :mod:`lyapunav.tracking`).
     """
-    from lyapunav.agent import load_agent
-    from lyapunav.lyapunov import analyze
-    from lyapunav.report import save_study, write_report
-    from lyapunav.rollout import simulate, trajectory_starts
-    from lyapunav.training import AGENT_KINDS, train
 
     if agent not in AGENT_KINDS:
         raise LyapunavError(f"agent must be one of {', '.join(AGENT_KINDS)}, got {agent!r}")

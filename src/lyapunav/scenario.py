@@ -289,7 +289,7 @@ class Scenario:
         try:
             spec = ScenarioSpec.model_validate(data)
         except ValidationError as exc:
-            raise ScenarioError(_describe(exc, source)) from None
+            raise ScenarioError(validation_problem(exc, source)) from None
         return cls(spec=spec, source=source)
 
     @classmethod
@@ -519,8 +519,9 @@ def _has_free_start(scenario: Scenario) -> bool:
     return bool(scenario.is_free(grid).any())
 
 
-def _describe(exc: ValidationError, source: str) -> str:
-    """The first pydantic error as ``FILE: key 'a.b[0].c': problem``."""
+def validation_problem(exc: ValidationError, source: str) -> str:
+    """The first pydantic error as ``FILE: key 'a.b[0].c': problem``: one line that names the
+    file, the field and the problem, for every file validated by a pydantic model."""
     error = exc.errors()[0]
     where = ""
     for part in error["loc"]:

@@ -33,6 +33,7 @@ import numpy as np
 
 from lyapunav.ddpg import NO_SNAPSHOT, Tracking
 from lyapunav.errors import PresetError, located
+from lyapunav.lyapunov import analyze
 from lyapunav.policies import NonFiniteActionError
 from lyapunav.rollout import MAX_HORIZON
 from lyapunav.scenario import Scenario
@@ -173,7 +174,6 @@ def member(tree: Any, index: int) -> Any:
 
 def analyze_snapshot(policy: Any, scenario: Scenario, spec: TrackingSpec) -> Any:
     """The tracking analysis: :func:`lyapunov.analyze` on the tracking grid."""
-    from lyapunav.lyapunov import analyze
 
     return analyze(policy, scenario, grid_step=spec.grid_step, horizon=spec.horizon, progress=False)
 

@@ -65,7 +65,7 @@ import jax
 import numpy as np
 import safetensors.numpy
 
-from lyapunav.agent import Agent, package_versions, save_agent, to_json
+from lyapunav.agent import Agent, load_agent, package_versions, save_agent, to_json
 from lyapunav.ddpg import (
     DDPG,
     OUTCOMES,
@@ -79,6 +79,7 @@ from lyapunav.ddpg import (
 from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
 from lyapunav.files import atomic_write, read_document, require_empty_folder, writing
 from lyapunav.focus import DEFAULT_SHARE, focus_from_analysis, no_focus
+from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
 from lyapunav.presets import Preset
 from lyapunav.scenario import Scenario
 from lyapunav.tracking import COLUMNS as STABILITY_COLUMNS
@@ -178,7 +179,6 @@ class TrainResult:
         return self.run_dir / f"seed-{seed}" / kind
 
     def load(self, seed: int | None = None, kind: str = "last") -> Agent:
-        from lyapunav.agent import load_agent
 
         return load_agent(self.agent_dir(self.agents[0].seed if seed is None else seed, kind))
 
@@ -889,7 +889,6 @@ def train_from(
     (:mod:`lyapunav.focus`), the rest from the scenario's start distribution. The agent's own
     stability is tracked at episode 0, so ``best-stable`` is never worse than the agent.
     """
-    from lyapunav.agent import load_agent
 
     agent = agent if isinstance(agent, Agent) else load_agent(agent)
     source = agent.path / "agent.json" if agent.path else "--from"
@@ -969,7 +968,6 @@ def _agent_origin(agent: Agent) -> dict[str, Any]:
 
 
 def _analysis(focus: Any) -> tuple[Any, str | None]:
-    from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
 
     if isinstance(focus, LyapunovAnalysis):
         return focus, None
@@ -1091,7 +1089,6 @@ def _restart(run: TrainingRun, tensorboard: bool, progress: ProgressCallback | N
 
 def _initial_agent(run: TrainingRun) -> Agent:
     """The agent a never-checkpointed :func:`train_from` run started from, as it was."""
-    from lyapunav.agent import load_agent
 
     origin = run.origin["initial_agent"]
     stopped = "stopped before its first checkpoint"

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from lyapunav.files import atomic_path
@@ -82,7 +83,6 @@ class MapRenderer:
 
     def __init__(self, scenario: Scenario, size_inches: float = 5.0, dpi: int = 80):
         self.figure = Figure(figsize=(size_inches, size_inches), dpi=dpi)
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         self.canvas = FigureCanvasAgg(self.figure)
         self.axes = self.figure.add_subplot()
