@@ -133,6 +133,12 @@ def test_resume_errors(tmp_path, capsys):
         (["--stop-value", "10"], "--stop-value: cannot change when resuming"),
         (["--set", "actor.learn_rate=1e-3"], "--set: key 'actor.learn_rate': cannot change"),
         (["--steps", "0"], "--steps: must be at least 1"),
+        (["--seeds", "1"], "--seeds: not with --resume"),
+        (["--seed", "3"], "--seed: not with --resume"),
+        (["--scenario", "paper"], "--scenario: not with --resume"),
+        (["--chunk-steps", "100"], "--chunk-steps: not with --resume"),
+        (["--checkpoint-every", "5"], "--checkpoint-every: not with --resume"),
+        (["--track-grid-step", "0.5"], "--track-grid-step: not with --resume"),
     ],
 )
 def test_resume_errors_name_the_option_given(tmp_path, capsys, args, fragment):

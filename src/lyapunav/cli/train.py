@@ -95,7 +95,32 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     console.print(f"[yellow]warning:[/yellow] {message}", soft_wrap=True)
 
 
+#: Options whose value a resumed run takes from its run.json: giving one with --resume is refused.
+KEPT_WHEN_RESUMING = (
+    "scenario",
+    "seeds",
+    "seed",
+    "focus",
+    "focus_share",
+    "track_every",
+    "track_grid_step",
+    "track_horizon",
+    "chunk_steps",
+    "checkpoint_every",
+)
+
+
+def _given_with_resume(context: typer.Context) -> None:
+    """Refuse the options a resumed run cannot change, rather than ignore them."""
+    for name in KEPT_WHEN_RESUMING:
+        source = context.get_parameter_source(name)
+        if source is not None and source.name == "COMMANDLINE":
+            flag = "--" + name.replace("_", "-")
+            raise PresetError(f"{flag}: not with --resume (a resumed run keeps its run.json's)")
+
+
 def train(
+    context: typer.Context,
     preset: Annotated[
         str | None,
         typer.Option(
@@ -192,6 +217,8 @@ def train(
     }
     if resume is not None and preset is not None:
         raise PresetError("--preset: not with --resume (a resumed run keeps its preset)")
+    if resume is not None:
+        _given_with_resume(context)
     overrides = _overrides(settings or [], limits, resuming=resume is not None)
     tracking = TrackingSpec(track_every, track_grid_step, track_horizon)
     if focus is not None and from_agent is None:
