@@ -9,6 +9,8 @@ from the compiled rollout; the differences are taken in float64.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 
@@ -25,3 +27,32 @@ def lyapunov_increment(value_start, value_end) -> np.ndarray:
 def decreases(lyapunov, increment) -> np.ndarray:
     """The condition of Eq. 19: L > 0 and Delta_n L < 0 (False where either is NaN)."""
     return (np.asarray(lyapunov) > 0) & (np.asarray(increment) < 0)
+
+
+class Eq19Masks(NamedTuple):
+    """The three masks of Eq. 19 over a set of starts (boolean arrays of the starts' shape).
+
+    ``peak``: feasible starts with L <= 0, i.e. value(s_0) >= MaxReward: the target peak, left out
+    of the verdict (Sec. 3.1). ``counted``: feasible starts off the peak (L > 0, or L undefined),
+    the starts the verdict is about. ``violating``: counted starts where the decrease condition
+    fails, not (L > 0 and Delta_n L < 0): Delta_n L >= 0, or L or Delta_n L NaN.
+    """
+
+    peak: np.ndarray
+    counted: np.ndarray
+    violating: np.ndarray
+
+
+def classify(infeasible, lyapunov, increment) -> Eq19Masks:
+    """Eq. 19's masks from the infeasible starts, L and Delta_n L (all broadcast together).
+
+    The one place these masks are computed, so that the grid, the heading sweep, the random-start
+    certificate and the counterexample search judge a start by the same rule. The peak test is
+    exact (no tolerance); a NaN L is not in the peak, so the start is counted and violating.
+    """
+    feasible = ~np.asarray(infeasible, bool)
+    lyapunov = np.asarray(lyapunov)
+    peak = feasible & (lyapunov <= 0)
+    counted = feasible & ~peak
+    violating = counted & ~decreases(lyapunov, increment)
+    return Eq19Masks(peak, counted, violating)

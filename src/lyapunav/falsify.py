@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from lyapunav import dynamics
-from lyapunav.eq19 import lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
 from lyapunav.lyapunov import (
     LyapunovAnalysis,
@@ -191,14 +191,15 @@ class _Evaluator:
         self.evaluated += starts.shape[0]
         lyapunov = lyapunov_function(self.max_reward, out["value_start"])
         increment = lyapunov_increment(out["value_start"], out["value_end"])
-        excluded = out["infeasible"] | (lyapunov <= 0)
+        masks = classify(out["infeasible"], lyapunov, increment)
         undefined = np.isnan(increment) | np.isnan(lyapunov)
         objective = np.where(undefined, _UNDEFINED, increment)
         return {
             "starts": starts,
             "lyapunov": lyapunov,
             "increment": increment,
-            "objective": np.where(excluded, _EXCLUDED, objective),
+            "objective": np.where(masks.counted, objective, _EXCLUDED),
+            "violating": masks.violating,
             "outcome": outcome_codes(out["termination"], out["reached_goal"]),
             "end_step": out["end_step"],
         }
@@ -290,7 +291,7 @@ def _distinct(
 ) -> list[int]:
     """Indices of counterexamples off the grid, the worst first, each ``separation`` m from
     the others."""
-    candidates = np.nonzero((pool["objective"] >= 0) & _off_grid(pool["starts"], analysis))[0]
+    candidates = np.nonzero(pool["violating"] & _off_grid(pool["starts"], analysis))[0]
     order = candidates[np.argsort(-pool["objective"][candidates], kind="stable")]
     picked: list[int] = []
     for index in order:

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import Eq19Masks, classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario import FLOAT32_MAX
@@ -136,15 +136,19 @@ class HeadingSweep:
         return lyapunov_increment(self.value_start, self.value_end)
 
     @functools.cached_property
+    def masks(self) -> Eq19Masks:
+        """Eq. 19's masks per heading, (K, ny, nx) each (:func:`lyapunav.eq19.classify`)."""
+        return classify(self.infeasible[None], self.lyapunov, self.lyapunov_increment)
+
+    @property
     def counted(self) -> np.ndarray:
         """(K, ny, nx): feasible and not in the target peak (L > 0 or undefined)."""
-        return ~self.infeasible[None] & ~(self.lyapunov <= 0)
+        return self.masks.counted
 
-    @functools.cached_property
+    @property
     def violating(self) -> np.ndarray:
         """(K, ny, nx): counted starts that break Eq. 19."""
-        holds = decreases(self.lyapunov, self.lyapunov_increment)
-        return self.counted & ~holds
+        return self.masks.violating
 
     @functools.cached_property
     def severity(self) -> np.ndarray:

@@ -58,7 +58,7 @@ from lyapunav.certificate import (
     checked_confidence,
     random_feasible_starts,
 )
-from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import Eq19Masks, classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, read_document, read_marker
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
@@ -480,20 +480,24 @@ class LyapunovAnalysis:
         return lyapunov_increment(self.value_start, self.value_end)
 
     @functools.cached_property
+    def masks(self) -> Eq19Masks:
+        """Eq. 19's masks of the grid (:func:`lyapunav.eq19.classify`)."""
+        return classify(self.infeasible, self.lyapunov, self.lyapunov_increment)
+
+    @property
     def peak(self) -> np.ndarray:
         """Feasible starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
-        return ~self.infeasible & (self.lyapunov <= 0)
+        return self.masks.peak
 
-    @functools.cached_property
+    @property
     def counted(self) -> np.ndarray:
         """The starts that the verdict is about: neither infeasible nor in the peak."""
-        return ~self.infeasible & ~self.peak
+        return self.masks.counted
 
-    @functools.cached_property
+    @property
     def violating(self) -> np.ndarray:
         """Counted starts that break Eq. 19: not (L > 0 and Delta_n L < 0); NaN breaks it."""
-        holds = decreases(self.lyapunov, self.lyapunov_increment)
-        return self.counted & ~holds
+        return self.masks.violating
 
     @property
     def outcome_names(self) -> np.ndarray:
@@ -1209,9 +1213,7 @@ def _random_start_check(
     )
     lyapunov = lyapunov_function(result.max_reward, out["value_start"])
     increment = lyapunov_increment(out["value_start"], out["value_end"])
-    peak = ~out["infeasible"] & (lyapunov <= 0)
-    holds = decreases(lyapunov, increment)
-    violating = ~out["infeasible"] & ~peak & ~holds
+    peak, _, violating = classify(out["infeasible"], lyapunov, increment)
     certificate = Certificate.from_counts(
         int(violating.sum()),
         count,
