@@ -27,6 +27,7 @@ from lyapunav.ddpg import (
     soft_update,
 )
 from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset
+from lyapunav.rollout import NONE
 
 #: A small configuration that every loop test shares, so that it compiles once: two agents,
 #: chunks of CHUNK steps; the stop value is out of reach unless a test lowers it.
@@ -230,10 +231,10 @@ def test_episodes_end_at_the_step_limit_and_truncation_is_not_terminal(trained):
     done = np.asarray(log.episode_done)
     lengths, outcomes = np.asarray(log.episode_steps)[done], np.asarray(log.outcome)[done]
     assert lengths.max() <= 60
-    assert np.all((outcomes == 3) == (lengths == 60))
+    assert np.all((outcomes == NONE) == (lengths == 60))
     data = np.asarray(state.buffer.data[0])
-    truncated = np.flatnonzero(done[:, 0] & (np.asarray(log.outcome[:, 0]) == 3))
-    ended = np.flatnonzero(done[:, 0] & (np.asarray(log.outcome[:, 0]) != 3))
+    truncated = np.flatnonzero(done[:, 0] & (np.asarray(log.outcome[:, 0]) == NONE))
+    ended = np.flatnonzero(done[:, 0] & (np.asarray(log.outcome[:, 0]) != NONE))
     assert len(truncated) and len(ended)
     assert np.all(data[truncated, TERMINAL] == 0.0) and np.all(data[ended, TERMINAL] == 1.0)
     np.testing.assert_array_equal(state.record.episodes, done.sum(axis=0))

@@ -72,6 +72,7 @@ from lyapunav.networks import (
     weight_mask,
 )
 from lyapunav.presets import NetworkTrainingSpec, NoiseSpec, Preset, TrainingSpec
+from lyapunav.rollout import COLLISION, EXIT, NONE, OUTCOMES
 from lyapunav.scenario import Scenario
 
 #: XLA:CPU settings for these tiny networks: one thread per operation and XLA's own dot emitter
@@ -148,8 +149,6 @@ STOP_REASONS = {
     2: "episode limit",
     3: "step limit",
 }
-#: How an episode ended (``StepLog.outcome``).
-OUTCOMES = {0: "", 1: "collision", 2: "exit", 3: "truncated"}
 
 
 class Learner(NamedTuple):
@@ -251,7 +250,7 @@ class StepLog(NamedTuple):
     episode_done: jnp.ndarray  # bool
     episode_return: jnp.ndarray  # the finished episode's return (when episode_done)
     episode_steps: jnp.ndarray  # int32, its length
-    outcome: jnp.ndarray  # int32, OUTCOMES
+    outcome: jnp.ndarray  # int32: NONE, EXIT or COLLISION of rollout.OUTCOMES (episode_end)
     reached_goal: jnp.ndarray  # bool
     average_return: jnp.ndarray
     sigma: jnp.ndarray
@@ -378,6 +377,13 @@ def limits_of(training: TrainingSpec) -> Limits:
         jnp.asarray(training.max_total_steps, jnp.int32),
         jnp.asarray(training.stop_training_value, jnp.float32),
     )
+
+
+def episode_end(outcome: int) -> str:
+    """How a finished episode ended, as progress.csv names it: ``collision`` or ``exit``
+    (:data:`~lyapunav.rollout.OUTCOMES`), or ``truncated``: still running (``NONE``) when it
+    reached the step limit (Table 4), the only other way an episode ends."""
+    return "truncated" if outcome == NONE else OUTCOMES[outcome]
 
 
 def stop_reason(episodes, total_steps, criterion_met, limits: Limits) -> jnp.ndarray:
@@ -731,9 +737,7 @@ class DDPG:
             key=jax.random.key_data(key),
         )
         small = _where(active, new_state._replace(buffer=state.buffer), state)
-        outcome = jnp.select(
-            [result.info.collision, result.info.exit, result.truncated], [1, 2, 3], 0
-        )
+        outcome = jnp.select([result.info.collision, result.info.exit], [COLLISION, EXIT], NONE)
         log = StepLog(
             active=active,
             episode_done=active & done,

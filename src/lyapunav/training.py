@@ -68,10 +68,10 @@ import safetensors.numpy
 from lyapunav.agent import Agent, package_versions, save_agent, to_json
 from lyapunav.ddpg import (
     DDPG,
-    OUTCOMES,
     STOP_REASONS,
     StepLog,
     TrainState,
+    episode_end,
     limits_of,
     preset_networks,
     stop_reason,
@@ -386,7 +386,7 @@ def _csv_row(logs, row: int, index: int, total_steps: int, wall: float) -> list:
         f"{float(logs['episode_return'][row, index]):.6g}",
         f"{float(logs['average_return'][row, index]):.6g}",
         f"{float(logs['sigma'][row, index]):.6g}",
-        OUTCOMES[int(logs["outcome"][row, index])],
+        episode_end(int(logs["outcome"][row, index])),
         int(logs["reached_goal"][row, index]),
         f"{wall:.2f}",
         *[""] * len(STABILITY_COLUMNS),
