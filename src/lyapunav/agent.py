@@ -23,8 +23,6 @@ from __future__ import annotations
 import datetime
 import functools
 import hashlib
-import json
-import math
 import platform
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -37,7 +35,7 @@ import numpy as np
 import safetensors.numpy
 
 from lyapunav.errors import AgentFileError, LyapunavError, located
-from lyapunav.files import atomic_write, inside, read_document
+from lyapunav.files import atomic_write, inside, read_document, to_json
 from lyapunav.networks import (
     ACTION_BOUND,
     OBSERVATION_NAMES,
@@ -101,36 +99,6 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:  # pragma: no cover - depends on the installation
             continue
     return versions
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Scenario):
-        return value.to_dict()
-    if isinstance(value, InputScaling):
-        return value.to_dict()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"cannot store {type(value).__name__} in agent.json")
-
-
-def to_json(data: Any) -> str:
-    """JSON text of metadata (numpy scalars, scenarios and paths converted), non-finite as null."""
-    text = json.dumps(_finite(data), indent=2, default=_json_default, allow_nan=False)
-    return text + "\n"
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float | np.floating) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {key: _finite(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(item) for item in value]
-    return value
 
 
 def save_agent(

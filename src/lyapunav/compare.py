@@ -22,7 +22,6 @@ to goal are over every (position, heading) start.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -33,7 +32,7 @@ import numpy as np
 
 from lyapunav import markdown
 from lyapunav.errors import LyapunavError
-from lyapunav.files import atomic_write
+from lyapunav.files import atomic_write, to_json
 from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, load_analysis
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario import Scenario
@@ -228,7 +227,7 @@ class Comparison:
     def save(self, folder: str | Path) -> Path:
         """Write ``comparison.json`` and ``comparison.md`` atomically."""
         folder = Path(folder)
-        atomic_write(folder / "comparison.json", json.dumps(_finite(self.to_dict()), indent=2))
+        atomic_write(folder / "comparison.json", to_json(self.to_dict(), end=""))
         title = f"# Comparison of agents on scenario '{markdown.escape(self.scenario_name)}'\n\n"
         atomic_write(folder / "comparison.md", title + self.to_markdown())
         return folder
@@ -422,16 +421,6 @@ BEYOND_COLUMNS = [
     ("stable from horizon", _stable_n, lambda r: r.profile),
     ("counterexamples found", _found, lambda r: r.counterexamples_found is not None),
 ]
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {key: _finite(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(item) for item in value]
-    return value
 
 
 # -- the conclusion in words ------------------------------------------------------------------

@@ -1,16 +1,20 @@
-"""Atomic writes: results appear whole or not at all (DESIGN.md, Conventions)."""
+"""Atomic writes (results appear whole or not at all, DESIGN.md, Conventions), the one JSON
+writer and the one validated-model loader of TOML files."""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import tempfile
 import tomllib
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from lyapunav.errors import LyapunavError, OutputError, located
 
@@ -85,6 +89,43 @@ def atomic_write(path: str | Path, data: bytes | str, durable: bool = False) -> 
         else:
             temporary.write_bytes(data)
     return Path(path)
+
+
+def to_json(data: Any, end: str = "\n") -> str:
+    """The JSON text of one of the project's documents, indented by 2, followed by ``end``.
+
+    Strict JSON, readable by any parser: a NaN or infinite number becomes null (an undefined
+    L or Delta L of Eq. 19, a share of no starts); numpy scalars and arrays become numbers and
+    lists; an object with ``to_dict`` (a scenario, an input scaling) is written as that dict and
+    a path as its text. Anything else raises TypeError.
+    """
+    return json.dumps(_json_ready(data), indent=2, allow_nan=False) + end
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.generic):
+        return _json_ready(value.item())
+    if isinstance(value, Mapping):
+        return {_json_key(key): _json_ready(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _json_ready(value.tolist())
+    if hasattr(value, "to_dict"):
+        return _json_ready(value.to_dict())
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, str | int):
+        return value
+    raise TypeError(f"cannot store {type(value).__name__} in a JSON file")
+
+
+def _json_key(key: Any) -> Any:
+    """A mapping's key as JSON writes it: text and plain numbers as they are (json's own rules),
+    numpy scalars as the Python value."""
+    return key.item() if isinstance(key, np.generic) else key
 
 
 def read_document(

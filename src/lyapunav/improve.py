@@ -78,10 +78,10 @@ from pathlib import Path
 from typing import Any
 
 from lyapunav import training
-from lyapunav.agent import Agent, load_agent, save_agent, to_json
+from lyapunav.agent import Agent, load_agent, save_agent
 from lyapunav.compare import NAVIGATION_THRESHOLD
 from lyapunav.errors import PresetError, located
-from lyapunav.files import atomic_write, require_empty_folder
+from lyapunav.files import atomic_write, require_empty_folder, to_json
 from lyapunav.focus import DEFAULT_SHARE, check_share, focus_mask
 from lyapunav.lyapunov import analyze, check_grid_workload, checked_grid_step
 from lyapunav.presets import Preset

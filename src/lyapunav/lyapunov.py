@@ -38,10 +38,9 @@ import datetime
 import functools
 import hashlib
 import io
-import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,7 +59,7 @@ from lyapunav.certificate import (
 )
 from lyapunav.eq19 import Eq19Masks, classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, LyapunavError, located
-from lyapunav.files import atomic_path, atomic_write, read_document, read_marker
+from lyapunav.files import atomic_path, atomic_write, read_document, read_marker, to_json
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
 from lyapunav.horizon import HorizonProfile
 from lyapunav.policies import (
@@ -673,29 +672,13 @@ class LyapunovAnalysis:
             with open(temporary, "wb") as handle:
                 np.savez_compressed(handle, **self.grids())
             digest = hashlib.sha256(temporary.read_bytes()).hexdigest()
-        atomic_write(folder / JSON_NAME, _to_json({**self.summary(), GRIDS_SHA256: digest}))
+        atomic_write(folder / JSON_NAME, to_json({**self.summary(), GRIDS_SHA256: digest}))
         return folder
 
     @classmethod
     def load(cls, folder: str | Path) -> LyapunovAnalysis:
         """Read a saved analysis (never unpickles); any problem raises AnalysisError."""
         return load_analysis(folder)
-
-
-def _to_json(data: Any) -> str:
-    return json.dumps(_json_ready(data), indent=2, allow_nan=False) + "\n"
-
-
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    if isinstance(value, Mapping):
-        return {str(key): _json_ready(item) for key, item in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_json_ready(item) for item in value]
-    return value
 
 
 # -- loading ---------------------------------------------------------------------------------

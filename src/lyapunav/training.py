@@ -65,7 +65,7 @@ import jax
 import numpy as np
 import safetensors.numpy
 
-from lyapunav.agent import Agent, package_versions, save_agent, to_json
+from lyapunav.agent import Agent, package_versions, save_agent
 from lyapunav.ddpg import (
     DDPG,
     STOP_REASONS,
@@ -77,7 +77,7 @@ from lyapunav.ddpg import (
     stop_reason,
 )
 from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
-from lyapunav.files import atomic_write, read_document, require_empty_folder, writing
+from lyapunav.files import atomic_write, read_document, require_empty_folder, to_json, writing
 from lyapunav.focus import DEFAULT_SHARE, focus_from_analysis, no_focus
 from lyapunav.presets import Preset
 from lyapunav.scenario import Scenario

@@ -65,7 +65,7 @@ def falsify_command(
     from lyapunav.cli.analyze import _option_error
     from lyapunav.errors import LyapunavError
     from lyapunav.falsify import check_search, checked_budget, falsify
-    from lyapunav.lyapunov import _to_json, analyze
+    from lyapunav.lyapunov import analyze
     from lyapunav.plots import save_figure
     from lyapunav.plots.trajectories import trajectories_figure
     from lyapunav.policies import resolve_scenario
@@ -101,9 +101,9 @@ def falsify_command(
     console.print(result.statement(), soft_wrap=False)
     if out is None:
         return
-    from lyapunav.files import atomic_write
+    from lyapunav.files import atomic_write, to_json
 
-    atomic_write(out / "falsify.json", _to_json(result.to_dict()))
+    atomic_write(out / "falsify.json", to_json(result.to_dict()))
     if result.trajectories is not None:
         figure = trajectories_figure(result.trajectories, "Counterexamples to Eq. 19")
         save_figure(figure, out / "counterexamples.png")
