@@ -28,8 +28,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from lyapunav import markdown
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, to_json
@@ -131,7 +129,7 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
             outcome: (feasible_outcomes[outcome] / feasible if feasible else 0.0)
             for outcome in OUTCOMES
         },
-        mean_steps_to_goal=mean_steps_to_goal(result),
+        mean_steps_to_goal=result.mean_steps_to_goal(),
         horizon=int(result.parameters["horizon"]),
         zone_list=list(zones),
         **_beyond(result),
@@ -164,18 +162,6 @@ def _beyond(result: LyapunovAnalysis) -> dict[str, Any]:
         if search.found:
             values["counterexample_worst"] = search.counterexamples[0].lyapunov_increment
     return values
-
-
-def mean_steps_to_goal(result: LyapunovAnalysis) -> float | None:
-    """Mean number of steps until the goal radius is first reached, over the feasible starts
-    whose outcome is ``goal`` (None when no start reaches it)."""
-    if hasattr(result, "mean_steps_to_goal"):
-        return result.mean_steps_to_goal()
-    goal_step = getattr(result, "goal_step", None)
-    if goal_step is None:
-        return None
-    reached = ~result.infeasible & (result.outcome == OUTCOMES.index("goal"))
-    return float(np.mean(goal_step[reached])) if reached.any() else None
 
 
 # -- the comparison ------------------------------------------------------------------------
