@@ -12,11 +12,15 @@ import tempfile
 import tomllib
 from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
+from pydantic import BaseModel, ValidationError
 
 from lyapunav.errors import LyapunavError, OutputError, located
+
+#: The pydantic model a configuration file is validated into.
+Model = TypeVar("Model", bound=BaseModel)
 
 
 @contextlib.contextmanager
@@ -173,6 +177,50 @@ def parse_toml(text: str, source: str, error: type[LyapunavError]) -> dict[str, 
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(located(source, None, f"not valid TOML ({exc})")) from None
+
+
+def load_model(
+    source: str | Path, model_type: type[Model], error: type[LyapunavError], text: str | None = None
+) -> Model:
+    """A validated pydantic model from the TOML file ``source``, or from its ``text`` where it
+    was read already (a file shipped inside the package): the one loader of the project's
+    configuration files (scenarios, presets). Unreadable or invalid TOML and an invalid value
+    raise ``error`` with a one-line message naming the file and the key."""
+    data = read_toml(source, error) if text is None else parse_toml(text, str(source), error)
+    return validate_model(data, model_type, error, str(source))
+
+
+def validate_model(
+    data: Any, model_type: type[Model], error: type[LyapunavError], source: str = "<memory>"
+) -> Model:
+    """``model_type`` validated from plain data read from ``source``; the first problem raises
+    ``error`` as one line (:func:`validation_problem`)."""
+    try:
+        return model_type.model_validate(data)
+    except ValidationError as exc:
+        raise error(validation_problem(exc, source)) from None
+
+
+def validation_problem(exc: ValidationError, source: str) -> str:
+    """The first pydantic error as one line, ``FILE: key 'a.b[0].c': problem``."""
+    error = exc.errors()[0]
+    where = ""
+    for part in error["loc"]:
+        where += f"[{part}]" if isinstance(part, int) else (f".{part}" if where else str(part))
+    kind = error["type"]
+    if kind == "missing":
+        problem = "missing"
+    elif kind == "extra_forbidden":
+        problem = "unknown key"
+    elif kind == "finite_number":
+        problem = "must be a finite number"
+    elif kind in ("float_type", "int_type"):
+        problem = f"must be a number, got {error.get('input')!r}"
+    else:
+        problem = error["msg"].removeprefix("Value error, ")
+        if "input" in error and not isinstance(error["input"], dict):
+            problem += f" (got {error['input']!r})"
+    return located(source, where or None, problem)
 
 
 def require_empty_folder(out: Path, error: type[Exception], problem: str) -> None:

@@ -22,11 +22,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from lyapunav.errors import PresetError, located
-from lyapunav.files import parse_toml, read_toml
-from lyapunav.scenario import _describe
+from lyapunav.files import load_model, validate_model
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -161,18 +160,15 @@ class Preset(_Strict):
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Preset:
-        return cls.from_dict(read_toml(path, PresetError), source=str(path))
+        return load_model(path, cls, PresetError)
 
     @classmethod
     def from_toml_text(cls, text: str, source: str = "<memory>") -> Preset:
-        return cls.from_dict(parse_toml(text, source, PresetError), source=source)
+        return load_model(source, cls, PresetError, text)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<memory>") -> Preset:
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            raise PresetError(_describe(exc, source)) from None
+        return validate_model(data, cls, PresetError, source)
 
     @classmethod
     def resolve(cls, preset: Preset | str | Path | None) -> Preset:

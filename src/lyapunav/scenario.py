@@ -21,13 +21,12 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationError,
     model_validator,
 )
 from scipy.spatial import cKDTree
 
 from lyapunav.errors import ScenarioError, located
-from lyapunav.files import parse_toml, read_toml
+from lyapunav.files import load_model, validate_model
 
 #: Every equation runs in float32: a scenario's numbers must be finite there, its positive
 #: constants must stay positive there (at least the smallest normal float32).
@@ -278,19 +277,15 @@ class Scenario:
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
         """Read and validate a scenario file; any problem raises :class:`ScenarioError`."""
-        return cls.from_dict(read_toml(path, ScenarioError), source=str(path))
+        return cls(spec=load_model(path, ScenarioSpec, ScenarioError), source=str(path))
 
     @classmethod
     def from_toml_text(cls, text: str, source: str = "<memory>") -> Scenario:
-        return cls.from_dict(parse_toml(text, source, ScenarioError), source=source)
+        return cls(spec=load_model(source, ScenarioSpec, ScenarioError, text), source=source)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<memory>") -> Scenario:
-        try:
-            spec = ScenarioSpec.model_validate(data)
-        except ValidationError as exc:
-            raise ScenarioError(_describe(exc, source)) from None
-        return cls(spec=spec, source=source)
+        return cls(spec=validate_model(data, ScenarioSpec, ScenarioError, source), source=source)
 
     @classmethod
     def resolve(cls, scenario: Scenario | str | Path | None) -> Scenario:
@@ -517,25 +512,3 @@ def _has_free_start(scenario: Scenario) -> bool:
     ys = np.linspace(start.y[0], start.y[1], 201)
     grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
     return bool(scenario.is_free(grid).any())
-
-
-def _describe(exc: ValidationError, source: str) -> str:
-    """The first pydantic error as ``FILE: key 'a.b[0].c': problem``."""
-    error = exc.errors()[0]
-    where = ""
-    for part in error["loc"]:
-        where += f"[{part}]" if isinstance(part, int) else (f".{part}" if where else str(part))
-    kind = error["type"]
-    if kind == "missing":
-        problem = "missing"
-    elif kind == "extra_forbidden":
-        problem = "unknown key"
-    elif kind == "finite_number":
-        problem = "must be a finite number"
-    elif kind in ("float_type", "int_type"):
-        problem = f"must be a number, got {error.get('input')!r}"
-    else:
-        problem = error["msg"].removeprefix("Value error, ")
-        if "input" in error and not isinstance(error["input"], dict):
-            problem += f" (got {error['input']!r})"
-    return located(source, where or None, problem)
