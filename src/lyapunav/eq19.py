@@ -9,6 +9,7 @@ from the compiled rollout; the differences are taken in float64.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -56,3 +57,54 @@ def classify(infeasible, lyapunov, increment) -> Eq19Masks:
     counted = feasible & ~peak
     violating = counted & ~decreases(lyapunov, increment)
     return Eq19Masks(peak, counted, violating)
+
+
+class Eq19Starts:
+    """Eq. 19 and its verdict over the starts of a result (the grid, or the grid at K headings).
+
+    A result that holds ``value_start``, ``value_end`` (value(s_0), value(s_n)), ``infeasible``
+    (its shape, or the positions' shape that broadcasts over the headings) and ``max_reward``
+    gets L, Delta_n L, the masks of :func:`classify` and the verdict from here, so that every
+    result judges its starts by the same rule.
+    """
+
+    @functools.cached_property
+    def lyapunov(self) -> np.ndarray:
+        """L = MaxReward - value(s_0) (Eq. 19)."""
+        return lyapunov_function(self.max_reward, self.value_start)
+
+    @functools.cached_property
+    def lyapunov_increment(self) -> np.ndarray:
+        """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
+        return lyapunov_increment(self.value_start, self.value_end)
+
+    @functools.cached_property
+    def masks(self) -> Eq19Masks:
+        """Eq. 19's masks (:func:`classify`)."""
+        return classify(self.infeasible, self.lyapunov, self.lyapunov_increment)
+
+    @property
+    def peak(self) -> np.ndarray:
+        """Feasible starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
+        return self.masks.peak
+
+    @property
+    def counted(self) -> np.ndarray:
+        """The starts that the verdict is about: feasible and off the peak (L > 0 or undefined)."""
+        return self.masks.counted
+
+    @property
+    def violating(self) -> np.ndarray:
+        """Counted starts that break Eq. 19: not (L > 0 and Delta_n L < 0); NaN breaks it."""
+        return self.masks.violating
+
+    @property
+    def stable(self) -> bool:
+        """Every counted start has L > 0 and Delta_n L < 0 (and some start is counted)."""
+        return bool(self.counted.any()) and not bool(self.violating.any())
+
+    @property
+    def verdict(self) -> str:
+        if not self.counted.any():
+            return "no counted starts"
+        return "stable" if self.stable else "unstable"

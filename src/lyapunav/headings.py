@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from lyapunav.eq19 import Eq19Masks, classify, lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import Eq19Starts
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario import FLOAT32_MAX
@@ -103,11 +103,12 @@ def _bad_list(text: str):
 
 
 @dataclass(frozen=True, eq=False)
-class HeadingSweep:
+class HeadingSweep(Eq19Starts):
     """Eq. 19 at K start headings from every grid position (module docstring).
 
     Arrays are (K, ny, nx), indexed ``[k, iy, ix]`` for heading ``theta[k]``; ``infeasible``
-    (ny, nx) depends on the position only.
+    (ny, nx) depends on the position only. L, Delta_n L, the masks (K, ny, nx) and the verdict
+    over all (position, heading) starts come from :class:`~lyapunav.eq19.Eq19Starts`.
     """
 
     theta: np.ndarray  # (K,)
@@ -124,31 +125,6 @@ class HeadingSweep:
     @property
     def count(self) -> int:
         return int(self.theta.size)
-
-    @functools.cached_property
-    def lyapunov(self) -> np.ndarray:
-        """L = MaxReward - value(s_0) per heading (Eq. 19)."""
-        return lyapunov_function(self.max_reward, self.value_start)
-
-    @functools.cached_property
-    def lyapunov_increment(self) -> np.ndarray:
-        """Delta_n L = value(s_0) - value(s_n) per heading (Eq. 19)."""
-        return lyapunov_increment(self.value_start, self.value_end)
-
-    @functools.cached_property
-    def masks(self) -> Eq19Masks:
-        """Eq. 19's masks per heading, (K, ny, nx) each (:func:`lyapunav.eq19.classify`)."""
-        return classify(self.infeasible[None], self.lyapunov, self.lyapunov_increment)
-
-    @property
-    def counted(self) -> np.ndarray:
-        """(K, ny, nx): feasible and not in the target peak (L > 0 or undefined)."""
-        return self.masks.counted
-
-    @property
-    def violating(self) -> np.ndarray:
-        """(K, ny, nx): counted starts that break Eq. 19."""
-        return self.masks.violating
 
     @functools.cached_property
     def severity(self) -> np.ndarray:
@@ -184,17 +160,6 @@ class HeadingSweep:
         violating = self.violating.reshape(self.count, -1).sum(axis=1)
         largest = self.severity.reshape(self.count, -1).max(axis=1)
         return int(np.lexsort((-largest, -violating))[0])
-
-    @property
-    def stable(self) -> bool:
-        """Eq. 19 holds at every counted (position, heading) start (and some start counts)."""
-        return bool(self.counted.any()) and not bool(self.violating.any())
-
-    @property
-    def verdict(self) -> str:
-        if not self.counted.any():
-            return "no counted starts"
-        return "stable" if self.stable else "unstable"
 
     def outcomes(self) -> dict[str, int]:
         """Navigation outcomes of every feasible (position, heading) start."""

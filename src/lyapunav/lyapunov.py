@@ -57,7 +57,7 @@ from lyapunav.certificate import (
     checked_confidence,
     random_feasible_starts,
 )
-from lyapunav.eq19 import Eq19Masks, classify, lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import Eq19Starts, classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, read_document, read_marker, to_json
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
@@ -434,11 +434,12 @@ def _extreme(values: np.ndarray, mask: np.ndarray, x, y, largest: bool) -> dict[
 
 
 @dataclass(frozen=True, eq=False)
-class LyapunovAnalysis:
+class LyapunovAnalysis(Eq19Starts):
     """The result of :func:`analyze`: the grids of Eq. 19, masks, statistics, zones, verdict.
 
     Grids are (ny, nx) arrays indexed ``[iy, ix]`` at positions ``x[ix]``, ``y[iy]``.
-    ``outcome`` holds codes into :data:`~lyapunav.rollout.OUTCOMES`.
+    ``outcome`` holds codes into :data:`~lyapunav.rollout.OUTCOMES`. L, Delta_n L, the masks
+    and the verdict come from :class:`~lyapunav.eq19.Eq19Starts`.
     """
 
     scenario: Scenario
@@ -468,36 +469,6 @@ class LyapunovAnalysis:
     def max_reward(self) -> float:
         return float(self.parameters["max_reward"])
 
-    @functools.cached_property
-    def lyapunov(self) -> np.ndarray:
-        """L = MaxReward - value(s_0) (Eq. 19)."""
-        return lyapunov_function(self.max_reward, self.value_start)
-
-    @functools.cached_property
-    def lyapunov_increment(self) -> np.ndarray:
-        """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
-        return lyapunov_increment(self.value_start, self.value_end)
-
-    @functools.cached_property
-    def masks(self) -> Eq19Masks:
-        """Eq. 19's masks of the grid (:func:`lyapunav.eq19.classify`)."""
-        return classify(self.infeasible, self.lyapunov, self.lyapunov_increment)
-
-    @property
-    def peak(self) -> np.ndarray:
-        """Feasible starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
-        return self.masks.peak
-
-    @property
-    def counted(self) -> np.ndarray:
-        """The starts that the verdict is about: neither infeasible nor in the peak."""
-        return self.masks.counted
-
-    @property
-    def violating(self) -> np.ndarray:
-        """Counted starts that break Eq. 19: not (L > 0 and Delta_n L < 0); NaN breaks it."""
-        return self.masks.violating
-
     @property
     def outcome_names(self) -> np.ndarray:
         """The navigation outcome of every start as strings (goal, exit, collision, none)."""
@@ -516,17 +487,6 @@ class LyapunovAnalysis:
     @property
     def zones(self) -> list[Zone]:
         return self._zones[1]
-
-    @property
-    def stable(self) -> bool:
-        """Every counted start has L > 0 and Delta_n L < 0 (and some start is counted)."""
-        return bool(self.counted.any()) and not bool(self.violating.any())
-
-    @property
-    def verdict(self) -> str:
-        if not self.counted.any():
-            return "no counted starts"
-        return "stable" if self.stable else "unstable"
 
     @property
     def start_heading(self) -> np.ndarray:
