@@ -22,18 +22,15 @@ to goal are over every (position, heading) start.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from lyapunav import markdown
 from lyapunav.errors import LyapunavError
-from lyapunav.files import atomic_write
+from lyapunav.files import atomic_write, to_json
 from lyapunav.lyapunov import JSON_NAME, LyapunovAnalysis, Zone, analyze, load_analysis
 from lyapunav.policies import load_policy
 from lyapunav.rollout import OUTCOMES
@@ -133,7 +130,7 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
             outcome: (feasible_outcomes[outcome] / feasible if feasible else 0.0)
             for outcome in OUTCOMES
         },
-        mean_steps_to_goal=mean_steps_to_goal(result),
+        mean_steps_to_goal=result.mean_steps_to_goal(),
         horizon=int(result.parameters["horizon"]),
         zone_list=list(zones),
         **_beyond(result),
@@ -166,18 +163,6 @@ def _beyond(result: LyapunovAnalysis) -> dict[str, Any]:
         if search.found:
             values["counterexample_worst"] = search.counterexamples[0].lyapunov_increment
     return values
-
-
-def mean_steps_to_goal(result: LyapunovAnalysis) -> float | None:
-    """Mean number of steps until the goal radius is first reached, over the feasible starts
-    whose outcome is ``goal`` (None when no start reaches it)."""
-    if hasattr(result, "mean_steps_to_goal"):
-        return result.mean_steps_to_goal()
-    goal_step = getattr(result, "goal_step", None)
-    if goal_step is None:
-        return None
-    reached = ~result.infeasible & (result.outcome == OUTCOMES.index("goal"))
-    return float(np.mean(goal_step[reached])) if reached.any() else None
 
 
 # -- the comparison ------------------------------------------------------------------------
@@ -229,7 +214,7 @@ class Comparison:
     def save(self, folder: str | Path) -> Path:
         """Write ``comparison.json`` and ``comparison.md`` atomically."""
         folder = Path(folder)
-        atomic_write(folder / "comparison.json", json.dumps(_finite(self.to_dict()), indent=2))
+        atomic_write(folder / "comparison.json", to_json(self.to_dict(), end=""))
         title = f"# Comparison of agents on scenario '{markdown.escape(self.scenario_name)}'\n\n"
         atomic_write(folder / "comparison.md", title + self.to_markdown())
         return folder
@@ -421,16 +406,6 @@ BEYOND_COLUMNS = [
     ("stable from horizon", _stable_n, lambda r: r.profile),
     ("counterexamples found", _found, lambda r: r.counterexamples_found is not None),
 ]
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {key: _finite(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(item) for item in value]
-    return value
 
 
 # -- the conclusion in words ------------------------------------------------------------------

@@ -28,7 +28,7 @@ import cma
 import numpy as np
 
 from lyapunav import dynamics
-from lyapunav.eq19 import lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, option
 from lyapunav.evaluate import check_workload, checked_max_reward, evaluate_starts
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
@@ -208,14 +208,15 @@ class _Evaluator:
         self.evaluated += starts.shape[0]
         lyapunov = lyapunov_function(self.max_reward, out["value_start"])
         increment = lyapunov_increment(out["value_start"], out["value_end"])
-        excluded = out["infeasible"] | (lyapunov <= 0)
+        masks = classify(out["infeasible"], lyapunov, increment)
         undefined = np.isnan(increment) | np.isnan(lyapunov)
         objective = np.where(undefined, _UNDEFINED, increment)
         return {
             "starts": starts,
             "lyapunov": lyapunov,
             "increment": increment,
-            "objective": np.where(excluded, _EXCLUDED, objective),
+            "objective": np.where(masks.counted, objective, _EXCLUDED),
+            "violating": masks.violating,
             "outcome": outcome_codes(out["termination"], out["reached_goal"]),
             "end_step": out["end_step"],
         }
@@ -306,7 +307,7 @@ def _distinct(
 ) -> list[int]:
     """Indices of counterexamples off the grid, the worst first, each ``separation`` m from
     the others."""
-    candidates = np.nonzero((pool["objective"] >= 0) & _off_grid(pool["starts"], analysis))[0]
+    candidates = np.nonzero(pool["violating"] & _off_grid(pool["starts"], analysis))[0]
     order = candidates[np.argsort(-pool["objective"][candidates], kind="stable")]
     picked: list[int] = []
     for index in order:

@@ -1,18 +1,26 @@
-"""Atomic writes: results appear whole or not at all (DESIGN.md, Conventions)."""
+"""Atomic writes (results appear whole or not at all, DESIGN.md, Conventions), the one JSON
+writer and the one validated-model loader of TOML files."""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import tempfile
 import tomllib
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
 
 from lyapunav.errors import LyapunavError, OutputError, located
+
+#: The pydantic model a configuration file is validated into.
+Model = TypeVar("Model", bound=BaseModel)
 
 
 @contextlib.contextmanager
@@ -87,6 +95,43 @@ def atomic_write(path: str | Path, data: bytes | str, durable: bool = False) -> 
     return Path(path)
 
 
+def to_json(data: Any, end: str = "\n") -> str:
+    """The JSON text of one of the project's documents, indented by 2, followed by ``end``.
+
+    Strict JSON, readable by any parser: a NaN or infinite number becomes null (an undefined
+    L or Delta L of Eq. 19, a share of no starts); numpy scalars and arrays become numbers and
+    lists; an object with ``to_dict`` (a scenario, an input scaling) is written as that dict and
+    a path as its text. Anything else raises TypeError.
+    """
+    return json.dumps(_json_ready(data), indent=2, allow_nan=False) + end
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.generic):
+        return _json_ready(value.item())
+    if isinstance(value, Mapping):
+        return {_json_key(key): _json_ready(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _json_ready(value.tolist())
+    if hasattr(value, "to_dict"):
+        return _json_ready(value.to_dict())
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, str | int):
+        return value
+    raise TypeError(f"cannot store {type(value).__name__} in a JSON file")
+
+
+def _json_key(key: Any) -> Any:
+    """A mapping's key as JSON writes it: text and plain numbers as they are (json's own rules),
+    numpy scalars as the Python value."""
+    return key.item() if isinstance(key, np.generic) else key
+
+
 def read_document(
     path: str | Path,
     expected_format: str,
@@ -132,6 +177,50 @@ def parse_toml(text: str, source: str, error: type[LyapunavError]) -> dict[str, 
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(located(source, None, f"not valid TOML ({exc})")) from None
+
+
+def load_model(
+    source: str | Path, model_type: type[Model], error: type[LyapunavError], text: str | None = None
+) -> Model:
+    """A validated pydantic model from the TOML file ``source``, or from its ``text`` where it
+    was read already (a file shipped inside the package): the one loader of the project's
+    configuration files (scenarios, presets). Unreadable or invalid TOML and an invalid value
+    raise ``error`` with a one-line message naming the file and the key."""
+    data = read_toml(source, error) if text is None else parse_toml(text, str(source), error)
+    return validate_model(data, model_type, error, str(source))
+
+
+def validate_model(
+    data: Any, model_type: type[Model], error: type[LyapunavError], source: str = "<memory>"
+) -> Model:
+    """``model_type`` validated from plain data read from ``source``; the first problem raises
+    ``error`` as one line (:func:`validation_problem`)."""
+    try:
+        return model_type.model_validate(data)
+    except ValidationError as exc:
+        raise error(validation_problem(exc, source)) from None
+
+
+def validation_problem(exc: ValidationError, source: str) -> str:
+    """The first pydantic error as one line, ``FILE: key 'a.b[0].c': problem``."""
+    error = exc.errors()[0]
+    where = ""
+    for part in error["loc"]:
+        where += f"[{part}]" if isinstance(part, int) else (f".{part}" if where else str(part))
+    kind = error["type"]
+    if kind == "missing":
+        problem = "missing"
+    elif kind == "extra_forbidden":
+        problem = "unknown key"
+    elif kind == "finite_number":
+        problem = "must be a finite number"
+    elif kind in ("float_type", "int_type"):
+        problem = f"must be a number, got {error.get('input')!r}"
+    else:
+        problem = error["msg"].removeprefix("Value error, ")
+        if "input" in error and not isinstance(error["input"], dict):
+            problem += f" (got {error['input']!r})"
+    return located(source, where or None, problem)
 
 
 def require_empty_folder(out: Path, error: type[Exception], problem: str) -> None:

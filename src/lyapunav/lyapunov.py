@@ -38,10 +38,9 @@ import datetime
 import functools
 import hashlib
 import io
-import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,7 +56,7 @@ from lyapunav.certificate import (
     checked_confidence,
     random_feasible_starts,
 )
-from lyapunav.eq19 import decreases, lyapunov_function, lyapunov_increment
+from lyapunav.eq19 import Eq19Starts, classify, lyapunov_function, lyapunov_increment
 from lyapunav.errors import AnalysisError, LyapunavError, located, option
 from lyapunav.evaluate import (
     balanced_chunk,
@@ -67,7 +66,7 @@ from lyapunav.evaluate import (
     evaluate_starts,
 )
 from lyapunav.falsify import Falsification, checked_budget, falsify
-from lyapunav.files import atomic_path, atomic_write, read_document, read_marker
+from lyapunav.files import atomic_path, atomic_write, read_document, read_marker, to_json
 from lyapunav.headings import SWEEP_ARRAYS, HeadingSweep, checked_headings
 from lyapunav.horizon import HorizonProfile
 from lyapunav.policies import (
@@ -266,11 +265,12 @@ def _extreme(values: np.ndarray, mask: np.ndarray, x, y, largest: bool) -> dict[
 
 
 @dataclass(frozen=True, eq=False)
-class LyapunovAnalysis:
+class LyapunovAnalysis(Eq19Starts):
     """The result of :func:`analyze`: the grids of Eq. 19, masks, statistics, zones, verdict.
 
     Grids are (ny, nx) arrays indexed ``[iy, ix]`` at positions ``x[ix]``, ``y[iy]``.
-    ``outcome`` holds codes into :data:`~lyapunav.rollout.OUTCOMES`.
+    ``outcome`` holds codes into :data:`~lyapunav.rollout.OUTCOMES`. L, Delta_n L, the masks
+    and the verdict come from :class:`~lyapunav.eq19.Eq19Starts`.
     """
 
     scenario: Scenario
@@ -300,32 +300,6 @@ class LyapunovAnalysis:
     def max_reward(self) -> float:
         return float(self.parameters["max_reward"])
 
-    @functools.cached_property
-    def lyapunov(self) -> np.ndarray:
-        """L = MaxReward - value(s_0) (Eq. 19)."""
-        return lyapunov_function(self.max_reward, self.value_start)
-
-    @functools.cached_property
-    def lyapunov_increment(self) -> np.ndarray:
-        """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
-        return lyapunov_increment(self.value_start, self.value_end)
-
-    @functools.cached_property
-    def peak(self) -> np.ndarray:
-        """Feasible starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
-        return ~self.infeasible & (self.lyapunov <= 0)
-
-    @functools.cached_property
-    def counted(self) -> np.ndarray:
-        """The starts that the verdict is about: neither infeasible nor in the peak."""
-        return ~self.infeasible & ~self.peak
-
-    @functools.cached_property
-    def violating(self) -> np.ndarray:
-        """Counted starts that break Eq. 19: not (L > 0 and Delta_n L < 0); NaN breaks it."""
-        holds = decreases(self.lyapunov, self.lyapunov_increment)
-        return self.counted & ~holds
-
     @property
     def outcome_names(self) -> np.ndarray:
         """The navigation outcome of every start as strings (goal, exit, collision, none)."""
@@ -344,17 +318,6 @@ class LyapunovAnalysis:
     @property
     def zones(self) -> list[Zone]:
         return self._zones[1]
-
-    @property
-    def stable(self) -> bool:
-        """Every counted start has L > 0 and Delta_n L < 0 (and some start is counted)."""
-        return bool(self.counted.any()) and not bool(self.violating.any())
-
-    @property
-    def verdict(self) -> str:
-        if not self.counted.any():
-            return "no counted starts"
-        return "stable" if self.stable else "unstable"
 
     @property
     def start_heading(self) -> np.ndarray:
@@ -506,24 +469,6 @@ class LyapunovAnalysis:
     def load(cls, folder: str | Path) -> LyapunovAnalysis:
         """Read a saved analysis (never unpickles); any problem raises AnalysisError."""
         return load_analysis(folder)
-
-
-def to_json(data: Any) -> str:
-    """``data`` as the JSON of analysis.json: NumPy numbers as numbers, NaN and infinities as
-    null (strict JSON has neither), indented, with a final newline."""
-    return json.dumps(_json_ready(data), indent=2, allow_nan=False) + "\n"
-
-
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    if isinstance(value, Mapping):
-        return {str(key): _json_ready(item) for key, item in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_json_ready(item) for item in value]
-    return value
 
 
 # -- loading ---------------------------------------------------------------------------------
@@ -983,9 +928,7 @@ def _random_start_check(
     )
     lyapunov = lyapunov_function(result.max_reward, out["value_start"])
     increment = lyapunov_increment(out["value_start"], out["value_end"])
-    peak = ~out["infeasible"] & (lyapunov <= 0)
-    holds = decreases(lyapunov, increment)
-    violating = ~out["infeasible"] & ~peak & ~holds
+    peak, _, violating = classify(out["infeasible"], lyapunov, increment)
     certificate = Certificate.from_counts(
         int(violating.sum()),
         count,

@@ -66,20 +66,20 @@ import jax
 import numpy as np
 import safetensors.numpy
 
-from lyapunav.agent import Agent, load_agent, package_versions, save_agent, to_json
+from lyapunav.agent import Agent, load_agent, package_versions, save_agent
 from lyapunav.ddpg import (
     DDPG,
-    OUTCOMES,
     STOP_REASONS,
     TRANSITION_WIDTH,
     StepLog,
     TrainState,
+    episode_end,
     limits_of,
     preset_networks,
     stop_reason,
 )
 from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
-from lyapunav.files import atomic_write, read_document, require_empty_folder, writing
+from lyapunav.files import atomic_write, read_document, require_empty_folder, to_json, writing
 from lyapunav.focus import DEFAULT_SHARE, focus_from_analysis, no_focus
 from lyapunav.lyapunov import LyapunovAnalysis, load_analysis
 from lyapunav.presets import Preset
@@ -388,7 +388,7 @@ def _csv_row(logs, row: int, index: int, total_steps: int, wall: float) -> list:
         f"{float(logs['episode_return'][row, index]):.6g}",
         f"{float(logs['average_return'][row, index]):.6g}",
         f"{float(logs['sigma'][row, index]):.6g}",
-        OUTCOMES[int(logs["outcome"][row, index])],
+        episode_end(int(logs["outcome"][row, index])),
         int(logs["reached_goal"][row, index]),
         f"{wall:.2f}",
         *[""] * len(STABILITY_COLUMNS),

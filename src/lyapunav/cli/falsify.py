@@ -13,8 +13,8 @@ from rich.table import Table
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
 from lyapunav.errors import LyapunavError
 from lyapunav.falsify import check_search, checked_budget, falsify
-from lyapunav.files import atomic_write
-from lyapunav.lyapunov import analyze, to_json
+from lyapunav.files import atomic_write, to_json
+from lyapunav.lyapunov import analyze
 from lyapunav.plots import save_figure
 from lyapunav.plots.trajectories import trajectories_figure
 from lyapunav.policies import resolve_scenario
