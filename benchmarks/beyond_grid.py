@@ -1,4 +1,4 @@
-"""Cost of the analysis beyond the grid, side by side in one run (issue 6's budgets).
+"""Cost of the analysis beyond the grid, side by side in one run.
 
 On the paper's grid (141 x 141 starts, n = 200) with an actor of the paper's size (Table 2:
 4-50-50-1, tanh x pi; random Glorot weights):

@@ -1,4 +1,4 @@
-"""Stability-guided training against unguided training, same seeds, same budget (issue 7).
+"""Stability-guided training against unguided training, same seeds, same budget.
 
 For each seed: train an agent for ``--initial-steps`` steps, then ``lyapunav improve`` it
 (``--rounds`` rounds of ``--steps`` steps for ``--improve-seeds`` agents each, focused on the

@@ -1,7 +1,7 @@
 """What a training preset reaches: train K seeds, then navigation outcomes from the 121 integer
 starts (x, y in 0..10, theta0 = 0) over 200 steps, for each seed's ``last`` and ``best`` agent.
 
-This is the measurement that chose the ``tuned`` preset (issue 3). Run, for example::
+This is the measurement that chose the ``tuned`` preset. Run, for example::
 
     python benchmarks/preset_outcomes.py --preset tuned --scenario paper --seeds 4
     python benchmarks/preset_outcomes.py --preset tuned --scenario open --seeds 4

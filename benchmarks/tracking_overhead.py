@@ -1,4 +1,4 @@
-"""The cost of stability tracking during training (issue 7), in one process.
+"""The cost of stability tracking during training, in one process.
 
 Trains the same agents (preset, scenario, seeds, steps) with the stability tracked every K
 episodes (a 0.5 m grid, n = 200, between chunks) and without, interleaved, after a warm-up run

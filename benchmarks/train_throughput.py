@@ -9,7 +9,7 @@ functional environment inside the compiled program. Compilation and SB3's first 
 not timed. Reported: environment steps per second (agent steps per second, summed over agents, for
 the population), the median of ``--repeats`` interleaved measurements, and the ratios to SB3.
 
-Targets (issue 3): one agent >= 10x SB3; a population of 16 >= 15x SB3 in agent steps per second.
+Targets: one agent >= 10x SB3; a population of 16 >= 15x SB3 in agent steps per second.
 
 Run: ``python benchmarks/train_throughput.py [--repeats 3] [--population 16] [--json out.json]``.
 PyTorch gets one thread (``--torch-threads``): on this 2-core machine that is SB3's fastest setting.

@@ -327,7 +327,7 @@ def test_best_is_the_highest_moving_average_over_a_full_window(trained):
     assert not leaves_equal(agent(state.best_actor, 0), agent(state.learner.actor, 0))
 
 
-# -- the trust region on the actor (agent.anchor_weight, issue 7) -----------------------------
+# -- the trust region on the actor (agent.anchor_weight) -----------------------------
 
 
 def _anchor_case(trainer):

@@ -8,6 +8,7 @@ the other tests never run.
 from __future__ import annotations
 
 import ast
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -253,3 +254,15 @@ def test_no_imports_inside_functions():
             if name.split(".")[0] not in OPTIONAL_DEPENDENCIES:
                 problems.append(f"{where}: imports {name} inside a function")
     assert not problems, "\n".join(problems)
+
+
+def test_no_project_history_in_the_code():
+    """Docstrings and comments say what and why; issue numbers belong to the tracker and git."""
+    files = [path for path in SOURCE.rglob("*") if path.suffix in (".py", ".toml", ".j2")]
+    found = [
+        f"{path.relative_to(SOURCE.parent)}:{number}: {line.strip()}"
+        for path in files
+        for number, line in enumerate(path.read_text("utf-8").splitlines(), start=1)
+        if re.search(r"\bissues? #?\d+", line, re.IGNORECASE)
+    ]
+    assert not found, "\n".join(found)

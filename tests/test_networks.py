@@ -115,7 +115,7 @@ def test_weight_mask_selects_kernels_only(params):
     assert all(mask[name]["kernel"] and not mask[name]["bias"] for name in critic)
 
 
-# -- the direction encoding (inputs.action_encoding = "direction", issue 7) --------------------
+# -- the direction encoding (inputs.action_encoding = "direction") --------------------
 
 
 @pytest.fixture(scope="module")

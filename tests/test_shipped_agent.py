@@ -1,4 +1,4 @@
-"""The stable agent shipped in agents/stable-direction (issue 7): what the README says of it holds.
+"""The stable agent shipped in agents/stable-direction: what the README says of it holds.
 
 It was trained with the ``direction`` preset and ``improve`` (README, Stability-guided training).
 This test reruns the paper's analysis on it (0.1 m grid, n = 200, theta0 = 0, the reward as the

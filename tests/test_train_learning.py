@@ -1,4 +1,4 @@
-"""The learning test: ``tuned`` learns to reach the goal on an obstacle-free map (issue 3).
+"""The learning test: ``tuned`` learns to reach the goal on an obstacle-free map.
 
 Starts: the 121 integer positions x, y in 0..10 with theta0 = 0; outcomes over 200 steps
 (:func:`lyapunav.simulate`). An untrained agent reaches the goal from few of them; after

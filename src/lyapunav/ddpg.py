@@ -212,7 +212,7 @@ NO_SNAPSHOT = np.iinfo(np.int32).max
 
 
 class Tracking(NamedTuple):
-    """Stability tracking (issue 7): the snapshot the host analyzes between chunks, and the
+    """Stability tracking: the snapshot the host analyzes between chunks, and the
     ``best-stable`` agent the host keeps (the program only takes snapshots)."""
 
     next_episode: jnp.ndarray  # int32: snapshot at the first episode end with episodes >= this

@@ -1,4 +1,4 @@
-"""Focused training starts: direct training to where an agent is not stable (issue 7).
+"""Focused training starts: direct training to where an agent is not stable.
 
 The paper suggests using the zones where the Lyapunov function does not decrease (Eq. 19) to
 direct further training. A :class:`StartFocus` is data in the training state: the *focus starts*

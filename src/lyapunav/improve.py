@@ -1,4 +1,4 @@
-"""Stability-guided training: alternate the Lyapunov analysis and focused retraining (issue 7).
+"""Stability-guided training: alternate the Lyapunov analysis and focused retraining.
 
 The paper suggests directing further training to the zones where the Lyapunov function does not
 decrease (Sec. 4). :func:`improve` does it in rounds. Each round
@@ -17,7 +17,7 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 
 The next round continues the best agent.
 
-**Decisions (retraining, measured on the paper's map, issue 7).** Episodes of the retraining are
+**Decisions (retraining, measured on the paper's map).** Episodes of the retraining are
 cut at the judging horizon plus 50 steps (``training.max_steps_per_episode``; 1,000 in Table 4):
 an agent that reaches the target hovers there until the cut, so 1,000-step episodes spend most of
 the budget hovering and start few episodes in the zones that need them (about 100 episodes in
@@ -28,7 +28,7 @@ From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%
 2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
 with 1,000-step episodes.
 
-**Decisions (fine-tuning a good agent, measured on the paper's map, issue 7).** From an agent with
+**Decisions (fine-tuning a good agent, measured on the paper's map).** From an agent with
 133 violating starts (goal 98.8%), free retraining makes things worse at once: as soon as learning
 starts, every tracked snapshot of 4 seeds had about 180 to 15,000 violating starts, also with the
 actor's learn rate at 1e-5 and the noise at 0.1, and no candidate beat the start. The actor follows
@@ -48,7 +48,7 @@ free seeds at the preset's 0.5). The snapshots are judged on the judging grid it
 retraining of the 133 agent tracked on a 0.25 m grid (29 violating starts there), no tracked
 snapshot beat the start. Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
 
-**What limits it: the actor's action encoding (issue 7).** With the paper's tanh x pi actor the
+**What limits it: the actor's action encoding.** With the paper's tanh x pi actor the
 hill climb stalled at 40 violating starts (from 133; weights 100, then 30), 37 of them first-step
 collisions on the sides of the blocks away from the target. Such an actor must steer into every
 island obstacle from some start at each clearance below one step (:mod:`lyapunav.networks`,

@@ -24,7 +24,7 @@ Grids are arrays indexed ``[iy, ix]`` (rows are y, as in an image with the origi
 Each start also gets ``goal_step``, the first step j at which s_j was within the goal radius while
 running (-1: never), from which the comparison takes its mean steps to goal.
 
-**Beyond the grid** (issue 6), each on request and each its own section of the result and of
+**Beyond the grid**, each on request and each its own section of the result and of
 analysis.json: the heading sweep (:mod:`lyapunav.headings`; the grids are then the worst case over
 the headings and the verdict is over all of them), the horizon profile (:mod:`lyapunav.horizon`,
 from the same rollout), the random-start certificate (:mod:`lyapunav.certificate`) and the

@@ -9,7 +9,7 @@ Layer names are the paper's, so the weights in an agent file read like MATLAB's 
 
 **Layer sizes.** The hidden widths are the paper's by default; a preset may widen them
 (``actor.hidden_units``, ``critic.hidden_units``): the 10-unit critic is the bottleneck of
-learning to go around obstacles (measured, issue 7). The sizes are saved in the agent file.
+learning to go around obstacles (measured). The sizes are saved in the agent file.
 
 Weights are initialized as MATLAB's ``fullyConnectedLayer`` does by default: Glorot (Xavier)
 uniform weights and zero biases.
@@ -19,7 +19,7 @@ Any continuous real-valued angle has winding number 0 around a loop, while the i
 loop around an obstacle has winding number 1: so on every curve at a clearance c around an island
 obstacle there is a start where such an actor steers straight at the obstacle, and for
 c < collision distance + V dt it collides on its first step. No ``angle`` actor is stable (Eq. 19)
-on all starts near an island (issue 7: the last violations of the guided agents are such first-step
+on all starts near an island (the last violations of the guided agents are such first-step
 collisions behind each block). The ``direction`` encoding escapes that: ActorFC3 has 2 outputs
 (u, v) and the steering direction is atan2(v, u), whose direction field may wind around an
 obstacle (its zero lies inside it); the critic reads the action as (cos U3, sin U3), continuous

@@ -116,7 +116,7 @@ def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]):
 
 
 def tracked(progress: dict[str, np.ndarray]) -> np.ndarray | None:
-    """The rows of a progress.csv where the stability was tracked (issue 7), or None."""
+    """The rows of a progress.csv where the stability was tracked, or None."""
     share = progress.get("violating_share")
     if share is None or not np.isfinite(share).any():
         return None

@@ -43,7 +43,7 @@ QUICK_STEPS = 150_000
 #: The starts of the trajectory figures (Figures 9 and 14), per axis of a lattice.
 TRAJECTORY_STARTS_PER_AXIS = 4
 DEFAULT_SEEDS = (0, 1)
-#: What each agent's analysis adds beyond the paper's grid (issue "beyond the grid"): the
+#: What each agent's analysis adds beyond the paper's grid: the
 #: horizon profile, a certificate from random starts and a counterexample search.
 BEYOND_THE_GRID = {"horizon_profile": True, "random_starts": 20_000, "counterexamples": 10_000}
 

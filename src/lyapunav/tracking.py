@@ -1,4 +1,4 @@
-"""Stability tracking during training and the ``best-stable`` agent (issue 7).
+"""Stability tracking during training and the ``best-stable`` agent.
 
 Every ``every`` episodes the training program keeps a snapshot of the weights at an episode's end
 (:class:`lyapunav.ddpg.Tracking`): at the first episode end at least ``every`` episodes after the
