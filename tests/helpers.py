@@ -6,6 +6,19 @@ import jax.numpy as jnp
 
 from lyapunav.policies import SteerToTarget
 
+#: A small, fast training configuration for ``lyapunav train`` (the command-line form of
+#: test_train_run.SMALL, so that they share one compiled trainer).
+SMALL_TRAINING = [
+    "--set",
+    "agent.experience_buffer_length=1000",
+    "--set",
+    "agent.mini_batch_size=16",
+    "--max-steps-per-episode",
+    "60",
+    "--chunk-steps",
+    "100",
+]
+
 
 class BrokenInBand:
     """Steers at the target, but returns ``bad`` (NaN or inf) where 6 < x < 8: finite at the

@@ -15,26 +15,13 @@ from pathlib import Path
 
 import pytest
 
+from helpers import SMALL_TRAINING
 from lyapunav.cli import main
 from lyapunav.errors import OutputError
 from lyapunav.files import atomic_write
 
-#: A small, fast training run (the configuration of test_train_cli.SMALL).
-TRAIN = [
-    "train",
-    "--steps",
-    "100",
-    "--set",
-    "agent.experience_buffer_length=1000",
-    "--set",
-    "agent.mini_batch_size=16",
-    "--max-steps-per-episode",
-    "60",
-    "--chunk-steps",
-    "100",
-    "--quiet",
-    "--no-tensorboard",
-]
+#: A small, fast training run.
+TRAIN = ["train", "--steps", "100", *SMALL_TRAINING, "--quiet", "--no-tensorboard"]
 
 
 @contextlib.contextmanager

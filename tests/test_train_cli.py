@@ -15,21 +15,12 @@ import pytest
 import safetensors.numpy
 
 import lyapunav
+from helpers import SMALL_TRAINING
 from lyapunav import training
 from lyapunav.cli import main
 from lyapunav.cli.common import Display
 
-#: The configuration of test_train_run.SMALL, so that both share one compiled trainer.
-SMALL = [
-    "--set",
-    "agent.experience_buffer_length=1000",
-    "--set",
-    "agent.mini_batch_size=16",
-    "--max-steps-per-episode",
-    "60",
-    "--chunk-steps",
-    "100",
-]
+SMALL = SMALL_TRAINING
 
 
 @pytest.fixture(autouse=True)
