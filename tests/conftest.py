@@ -31,6 +31,12 @@ def _session_compilation_cache() -> str | None:
 _CREATED_CACHE = _session_compilation_cache()
 
 
+def pytest_collection_modifyitems(config, items) -> None:
+    """The long learning tests first, so that the other cores run the rest meanwhile rather
+    than wait for them at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def pytest_unconfigure(config) -> None:
     if _CREATED_CACHE is not None:
         shutil.rmtree(_CREATED_CACHE, ignore_errors=True)
