@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from lyapunav import Scenario, analyze, dynamics
-from lyapunav.env import NavigationEnv
-from lyapunav.evaluate import _evaluate
-from lyapunav.lyapunov import grid_starts, start_grid
+from lyapunav.analysis.evaluate import _evaluate
+from lyapunav.analysis.lyapunov import grid_starts, start_grid
+from lyapunav.env.navigation import NavigationEnv
 from lyapunav.policies import MLPPolicy
 
 HORIZON = 200

@@ -9,7 +9,8 @@ On the paper's grid (141 x 141 starts, n = 200) with an actor of the paper's siz
 2. the horizon profile (Eq. 19 at every n <= 200, from the same rollout) against the analysis it
    comes from, at one heading and at 8: target at most +20%, a ratio of at most 1.20.
 
-Both the compiled evaluation (:func:`lyapunav.evaluate.evaluate_starts`, what the budgets are
+Both the compiled evaluation (:func:`lyapunav.analysis.evaluate.evaluate_starts`, what the budgets
+are
 about) and ``analyze()`` end to end (statistics and zones included) are timed, in interleaved
 rounds so that load drifts hit every variant alike; wall and CPU time (all threads of the
 process: the work done, less sensitive to other processes on a shared machine).
@@ -30,8 +31,8 @@ import jax
 import numpy as np
 
 from lyapunav import Scenario, analyze
-from lyapunav.evaluate import balanced_chunk, evaluate_starts
-from lyapunav.lyapunov import DEFAULT_CHUNK, grid_starts, start_grid
+from lyapunav.analysis.evaluate import balanced_chunk, evaluate_starts
+from lyapunav.analysis.lyapunov import DEFAULT_CHUNK, grid_starts, start_grid
 from lyapunav.policies import MLPPolicy
 
 HORIZON = 200

@@ -17,7 +17,7 @@ import numpy as np
 
 import lyapunav
 from lyapunav import Scenario, dynamics
-from lyapunav.env import NavigationEnv
+from lyapunav.env.navigation import NavigationEnv
 
 PAPER_SECONDS_PER_OBSERVATION = 1.9922e-4
 

@@ -24,13 +24,13 @@ import sys
 import time
 from pathlib import Path
 
-from lyapunav.ddpg import use_fast_cpu_settings
-from lyapunav.presets import parse_override
+from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.training.presets import parse_override
 
 
 def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float) -> dict:
     from lyapunav import load_agent
-    from lyapunav.improve import judge
+    from lyapunav.guided.improve import judge
 
     judged = judge(name, load_agent(agent_dir), 0.1, 200, folder)
     return {**judged.to_dict(), "environment_steps": steps, "wall_s": wall}
@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="guided")
     args = parser.parse_args(argv)
     use_fast_cpu_settings()
-    from lyapunav import training
-    from lyapunav.improve import improve
+    from lyapunav.guided.improve import improve
+    from lyapunav.training import run as training
 
     out = Path(args.out)
     overrides = dict(parse_override(text) for text in args.settings)

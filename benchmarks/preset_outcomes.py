@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 import lyapunav
-from lyapunav import Scenario, training
-from lyapunav.ddpg import use_fast_cpu_settings
-from lyapunav.presets import parse_override
+from lyapunav import Scenario
 from lyapunav.rollout import OUTCOMES
+from lyapunav.training import run as training
+from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.training.presets import parse_override
 
 
 def open_field() -> Scenario:

@@ -16,12 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from lyapunav.ddpg import use_fast_cpu_settings
+from lyapunav.training.ddpg import use_fast_cpu_settings
 
 
 def timed(steps: int, seeds: int, every: int, preset: str) -> tuple[float, int]:
-    from lyapunav import training
-    from lyapunav.tracking import TrackingSpec
+    from lyapunav.guided.tracking import TrackingSpec
+    from lyapunav.training import run as training
 
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()

@@ -29,8 +29,8 @@ import jax
 import numpy as np
 
 import lyapunav
-from lyapunav.ddpg import DDPG, use_fast_cpu_settings
-from lyapunav.presets import Preset
+from lyapunav.training.ddpg import DDPG, use_fast_cpu_settings
+from lyapunav.training.presets import Preset
 
 TARGET_SINGLE = 10.0
 TARGET_POPULATION = 15.0

@@ -3,13 +3,13 @@ compilation cache for the whole test session."""
 
 from __future__ import annotations
 
-import copy
 import os
 import shutil
 import tempfile
 
 import pytest
 
+from helpers import paper_data
 from lyapunav import Scenario
 
 
@@ -40,26 +40,6 @@ def pytest_collection_modifyitems(config, items) -> None:
 def pytest_unconfigure(config) -> None:
     if _CREATED_CACHE is not None:
         shutil.rmtree(_CREATED_CACHE, ignore_errors=True)
-
-
-def paper_data() -> dict:
-    """The paper scenario as plain data (what a TOML file holds), for building variants."""
-    return copy.deepcopy(Scenario.paper().to_dict())
-
-
-def small_data() -> dict:
-    """A 6 m x 6 m map: integer starts in 1..4, an obstacle at (3, 3), a wall along y = 0 (the
-    small scenario of the end-to-end tests)."""
-    data = paper_data()
-    data.update(name="small", area={"x": [0.0, 6.0], "y": [0.0, 6.0]})
-    data["target"] = {"x": 5.0, "y": 5.0, "theta": 0.0}
-    data["obstacles"] = {
-        "points": [[3.0, 3.0]],
-        "segment": [{"start": [0.0, 0.0], "end": [6.0, 0.0], "spacing": 0.5}],
-        "rectangle": [],
-    }
-    data["start"] = {"kind": "integer", "x": [1.0, 4.0], "y": [1.0, 4.0], "theta": [0.0, 6.28]}
-    return data
 
 
 @pytest.fixture

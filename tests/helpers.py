@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import copy
+from pathlib import Path
 
+import jax.numpy as jnp
+import numpy as np
+import safetensors.numpy
+
+from lyapunav import Scenario, load_agent
+from lyapunav.analysis.lyapunov import analyze
+from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.policies import SteerToTarget
+from lyapunav.training import run as training
+from lyapunav.training.presets import Preset
 
 #: A small, fast training configuration for ``lyapunav train`` (the command-line form of
 #: test_train_run.SMALL, so that they share one compiled trainer).
@@ -32,3 +42,87 @@ class BrokenInBand:
         bearing = self.steer.actor_apply(params, observation)
         in_band = (observation[..., 0] > 6.0) & (observation[..., 0] < 8.0)
         return jnp.where(in_band, params["bad"], bearing)
+
+
+def paper_data() -> dict:
+    """The paper scenario as plain data (what a TOML file holds), for building variants."""
+    return copy.deepcopy(Scenario.paper().to_dict())
+
+
+def small_data() -> dict:
+    """A 6 m x 6 m map: integer starts in 1..4, an obstacle at (3, 3), a wall along y = 0 (the
+    small scenario of the end-to-end tests)."""
+    data = paper_data()
+    data.update(name="small", area={"x": [0.0, 6.0], "y": [0.0, 6.0]})
+    data["target"] = {"x": 5.0, "y": 5.0, "theta": 0.0}
+    data["obstacles"] = {
+        "points": [[3.0, 3.0]],
+        "segment": [{"start": [0.0, 0.0], "end": [6.0, 0.0], "spacing": 0.5}],
+        "rectangle": [],
+    }
+    data["start"] = {"kind": "integer", "x": [1.0, 4.0], "y": [1.0, 4.0], "theta": [0.0, 6.28]}
+    return data
+
+
+SMALL = Scenario.from_dict(small_data(), source="small")
+
+
+#: Shared by every run here and in test_improve.py, so that they share compiled programs: the
+#: trainer (the same preset but for its limits, two seeds, chunks of 1,000 steps, which is what
+#: improve() uses) and the analysis (0.5 m grid, n = 60).
+SETTINGS = {
+    "agent.experience_buffer_length": 2000,
+    "agent.mini_batch_size": 32,
+    "training.max_steps_per_episode": 60,
+}
+SEEDS = 2
+CHUNK = training.DEFAULT_CHUNK_STEPS
+GRID_STEP = 0.5
+HORIZON = 60
+TRACKING = TrackingSpec(every=5, grid_step=GRID_STEP, horizon=HORIZON)
+
+
+def preset(steps: int) -> Preset:
+    return Preset.shipped("tuned").with_overrides({**SETTINGS, "training.max_total_steps": steps})
+
+
+def analysis_of(agent_dir: Path):
+    return analyze(load_agent(agent_dir), grid_step=GRID_STEP, horizon=HORIZON, progress=False)
+
+
+_UNDERTRAINED: dict[str, Path] = {}
+
+
+def undertrained(tmp_path_factory) -> tuple[Path, Path]:
+    """An agent trained for 1,000 steps only, and its analysis on the tracking grid (saved).
+
+    Built once per test session: test_improve.py improves this agent, so that its first round
+    focuses on this analysis (the same focus capacity: one compiled trainer).
+    """
+    if not _UNDERTRAINED:
+        root = tmp_path_factory.mktemp("undertrained")
+        result = training.train(
+            preset(1000),
+            SMALL,
+            out=root / "run",
+            seeds=SEEDS,
+            chunk_steps=CHUNK,
+            checkpoint_every=0,
+            tracking=TrackingSpec(every=0),
+            tensorboard=False,
+        )
+        agent = result.agent_dir(0, "last")
+        analysis_of(agent).save(root / "analysis")
+        _UNDERTRAINED.update(agent=agent, analysis=root / "analysis")
+    return _UNDERTRAINED["agent"], _UNDERTRAINED["analysis"]
+
+
+def weights(folder: Path) -> dict[str, np.ndarray]:
+    return safetensors.numpy.load_file(folder / "agent.safetensors")
+
+
+def same_weights(one: Path, other: Path) -> bool:
+    ours, theirs = weights(one), weights(other)
+    return ours.keys() == theirs.keys() and all(
+        np.array_equal(ours[name], theirs[name]) for name in ours
+    )

@@ -265,9 +265,9 @@ def test_direction_agents_round_trip(tmp_path, paper):
 
 
 def test_the_wide_preset_widens_the_critic_only():
-    from lyapunav.ddpg import DDPG
     from lyapunav.networks import parameter_count
-    from lyapunav.presets import Preset
+    from lyapunav.training.ddpg import DDPG
+    from lyapunav.training.presets import Preset
 
     trainer = DDPG(Preset.shipped("wide"), "paper")
     actor, critic = trainer.networks.init(jax.random.key(0))

@@ -266,3 +266,73 @@ def test_no_project_history_in_the_code():
         if re.search(r"\bissues? #?\d+", line, re.IGNORECASE)
     ]
     assert not found, "\n".join(found)
+
+
+#: The layers of DESIGN.md, lowest first: a module imports only from its own layer or below.
+#: A module is in the first layer whose prefix it has; the shared kernel is the modules at the top
+#: of the package (the package itself and ``__main__`` are the top, above the command line).
+LAYERS = (
+    ("kernel", ()),
+    ("env", ("lyapunav.env",)),
+    ("training", ("lyapunav.training",)),
+    ("analysis", ("lyapunav.analysis",)),
+    ("guided", ("lyapunav.guided",)),
+    ("plots", ("lyapunav.plots",)),
+    ("report", ("lyapunav.report",)),
+    ("reproduce", ("lyapunav.reproduce",)),
+    ("cli", ("lyapunav.cli",)),
+    ("package", ("lyapunav.__main__",)),
+)
+KERNEL = frozenset(
+    f"lyapunav.{name}"
+    for name in ("errors", "files", "version", "scenario", "dynamics", "networks", "agent")
+    + ("policies", "rollout", "trajectories", "scenario_spec", "markdown")
+)
+#: Upward imports that DESIGN.md names: the environment renders its frames with the map drawing.
+ALLOWED_UPWARD = frozenset({("lyapunav.env.navigation", "lyapunav.plots.maps")})
+MAX_LINES = 500
+
+
+def layer_of(module: str) -> int:
+    """The index in LAYERS of a module's layer; a new top-level module must be named in KERNEL."""
+    if module == PACKAGE:
+        return len(LAYERS) - 1
+    for index, (_, prefixes) in enumerate(LAYERS):
+        if any(module == prefix or module.startswith(prefix + ".") for prefix in prefixes):
+            return index
+    assert module in KERNEL, f"{module} is in no layer of DESIGN.md: add it to LAYERS or KERNEL"
+    return 0
+
+
+def test_every_module_has_a_layer():
+    for module in MODULES:
+        layer_of(module)
+    assert layer_of("lyapunav.rollout") < layer_of("lyapunav.env.navigation")
+    assert layer_of("lyapunav.guided.focus") > layer_of("lyapunav.training.run")
+    assert layer_of("lyapunav.cli.train") > layer_of("lyapunav.report.build")
+
+
+def test_no_import_from_a_lower_layer_to_a_higher_one():
+    problems = []
+    for module, (_, _, visitor) in PARSED.items():
+        for imp in visitor.imports:
+            if imp.target not in MODULES or (module, imp.target) in ALLOWED_UPWARD:
+                continue
+            if layer_of(imp.target) > layer_of(module):
+                below, above = LAYERS[layer_of(module)][0], LAYERS[layer_of(imp.target)][0]
+                problems.append(
+                    f"{imp.location}: {module} ({below}) imports {imp.target} ({above})"
+                )
+    assert not problems, "\n".join(problems)
+
+
+def test_no_file_over_500_lines():
+    lengths = {
+        path: len(path.read_text(encoding="utf-8").splitlines()) for path in MODULES.values()
+    }
+    problems = [
+        f"{path.relative_to(SOURCE.parents[1])}: {count} lines"
+        for path, count in lengths.items()
+        if count > MAX_LINES
+    ]
+    assert not problems, "\n".join(problems)

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import paper_data
+from helpers import paper_data
 from lyapunav import Scenario
 from lyapunav.errors import AgentFileError, AnalysisError
 from lyapunav.policies import (

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-from conftest import small_data
+from helpers import small_data
 from lyapunav import LyapunavError, Scenario
+from lyapunav.analysis.lyapunov import load_analysis
 from lyapunav.cli import main
-from lyapunav.lyapunov import load_analysis
-from lyapunav.report import read_study
+from lyapunav.report.build import read_study
 from lyapunav.reproduce import reproduce
 
 TINY = {

@@ -9,10 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import paper_data
-from helpers import BrokenInBand
+from helpers import BrokenInBand, paper_data
 from lyapunav import Scenario, dynamics, simulate
-from lyapunav.env import NavigationFunctional
+from lyapunav.env.navigation import NavigationFunctional
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.rollout import COLLISION, EXIT, NONE, closed_loop, trajectory_starts

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import paper_data
+from helpers import paper_data
 from lyapunav import Scenario, ScenarioError
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from lyapunav import load_agent
-from lyapunav.compare import NAVIGATION_THRESHOLD
-from lyapunav.lyapunov import analyze
+from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
+from lyapunav.analysis.lyapunov import analyze
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "stable-direction"
 
@@ -45,7 +45,7 @@ def test_the_shipped_agent_navigates_without_collisions(analysis):
 
 def test_the_shipped_agent_can_be_trained_further():
     """Its preset is a valid preset of this version (train --from and improve continue it)."""
-    from lyapunav.presets import Preset
+    from lyapunav.training.presets import Preset
 
     preset = Preset.from_dict(load_agent(AGENT).metadata["preset"])
     assert preset.inputs.action_encoding == "direction"

@@ -7,17 +7,12 @@ over Deep Deterministic Policy Gradient", Mathematics 2023, 11, 132.
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
 
 import gymnasium
 
 from lyapunav.errors import LyapunavError, ScenarioError
 from lyapunav.scenario import Scenario
-
-try:
-    __version__ = version("lyapunav")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
-    __version__ = "0.0.0"
+from lyapunav.version import __version__
 
 ENV_ID = "lyapunav/Navigation-v0"
 
@@ -33,17 +28,28 @@ _register()
 
 #: Imported on first use, so that ``import lyapunav`` stays light (JAX networks, training).
 _LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent": "lyapunav.agent"}
-_LAZY |= {"train": "lyapunav.training", "Preset": "lyapunav.presets"}
+_LAZY |= {"train": "lyapunav.training", "Preset": "lyapunav.training.presets"}
 _LAZY |= {
     "simulate": "lyapunav.rollout",
-    "analyze": "lyapunav.lyapunov",
-    "load_analysis": "lyapunav.lyapunov",
+    "analyze": "lyapunav.analysis.lyapunov",
+    "load_analysis": "lyapunav.analysis.lyapunov",
+}
+
+
+#: Modules reachable as attributes of the package, ``lyapunav.improve.improve(...)`` included.
+_MODULES = {"improve": "lyapunav.guided.improve"}
+_MODULES |= {
+    name: f"lyapunav.{name}"
+    for name in ("agent", "analysis", "dynamics", "env", "guided", "networks", "plots")
+    + ("policies", "report", "reproduce", "rollout", "scenario", "training")
 }
 
 
 def __getattr__(name: str):
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
+    if name in _MODULES:
+        return importlib.import_module(_MODULES[name])
     raise AttributeError(f"module 'lyapunav' has no attribute {name!r}")
 
 

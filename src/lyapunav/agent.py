@@ -15,7 +15,7 @@ weights file that does not belong to it.
 
 Training writes, per seed, ``<out>/seed-<k>/last`` (the agent at the end of training, what MATLAB's
 ``train`` returns) and ``<out>/seed-<k>/best`` (the agent at the highest moving-average return);
-see :mod:`lyapunav.training` for the whole run folder.
+see :mod:`lyapunav.training.run` for the whole run folder.
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ paper's Agents K and J came from two trainings of the same setup); both are simu
 same starts (Figures 9 and 14), analyzed on the paper's grid at n = 200 (Figures 10-19), with
 the horizon profile, a random-start certificate and a counterexample search beyond it, and
 compared (Sec. 3.3), and the report is written. The result is a study folder
-(:mod:`lyapunav.report`) with the training run inside::
+(:mod:`lyapunav.report.build`) with the training run inside::
 
-    <out>/training/             the training run (lyapunav.training): run.json, seed-<k>/...
+    <out>/training/             the training run (lyapunav.training.run): run.json, seed-<k>/...
     <out>/agents/seed-<k>/      each agent's analysis, figures and trajectories
     <out>/comparison.*, report.html, report.md, study.json, reproduce.json
 
@@ -29,14 +29,14 @@ from pathlib import Path
 from typing import Any
 
 from lyapunav.agent import load_agent
+from lyapunav.analysis.lyapunov import analyze
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
-from lyapunav.lyapunov import analyze
-from lyapunav.presets import Preset
-from lyapunav.report import save_study, write_report
+from lyapunav.report.build import save_study, write_report
 from lyapunav.rollout import simulate, trajectory_starts
 from lyapunav.scenario import Scenario
-from lyapunav.training import AGENT_KINDS, train
+from lyapunav.training.presets import Preset
+from lyapunav.training.run import AGENT_KINDS, train
 
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
 QUICK_STEPS = 150_000
@@ -84,7 +84,7 @@ def reproduce(
 
     ``agent``: which saved agent of each seed to judge, ``last`` (what MATLAB's training
     returns), ``best`` (by moving-average return) or ``best-stable`` (by the stability tracked
-    during training, :mod:`lyapunav.tracking`).
+    during training, :mod:`lyapunav.guided.tracking`).
     """
 
     if agent not in AGENT_KINDS:

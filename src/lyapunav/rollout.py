@@ -19,7 +19,7 @@ vehicle whose distance D was measured at q is still at least D - |p - q| away at
 block (each step moves the vehicle by V dt, Eqs. 4-5) are moved to the front of the batch and
 checked exactly, as one slice, at every step of the block with :func:`dynamics.obstacle_distance`;
 the others cannot collide and are not checked. The terminations are the same as checking every start
-at every step (tested against :class:`~lyapunav.env.NavigationFunctional`).
+at every step (tested against :class:`~lyapunav.env.navigation.NavigationFunctional`).
 
 **Horizon profile.** Given a :class:`Profile`, the same scan also follows the sign of
 Delta_j L = value(s_0) - value(s_j) (Eq. 19) at every step j = 1..n, per start, with running

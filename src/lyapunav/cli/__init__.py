@@ -11,10 +11,10 @@ import sys
 import typer
 from typer import exceptions as typer_exceptions
 
-from lyapunav import __version__
 from lyapunav.cli import analyze, compare, falsify, improve, reproduce, scenario, train
 from lyapunav.errors import LyapunavError
 from lyapunav.files import os_problem
+from lyapunav.version import __version__
 
 app = typer.Typer(
     name="lyapunav",

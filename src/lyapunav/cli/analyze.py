@@ -10,14 +10,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.certificate import checked_confidence
+from lyapunav.analysis.certificate import checked_confidence
+from lyapunav.analysis.falsify import checked_budget
+from lyapunav.analysis.headings import checked_headings, parse_headings
+from lyapunav.analysis.lyapunov import analyze, is_analysis_folder
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
 from lyapunav.cli.falsify import counterexample_table
 from lyapunav.errors import AnalysisError, LyapunavError
-from lyapunav.falsify import checked_budget
 from lyapunav.files import check_output_folder, replaced_folder
-from lyapunav.headings import checked_headings, parse_headings
-from lyapunav.lyapunov import analyze, is_analysis_folder
 from lyapunav.plots import (
     FIGURE_FORMATS,
     save_figure,

@@ -9,14 +9,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.compare import checked_names, compare
+from lyapunav.analysis.compare import checked_names, compare
 from lyapunav.errors import LyapunavError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import save_figure
 from lyapunav.plots.comparison import comparison_figure
-from lyapunav.report import save_study, write_report
+from lyapunav.report.build import save_study, write_report
+from lyapunav.report.study import made_by
 from lyapunav.scenario import Scenario
-from lyapunav.study import made_by
 
 console = Console()
 

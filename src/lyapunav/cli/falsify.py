@@ -10,11 +10,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.analysis.falsify import check_search, checked_budget, falsify
+from lyapunav.analysis.lyapunov import analyze
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
 from lyapunav.errors import LyapunavError
-from lyapunav.falsify import check_search, checked_budget, falsify
 from lyapunav.files import atomic_write, to_json
-from lyapunav.lyapunov import analyze
 from lyapunav.plots import save_figure
 from lyapunav.plots.trajectories import trajectories_figure
 from lyapunav.policies import resolve_scenario

@@ -10,10 +10,10 @@ from rich.console import Console
 from rich.table import Table
 
 from lyapunav.cli.common import Display
-from lyapunav.ddpg import use_fast_cpu_settings
-from lyapunav.improve import checked_judging, improve
-from lyapunav.presets import parse_override
-from lyapunav.tracking import TrackingSpec
+from lyapunav.guided.improve import checked_judging, improve
+from lyapunav.guided.tracking import TrackingSpec
+from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.training.presets import parse_override
 
 console = Console(stderr=True)
 

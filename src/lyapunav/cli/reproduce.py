@@ -8,13 +8,13 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from lyapunav.analysis.compare import compare_analyses
+from lyapunav.analysis.lyapunov import load_analysis
 from lyapunav.cli.common import Display
 from lyapunav.cli.compare import comparison_table
-from lyapunav.compare import compare_analyses
-from lyapunav.ddpg import use_fast_cpu_settings
-from lyapunav.lyapunov import load_analysis
-from lyapunav.report import read_study
+from lyapunav.report.build import read_study
 from lyapunav.reproduce import reproduce
+from lyapunav.training.ddpg import use_fast_cpu_settings
 
 console = Console(stderr=True)
 

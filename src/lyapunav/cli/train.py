@@ -11,13 +11,13 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav import training
 from lyapunav.cli.common import Display, console
-from lyapunav.ddpg import use_fast_cpu_settings
 from lyapunav.errors import PresetError, located
-from lyapunav.presets import Preset, PresetWarning, parse_override
-from lyapunav.tracking import TrackingSpec
-from lyapunav.training import RESUMABLE_FIELDS
+from lyapunav.guided.tracking import TrackingSpec
+from lyapunav.training import run as training
+from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.training.presets import Preset, PresetWarning, parse_override
+from lyapunav.training.run import RESUMABLE_FIELDS
 
 
 def _summary(result) -> Table:

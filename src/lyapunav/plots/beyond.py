@@ -1,12 +1,13 @@
 """Figures of the analysis beyond the grid: heading sweep, horizon profile, certificate and
-counterexamples (each a function of a :class:`~lyapunav.lyapunov.LyapunovAnalysis` with the
+counterexamples (each a function of a :class:`~lyapunav.analysis.lyapunov.LyapunovAnalysis` with the
 section; :data:`BEYOND_FIGURES` says which figure needs which section).
 
 - ``heading_worst``: per position, the worst Delta_n L over the start headings and the heading
-  that gives it (:mod:`lyapunav.headings`);
+  that gives it (:mod:`lyapunav.analysis.headings`);
 - ``heading_maps``: Delta_n L at each heading, one map per heading on a shared colour scale;
 - ``stable_horizon``: per position, the smallest n from which Delta L stays negative through the
-  horizon (:mod:`lyapunav.horizon`); ``holding_share``: the share of counted starts satisfying
+  horizon (:mod:`lyapunav.analysis.horizon`); ``holding_share``: the share of counted starts
+  satisfying
   Eq. 19 against n;
 - ``certificate``: the random starts of the certificate, holding or violating Eq. 19;
 - ``counterexamples``: the trajectories from the counterexamples found off the grid.
@@ -25,7 +26,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from lyapunav.horizon import NEVER, NOT_COUNTED
+from lyapunav.analysis.horizon import NEVER, NOT_COUNTED
 from lyapunav.plots.grids import colour_norm, interest_range, map_image
 from lyapunav.plots.maps import draw_scenario
 from lyapunav.plots.trajectories import trajectories_figure

@@ -1,0 +1,452 @@
+"""Stability-guided training: alternate the Lyapunov analysis and focused retraining.
+
+The paper suggests directing further training to the zones where the Lyapunov function does not
+decrease (Sec. 4). :func:`improve` does it in rounds. Each round
+
+1. analyzes the current agent on the judging grid (default the paper's, 0.1 m, n = 200);
+2. stops if it is stable and meets the navigation objectives (goal or exit from at least 90% of
+   the feasible starts, :data:`lyapunav.analysis.compare.NAVIGATION_THRESHOLD`);
+3. otherwise retrains it (:func:`lyapunav.training.run.train_from`), a share of the episodes
+starting
+   in the violation zones and at the collision starts of that analysis, for ``steps`` agent
+   steps per seed, several seeds at once: half of them (``anchored_share``, rounded up) within a
+   trust region around the best-stable agent (``agent.anchor_weight``), the others freely; every
+   seed's stability is tracked every 5 episodes on the judging grid itself (:data:`TRACK_EVERY`);
+4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
+   best agent seen so far: the fewest violating starts, then the most goal-or-exit starts
+   (the order of :mod:`lyapunav.guided.tracking`), the agent it started from included.
+
+The next round continues the best agent.
+
+**Decisions (retraining, measured on the paper's map).** Episodes of the retraining are
+cut at the judging horizon plus 50 steps (``training.max_steps_per_episode``; 1,000 in Table 4):
+an agent that reaches the target hovers there until the cut, so 1,000-step episodes spend most of
+the budget hovering and start few episodes in the zones that need them (about 100 episodes in
+50,000 steps). Learning waits for 10,000 transitions (``agent.warm_start_steps``; at most a
+fifth of the round's steps), so that the trained critic is not first fitted to a few hundred
+transitions. Both are overrides of the agent's preset, and ``overrides`` can set them otherwise.
+From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%), one round of
+2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
+with 1,000-step episodes.
+
+**Decisions (fine-tuning a good agent, measured on the paper's map).** From an agent with
+133 violating starts (goal 98.8%), free retraining makes things worse at once: as soon as learning
+starts, every tracked snapshot of 4 seeds had about 180 to 15,000 violating starts, also with the
+actor's learn rate at 1e-5 and the noise at 0.1, and no candidate beat the start. The actor follows
+the errors of a critic refitted to a fresh buffer. Hence the trust region, the actor's loss plus w
+mean((pi(s) - pi_a(s))^2) with pi_a the best-stable snapshot so far (it moves when a snapshot
+improves): with w = 100 (and the noise at 0.1) the same 4 seeds found 100, 123, 132 and 132 (w =
+10: 122, 127, 143 and 280; w = 30, from the 100 agent: 97 at best). Exploration still matters
+within the trust region: from an agent at 91, 2 anchored seeds per round reached 90 in 4 rounds
+with the noise at 0.1, and 86, 81, 80 in 3 rounds with the preset's 0.5; with each episode's noise
+starting from the noise's stationary distribution (:data:`ANCHORED_NOISE_START`) rather than at 0,
+the first round reached 77. The OU noise otherwise needs tens of steps to spread out, and the
+collisions in the zones come within the first few. A trust region around a poor agent learns too
+slowly (a deliberately undertrained agent did not improve), so half of the seeds retrain freely,
+with their preset's noise, and selection keeps whichever is better. With the noise at 0.1 for the
+free seeds too, an agent at 2,965 violating starts only reached 2,167 in 3 rounds (202 in 4 with
+free seeds at the preset's 0.5). The snapshots are judged on the judging grid itself: in a free
+retraining of the 133 agent tracked on a 0.25 m grid (29 violating starts there), no tracked
+snapshot beat the start. Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
+
+**What limits it: the actor's action encoding.** With the paper's tanh x pi actor the
+hill climb stalled at 40 violating starts (from 133; weights 100, then 30), 37 of them first-step
+collisions on the sides of the blocks away from the target. Such an actor must steer into every
+island obstacle from some start at each clearance below one step (:mod:`lyapunav.networks`,
+Action encoding), so only a grid that misses those starts can call it stable. With the
+``direction`` preset the same loop reached 29 (seed 1 of ``benchmarks/guided_training.py``) and
+then, with 4 seeds per round at weight 30, 15, 5 and 0 violating starts: a stable agent that
+reaches the goal from 99.3% of the feasible starts (``agents/stable-direction``).
+
+The result folder::
+
+    <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
+    <out>/round-<r>/training-anchored/   the retraining run within the trust region
+    <out>/round-<r>/training-free/       the retraining run without (lyapunav.training.run)
+    <out>/round-<r>/candidates/<seed-k-kind>/    the candidates' analyses
+    <out>/best/agent.*              the best agent, with the history in its metadata
+    <out>/best/analysis/            its analysis on the judging grid
+    <out>/improve.json              every round, every candidate, the choice and the wall times
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lyapunav.agent import Agent, load_agent, save_agent
+from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
+from lyapunav.analysis.lyapunov import analyze, check_grid_workload, checked_grid_step
+from lyapunav.errors import PresetError, located
+from lyapunav.files import atomic_write, require_empty_folder, to_json
+from lyapunav.guided.focus import DEFAULT_SHARE, check_share, focus_mask
+from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
+from lyapunav.rollout import checked_horizon
+from lyapunav.scenario import Scenario
+from lyapunav.training import run as training
+from lyapunav.training.presets import Preset
+
+FORMAT = "lyapunav-improve"
+FORMAT_VERSION = 1
+DEFAULT_ROUNDS = 3
+DEFAULT_STEPS = 50_000
+DEFAULT_SEEDS = 2
+#: Episodes between the tracked snapshots of a retraining (on the judging grid by default).
+TRACK_EVERY = 5
+#: The trust region of the retraining (``agent.anchor_weight``, see the Decisions).
+ANCHOR_WEIGHT = 100.0
+#: The share of each round's seeds that retrain within the trust region (rounded up).
+ANCHORED_SHARE = 0.5
+#: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
+ANCHORED_NOISE_START = "stationary"
+#: Steps after the judging horizon at which retraining episodes are cut.
+EPISODE_MARGIN = 50
+#: Transitions collected before the first gradient step of a retraining.
+WARM_START_STEPS = 10_000
+#: The candidates of a round, per seed.
+CANDIDATE_KINDS = ("best-stable", "last")
+
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class Judged:
+    """An agent and its analysis on the judging grid."""
+
+    name: str
+    agent: Agent
+    analysis: Any  # LyapunovAnalysis
+    metrics: StabilityMetrics
+
+    @property
+    def navigates(self) -> bool:
+        share = self.metrics.share(self.metrics.navigating)
+        return share is not None and share >= NAVIGATION_THRESHOLD
+
+    @property
+    def done(self) -> bool:
+        """Stable and meeting the navigation objectives: nothing left to improve."""
+        return self.analysis.stable and self.navigates
+
+    def better_than(self, other: Judged) -> bool:
+        """Fewer violating starts, then more goal-or-exit starts."""
+        mine, theirs = self.metrics, other.metrics
+        return mine.violating < theirs.violating or (
+            mine.violating == theirs.violating and mine.navigating > theirs.navigating
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        statistics = self.analysis.statistics
+        return {
+            "name": self.name,
+            "path": None if self.agent.path is None else str(self.agent.path),
+            "verdict": self.analysis.verdict,
+            "navigates": self.navigates,
+            "violating_area_m2": statistics["violating_area_m2"],
+            "zones": statistics["zones"],
+            **self.metrics.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class ImproveResult:
+    """What :func:`improve` reached."""
+
+    folder: Path
+    best: Judged
+    rounds: list[dict[str, Any]]
+    elapsed_s: float
+
+    @property
+    def agent_dir(self) -> Path:
+        return self.folder / "best"
+
+
+def judge(name: str, agent: Agent, grid_step: float, horizon: int, folder: Path) -> Judged:
+    """Analyze an agent on the judging grid and save the analysis in ``folder``."""
+    analysis = analyze(agent, grid_step=grid_step, horizon=horizon, progress=False)
+    analysis.save(folder)
+    episodes, steps = agent.metadata.get("episodes", 0), agent.metadata.get("steps", 0)
+    return Judged(name, agent, analysis, StabilityMetrics.of(analysis, episodes, steps))
+
+
+def _check(rounds: int, steps: int, seeds: int, seed: int) -> None:
+    for option, value in (("--rounds", rounds), ("--steps", steps), ("--seeds", seeds)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise PresetError(located("--seed", None, f"must be a whole number >= 0 (got {seed!r})"))
+    last = seed + (rounds + 1) * seeds - 1  # round r trains seeds seed + r * seeds onwards
+    if last >= 2**32:
+        problem = f"round {rounds} would train seed {last:,}, beyond 2**32 - 1"
+        raise PresetError(located("--seed", None, problem))
+
+
+def _check_trust_region(overrides, anchor_weight: float, anchored_share: float) -> None:
+    if "agent.anchor_weight" in (overrides or {}):
+        problem = "is set by --anchor-weight (the free seeds have none)"
+        raise PresetError(located("--set agent.anchor_weight", None, problem))
+    for option, value in (("--anchor-weight", anchor_weight), ("--anchored-share", anchored_share)):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise PresetError(located(option, None, f"must be a number (got {value!r})"))
+    if not 0 <= anchor_weight < math.inf:
+        problem = f"must be 0 (off) or a finite positive weight (got {anchor_weight!r})"
+        raise PresetError(located("--anchor-weight", None, problem))
+    if not 0 <= anchored_share <= 1:
+        problem = f"must be between 0 and 1 (got {anchored_share!r})"
+        raise PresetError(located("--anchored-share", None, problem))
+
+
+def checked_judging(
+    grid_step: Any, horizon: Any, scenario: Scenario | None = None
+) -> tuple[float, int]:
+    """``--grid-step`` and ``--horizon`` of the judging analysis, named so in the messages; with
+    the scenario, also against its area and the limits of the analysis."""
+    step = checked_grid_step(grid_step, scenario, "--grid-step")
+    horizon = checked_horizon(horizon, "--horizon")
+    if scenario is not None:
+        check_grid_workload(scenario, step, 1, horizon, name="--grid-step")
+    return step, horizon
+
+
+def _check_tracking(tracking: TrackingSpec, scenario: Scenario) -> None:
+    """The tracking analysis must run on the agent's map, within the limits of the analysis."""
+    if tracking.enabled:
+        step = checked_grid_step(tracking.grid_step, scenario, "--track-grid-step")
+        check_grid_workload(scenario, step, 1, tracking.horizon, name="--track-grid-step")
+
+
+def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str, seeds: int) -> None:
+    """The retraining's preset (the agent's, with the overrides) must resolve before a file is
+    written, since the first retraining starts only after the first analysis is saved."""
+    if "preset" not in agent.metadata:
+        raise PresetError(located(source, "preset", "has no training preset to retrain with"))
+    preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
+    preset = preset.with_overrides(overrides)
+    training.check_networks_fit(agent, preset, source)
+    training.check_memory(seeds, preset)
+
+
+def improve(
+    agent: Agent | str | Path,
+    *,
+    out: str | Path,
+    rounds: int = DEFAULT_ROUNDS,
+    steps: int = DEFAULT_STEPS,
+    focus_share: float = DEFAULT_SHARE,
+    seeds: int = DEFAULT_SEEDS,
+    seed: int = 0,
+    grid_step: float = 0.1,
+    horizon: int = 200,
+    overrides: dict[str, Any] | None = None,
+    anchor_weight: float = ANCHOR_WEIGHT,
+    anchored_share: float = ANCHORED_SHARE,
+    tracking: TrackingSpec | None = None,
+    progress: Callable | None = None,
+    log: Log | None = None,
+) -> ImproveResult:
+    """Alternate analysis and focused retraining until the agent is stable and navigates, or
+    ``rounds`` rounds pass; keep the best agent (see the module docstring).
+
+    ``steps``: agent steps per seed and round; ``seeds``: agents retrained per round (round r
+    uses seeds ``seed + r * seeds`` onwards); ``overrides``: preset keys for the retraining
+    (the agent's own preset otherwise); ``anchor_weight``: the trust region of a share
+    ``anchored_share`` of the seeds (:func:`retraining_runs`; 0: every seed free);
+    ``grid_step`` and ``horizon``: the judging analysis.
+    """
+    began = time.perf_counter()
+    _check(rounds, steps, seeds, seed)
+    _check_trust_region(overrides, anchor_weight, anchored_share)
+    check_share(focus_share)
+    grid_step, horizon = checked_judging(grid_step, horizon)
+    if tracking is None:  # every TRACK_EVERY episodes on the judging grid
+        tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
+    out = Path(out)
+    require_empty_folder(out, PresetError, "already exists and is not empty")
+    start = agent if isinstance(agent, Agent) else load_agent(agent)
+    checked_judging(grid_step, horizon, start.scenario)
+    _check_tracking(tracking, start.scenario)
+    source = str(start.path / "agent.json") if start.path else "the agent"
+    retraining = {
+        **retraining_overrides(horizon, steps, anchored=True),
+        **(overrides or {}),
+        "training.max_total_steps": steps,
+        "agent.anchor_weight": anchor_weight,
+    }
+    _check_retraining(start, retraining, source, seeds)
+    say = log or (lambda message: None)
+    best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis")
+    say(_line(best))
+    history: list[dict[str, Any]] = []
+    for round_number in range(1, rounds + 1):
+        folder = out / f"round-{round_number}"
+        if round_number > 1:
+            best.analysis.save(folder / "analysis")  # the analysis this round focuses on
+        if best.done:
+            say(f"round {round_number}: {best.name} is stable and navigates; done")
+            break
+        started = time.perf_counter()
+        plan = retraining_runs(seed + round_number * seeds, seeds, anchor_weight, anchored_share)
+        runs = [
+            training.train_from(
+                best.agent,
+                out=folder / f"training-{kind}",
+                focus=best.analysis,
+                focus_share=focus_share,
+                overrides={
+                    **retraining_overrides(horizon, steps, anchored=weight > 0),
+                    **(overrides or {}),
+                    "training.max_total_steps": steps,
+                    "agent.anchor_weight": weight,
+                },
+                seeds=run_seeds,
+                tracking=tracking,
+                tensorboard=False,
+                progress=progress,
+            )
+            for kind, weight, run_seeds in plan
+        ]
+        trained = time.perf_counter() - started
+        candidates = _candidates(runs, f"round-{round_number}", folder, grid_step, horizon)
+        chosen = best
+        for candidate in candidates:
+            say(_line(candidate))
+            if candidate.better_than(chosen):
+                chosen = candidate
+        history.append(
+            {
+                "round": round_number,
+                "continued": best.name,
+                "focus_starts": int(focus_mask(best.analysis).sum()),
+                "runs": [
+                    {"name": name, "anchor_weight": weight, "seeds": numbers}
+                    for name, weight, numbers in plan
+                ],
+                "candidates": [candidate.to_dict() for candidate in candidates],
+                "best": chosen.name,
+                "training_s": trained,
+                "round_s": time.perf_counter() - started,
+            }
+        )
+        best = chosen
+        say(f"round {round_number}: best so far {best.name}")
+    elapsed = time.perf_counter() - began
+    settings = {
+        "rounds": rounds,
+        "steps_per_round": steps,
+        "focus_share": focus_share,
+        "seeds_per_round": seeds,
+        "seed": seed,
+        "anchor_weight": anchor_weight,
+        "anchored_share": anchored_share,
+        "overrides": {**retraining_overrides(horizon, steps), **(overrides or {})},
+        "anchored_overrides": {
+            **retraining_overrides(horizon, steps, anchored=True),
+            **(overrides or {}),
+        },
+        "tracking": tracking.to_dict(),
+    }
+    _save(out, best, history, elapsed, settings)
+    return ImproveResult(out, best, history, elapsed)
+
+
+def retraining_runs(
+    first: int, seeds: int, anchor_weight: float, anchored_share: float = ANCHORED_SHARE
+) -> list[tuple[str, float, list[int]]]:
+    """The retraining runs of a round: (name, anchor weight, seeds). The first ``anchored_share``
+    of the seeds, rounded up, retrain within the trust region around the best-stable agent, the
+    others freely (the module's Decisions); with ``anchor_weight`` 0 every seed is free."""
+    numbers = list(range(first, first + seeds))
+    anchored = math.ceil(seeds * anchored_share) if anchor_weight > 0 else 0
+    runs = [("anchored", anchor_weight, numbers[:anchored]), ("free", 0.0, numbers[anchored:])]
+    return [run for run in runs if run[2]]
+
+
+def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> dict[str, Any]:
+    """The preset overrides of a retraining (the module's Decisions): the warm start is at most a
+    fifth of the retraining's steps; within the trust region an episode's noise starts from the
+    noise's stationary distribution (:data:`ANCHORED_NOISE_START`)."""
+    overrides: dict[str, Any] = {
+        "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
+        "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
+    }
+    if anchored:
+        overrides["agent.noise.episode_start"] = ANCHORED_NOISE_START
+    return overrides
+
+
+def _candidates(runs, name: str, folder: Path, grid_step: float, horizon: int) -> list[Judged]:
+    """Every new candidate of a round's retraining runs, judged on the judging grid."""
+    return [
+        judge(
+            f"{name}/seed-{status.seed}/{kind}",
+            load_agent(result.agent_dir(status.seed, kind)),
+            grid_step,
+            horizon,
+            folder / "candidates" / f"seed-{status.seed}-{kind}",
+        )
+        for result in runs
+        for status in result.agents
+        for kind in CANDIDATE_KINDS
+        if _new_candidate(status, kind)
+    ]
+
+
+def _new_candidate(status: Any, kind: str) -> bool:
+    """Whether a seed saved this kind of agent, other than the agent it started from (a
+    best-stable agent at episode 0 is the start: no tracked snapshot beat it)."""
+    if kind == "best-stable":
+        return status.best_stable is not None and status.best_stable.episode > 0
+    return True
+
+
+def _line(judged: Judged) -> str:
+    metrics = judged.metrics
+    return (
+        f"{judged.name}: {judged.analysis.verdict}, {metrics.violating} of {metrics.counted} "
+        f"counted starts violating; goal {_percent(metrics.share(metrics.goal))}, exit "
+        f"{_percent(metrics.share(metrics.exit))}, collision "
+        f"{_percent(metrics.share(metrics.collision))}"
+    )
+
+
+def _percent(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def _save(out: Path, best: Judged, history, elapsed: float, settings: dict[str, Any]) -> None:
+    metadata = {
+        key: value
+        for key, value in best.agent.metadata.items()
+        if key not in ("format", "format_version", "weights", "networks", "versions", "created")
+    }
+    metadata.update(
+        {
+            "scenario": best.agent.scenario,
+            "networks": best.agent.networks,
+            "kind": "improved",
+            "improved_from": best.name,
+            "judging": {**best.to_dict(), "grid_step": best.analysis.parameters["grid_step"]},
+        }
+    )
+    save_agent(out / "best", best.agent.actor_params, best.agent.critic_params, metadata)
+    best.analysis.save(out / "best" / "analysis")
+    document = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "settings": settings,
+        "judging": {
+            "grid_step": best.analysis.parameters["grid_step"],
+            "horizon": best.analysis.parameters["horizon"],
+        },
+        "rounds": history,
+        "best": best.to_dict(),
+        "stable": best.analysis.stable,
+        "navigates": best.navigates,
+        "elapsed_s": elapsed,
+    }
+    atomic_write(out / "improve.json", to_json(document))

@@ -1,0 +1,266 @@
+"""Stability tracking during training and the ``best-stable`` agent.
+
+Every ``every`` episodes the training program keeps a snapshot of the weights at an episode's end
+(:class:`lyapunav.training.ddpg.Tracking`): at the first episode end at least ``every`` episodes
+after the
+previous snapshot, once the host has analyzed that one (so a chunk holding many short episodes
+delays the next snapshot rather than skipping one), and not before the first gradient step (the
+weights are the start's until then). Between chunks the host runs the Lyapunov
+analysis of the snapshot on a coarse grid (default 0.5 m, n = 200; :func:`lyapunov.analyze`, the
+very function a separate analysis runs, on the weights where they lie, on the device) and logs
+what it found:
+
+- ``violating_share``: the counted starts that break Eq. 19, over the counted starts;
+- ``worst_delta_l``: the largest Delta_n L over the counted starts;
+- ``goal_share``, ``exit_share``, ``collision_share``: the navigation outcomes over the feasible
+  starts (SPEC.md, Lyapunov analysis).
+
+The ``best-stable`` agent is the tracked snapshot with the fewest violating starts, ties broken by
+the most starts that reach the goal or exit; an earlier snapshot wins a full tie. MATLAB returns
+only the last agent, and the paper shows why that is not enough: neither of its agents was both
+stable and navigating.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lyapunav.analysis.lyapunov import analyze
+from lyapunav.errors import PresetError, located
+from lyapunav.policies import NonFiniteActionError
+from lyapunav.rollout import MAX_HORIZON
+from lyapunav.scenario import Scenario
+from lyapunav.training.ddpg import NO_SNAPSHOT, Tracking
+
+DEFAULT_EVERY = 50
+DEFAULT_GRID_STEP = 0.5
+DEFAULT_HORIZON = 200
+#: The columns the tracking adds to progress.csv (empty on the rows of untracked episodes).
+COLUMNS = ("violating_share", "worst_delta_l", "goal_share", "exit_share", "collision_share")
+
+
+@dataclass(frozen=True)
+class TrackingSpec:
+    """How often and how finely the stability is tracked; ``every = 0`` switches it off."""
+
+    every: int = DEFAULT_EVERY
+    grid_step: float = DEFAULT_GRID_STEP
+    horizon: int = DEFAULT_HORIZON
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 0:
+            problem = f"must be 0 (off) or a positive number of episodes (got {self.every!r})"
+            raise PresetError(located("--track-every", None, problem))
+        step = self.grid_step
+        if isinstance(step, bool) or not isinstance(step, int | float) or not 0 < step < math.inf:
+            problem = f"must be a positive number of m (got {step!r})"
+            raise PresetError(located("--track-grid-step", None, problem))
+        horizon = self.horizon
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            problem = f"must be a positive number of steps (got {horizon!r})"
+            raise PresetError(located("--track-horizon", None, problem))
+        if horizon > MAX_HORIZON:
+            problem = f"must be at most {MAX_HORIZON:,} steps (got {horizon:,})"
+            raise PresetError(located("--track-horizon", None, problem))
+
+    @property
+    def enabled(self) -> bool:
+        return self.every > 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> TrackingSpec:
+        if data is None:  # a run written before tracking existed
+            return cls(every=0)
+        return cls(int(data["every"]), float(data["grid_step"]), int(data["horizon"]))
+
+
+@dataclass(frozen=True)
+class StabilityMetrics:
+    """What one tracked snapshot reached on the tracking grid."""
+
+    episode: int
+    total_steps: int
+    counted: int
+    violating: int
+    feasible: int
+    goal: int
+    exit: int
+    collision: int
+    worst_delta_l: float | None
+
+    @property
+    def navigating(self) -> int:
+        """Feasible starts that reach the goal or exit without collision."""
+        return self.goal + self.exit
+
+    @property
+    def violating_share(self) -> float | None:
+        return self.violating / self.counted if self.counted else None
+
+    def share(self, count: int) -> float | None:
+        return count / self.feasible if self.feasible else None
+
+    def values(self) -> dict[str, float | None]:
+        """The logged metrics (:data:`COLUMNS`)."""
+        return {
+            "violating_share": self.violating_share,
+            "worst_delta_l": self.worst_delta_l,
+            "goal_share": self.share(self.goal),
+            "exit_share": self.share(self.exit),
+            "collision_share": self.share(self.collision),
+        }
+
+    def cells(self) -> list[str]:
+        """The progress.csv cells of :data:`COLUMNS`."""
+        return ["" if value is None else f"{value:.6g}" for value in self.values().values()]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), **self.values(), "navigating": self.navigating}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StabilityMetrics:
+        fields = cls.__dataclass_fields__
+        return cls(**{name: data[name] for name in fields})
+
+    @classmethod
+    def of(cls, analysis: Any, episode: int, total_steps: int) -> StabilityMetrics:
+        """The metrics of an analysis (:class:`~lyapunav.analysis.lyapunov.LyapunovAnalysis`)."""
+        statistics = analysis.statistics
+        outcomes = statistics["outcomes_all_feasible"]
+        return cls(
+            episode=int(episode),
+            total_steps=int(total_steps),
+            counted=int(statistics["counted"]),
+            violating=int(statistics["violating"]),
+            feasible=int(sum(outcomes.values())),
+            goal=int(outcomes["goal"]),
+            exit=int(outcomes["exit"]),
+            collision=int(outcomes["collision"]),
+            worst_delta_l=statistics["lyapunov_increment"]["max"]["value"],
+        )
+
+
+def better(violating: np.ndarray, navigating: np.ndarray, best_violating, best_navigating):
+    """The best-stable order: fewer violating starts, then more goal-or-exit starts."""
+    return (violating < best_violating) | (
+        (violating == best_violating) & (navigating > best_navigating)
+    )
+
+
+class TrackedActor:
+    """One population member's snapshot as a compiled policy: the weights stay on the device."""
+
+    def __init__(self, networks: Any, scenario: Scenario, actor: Any, critic: Any):
+        self.actor_apply = networks.actor_apply
+        self.critic_apply = networks.critic_apply
+        self.actor_params = actor
+        self.critic_params = critic
+        self.scenario = scenario
+
+
+def member(tree: Any, index: int) -> Any:
+    """One member of a population's pytree (sliced on the device)."""
+    return jax.tree_util.tree_map(lambda leaf: leaf[index], tree)
+
+
+def analyze_snapshot(policy: Any, scenario: Scenario, spec: TrackingSpec) -> Any:
+    """The tracking analysis: :func:`lyapunov.analyze` on the tracking grid."""
+
+    return analyze(policy, scenario, grid_step=spec.grid_step, horizon=spec.horizon, progress=False)
+
+
+def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> StabilityMetrics | None:
+    """The metrics of a snapshot, or None (with a warning) when its actor returned NaN or inf
+    (a diverged update): such a snapshot has no outcome to count, so it is skipped (not a
+    best-stable candidate, empty cells in progress.csv) and the training goes on."""
+    try:
+        analysis = analyze_snapshot(policy, scenario, spec)
+    except NonFiniteActionError as exc:
+        warnings.warn(
+            f"stability tracking skipped the snapshot of episode {int(episode)}: {exc}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    return StabilityMetrics.of(analysis, episode, total_steps)
+
+
+@jax.jit
+def _update(tracking: Tracking, done, violating, navigating, next_episode) -> Tracking:
+    """Consume the analyzed snapshots (``done``) and keep the better ones as best-stable."""
+    improved = done & better(
+        violating, navigating, tracking.best_violating, tracking.best_navigating
+    )
+
+    def pick(new, old):
+        shape = (-1,) + (1,) * (new.ndim - 1)
+        return jnp.where(improved.reshape(shape), new, old)
+
+    return tracking._replace(
+        next_episode=jnp.where(done, next_episode, tracking.next_episode),
+        episode=jnp.where(done, -1, tracking.episode),
+        best_actor=jax.tree_util.tree_map(pick, tracking.actor, tracking.best_actor),
+        best_critic=jax.tree_util.tree_map(pick, tracking.critic, tracking.best_critic),
+        best_violating=jnp.where(improved, violating, tracking.best_violating),
+        best_navigating=jnp.where(improved, navigating, tracking.best_navigating),
+        best_episode=jnp.where(improved, tracking.episode, tracking.best_episode),
+    )
+
+
+def track(
+    tracking: Tracking, networks: Any, scenario: Scenario, spec: TrackingSpec
+) -> tuple[Tracking, dict[int, StabilityMetrics], set[int]]:
+    """Analyze the waiting snapshots of a population; returns the updated tracking state, the
+    metrics per member index, and the members whose best-stable agent improved."""
+    waiting = np.asarray(tracking.episode)
+    members = [int(index) for index in np.flatnonzero(waiting >= 0)]
+    if not members:
+        return tracking, {}, set()
+    steps = np.asarray(tracking.total_steps)
+    size = waiting.shape[0]
+    done = np.zeros(size, bool)
+    violating = np.full(size, NO_SNAPSHOT, np.int32)
+    navigating = np.full(size, -1, np.int32)
+    metrics = {}
+    for index in members:
+        policy = TrackedActor(
+            networks, scenario, member(tracking.actor, index), member(tracking.critic, index)
+        )
+        found = _snapshot_metrics(policy, scenario, spec, waiting[index], steps[index])
+        done[index] = True  # a skipped snapshot is consumed too, never better than any
+        if found is not None:
+            metrics[index] = found
+            violating[index] = found.violating
+            navigating[index] = found.navigating
+    before = np.asarray(tracking.best_episode)
+    next_episode = np.where(done, waiting + spec.every, NO_SNAPSHOT).astype(np.int32)
+    updated = _update(tracking, done, violating, navigating, next_episode)
+    improved = {int(i) for i in np.flatnonzero(np.asarray(updated.best_episode) != before)}
+    return updated, metrics, improved
+
+
+def arm(tracking: Tracking, spec: TrackingSpec, episodes: np.ndarray) -> Tracking:
+    """Ask for the next snapshot ``spec.every`` episodes after ``episodes`` (off when disabled)."""
+    if not spec.enabled:
+        next_episode = np.full_like(np.asarray(episodes), NO_SNAPSHOT)
+    else:
+        next_episode = np.asarray(episodes) + spec.every
+    return tracking._replace(next_episode=jnp.asarray(next_episode, jnp.int32))
+
+
+def request_now(tracking: Tracking, episodes: np.ndarray, total_steps: np.ndarray) -> Tracking:
+    """A snapshot of the current weights (the start of a run that continues an agent)."""
+    return tracking._replace(
+        episode=jnp.asarray(episodes, jnp.int32),
+        total_steps=jnp.asarray(total_steps, jnp.int32),
+    )

@@ -1,0 +1,1 @@
+"""A study folder rendered as ``report.html`` (Jinja2 templates, autoescaped) and ``report.md``."""

@@ -1,0 +1,202 @@
+"""Study folders: the manifest ``study.json`` and the saved results it names.
+
+A *study* is a folder with a manifest, ``study.json``, naming the agents and, for each, its
+saved analysis, trajectories and training progress; :mod:`lyapunav.report.build` builds the reports
+from these files alone. Every path in the manifest is relative to the study folder and must lie
+inside it (no absolute path, no ``..`` or symbolic link leading out), and the agents' names are
+distinct, since the report finds each agent's results and figures by name.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lyapunav.analysis.lyapunov import LyapunovAnalysis
+from lyapunav.errors import LyapunavError, located
+from lyapunav.files import atomic_path, atomic_write, inside, read_document, read_marker
+from lyapunav.rollout import Trajectories
+from lyapunav.scenario import Scenario
+
+STUDY_FORMAT = "lyapunav-study"
+STUDY_VERSION = 1
+STUDY_NAME = "study.json"
+#: The paths of an agent's entry in study.json, each relative to the study folder.
+PATH_KEYS = ("analysis", "trajectories", "progress", "agent")
+
+
+class ReportError(LyapunavError):
+    """A study folder cannot be reported on (missing or damaged manifest or results)."""
+
+
+# -- the study manifest ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StudyAgent:
+    """One agent of a study: where its results are, relative to the study folder."""
+
+    name: str
+    analysis: str  # folder with analysis.json + analysis.npz
+    trajectories: str | None = None  # trajectories.npz
+    progress: str | None = None  # progress.csv of its training
+    agent: str | None = None  # the agent folder, if any
+
+    def to_dict(self) -> dict[str, Any]:
+        return {key: value for key, value in self.__dict__.items()}
+
+
+def write_study(folder: str | Path, agents: list[StudyAgent], parameters: dict[str, Any]) -> Path:
+    """Write ``study.json`` (atomically); its agents must be valid as :func:`read_study` reads
+    them (distinct names, paths inside the folder)."""
+    _check_agents(Path(folder), agents)
+    document = {
+        "format": STUDY_FORMAT,
+        "format_version": STUDY_VERSION,
+        "parameters": parameters,
+        "agents": [agent.to_dict() for agent in agents],
+    }
+    return atomic_write(Path(folder) / STUDY_NAME, json.dumps(document, indent=2) + "\n")
+
+
+def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
+    """The agents and parameters of a study folder; problems raise :class:`ReportError`."""
+    path = Path(folder) / STUDY_NAME
+    document = read_document(
+        path, STUDY_FORMAT, {STUDY_VERSION}, ReportError, "missing: not a study folder"
+    )
+    entries = document.get("agents")
+    if not isinstance(entries, list) or not entries:
+        raise ReportError(located(path, "agents", "must be a non-empty list"))
+    agents = []
+    for index, entry in enumerate(entries):
+        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+            raise ReportError(located(path, f"agents[{index}].name", "missing"))
+        if not isinstance(entry.get("analysis"), str):
+            raise ReportError(located(path, f"agents[{index}].analysis", "missing"))
+        known = {key: entry.get(key) for key in StudyAgent.__dataclass_fields__}
+        agents.append(StudyAgent(**known))
+    _check_agents(Path(folder), agents)
+    return agents, document.get("parameters", {})
+
+
+def made_by(folder: str | Path, command: str) -> bool:
+    """Whether ``folder`` is a study written by the command ``command`` (its study.json says
+    so): the earlier result that the command may replace whole."""
+    document = read_marker(folder, STUDY_NAME, STUDY_FORMAT)
+    parameters = document.get("parameters") if document else None
+    return isinstance(parameters, dict) and parameters.get("command") == command
+
+
+def _check_agents(folder: Path, agents: Sequence[StudyAgent]) -> None:
+    """Distinct names (the report finds each agent's results by name) and every path inside the
+    study folder (the report reads there and draws figures beside them); else ReportError."""
+    source = folder / STUDY_NAME
+    names: set[str] = set()
+    for index, agent in enumerate(agents):
+        if agent.name in names:
+            problem = f"{agent.name!r} is the name of an earlier agent; names must be distinct"
+            raise ReportError(located(source, f"agents[{index}].name", problem))
+        names.add(agent.name)
+        for key in PATH_KEYS:
+            value = getattr(agent, key)
+            if value is not None:
+                inside(folder, value, ReportError, source, f"agents[{index}].{key}")
+
+
+def slug(name: str) -> str:
+    """A folder name for an agent name: 'seed-0/last' -> 'seed-0-last'."""
+    cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip("-.")
+    return cleaned or "agent"
+
+
+def folder_names(names: Sequence[str]) -> list[str]:
+    """A distinct folder name per agent name: its :func:`slug`, with '_' added on a clash."""
+    used: list[str] = []
+    for name in names:
+        stem = slug(name)
+        while stem in used:
+            stem += "_"
+        used.append(stem)
+    return used
+
+
+def save_study(
+    folder: str | Path,
+    analyses: dict[str, LyapunovAnalysis],
+    parameters: dict[str, Any],
+    trajectories: dict[str, Trajectories] | None = None,
+    progress: dict[str, Path] | None = None,
+    agents: dict[str, Path] | None = None,
+) -> list[StudyAgent]:
+    """Save a study: each analysis (and trajectories, training progress) under
+    ``agents/NAME/``, and the manifest ``study.json``; :func:`write_report` then builds the
+    report from these files alone."""
+    folder = Path(folder)
+    entries = []
+    for stem, (name, result) in zip(folder_names(list(analyses)), analyses.items(), strict=True):
+        base = Path("agents") / stem
+        result.save(folder / base)
+        entry = {"name": name, "analysis": base.as_posix()}
+        if trajectories and name in trajectories:
+            save_trajectories(trajectories[name], folder / base / "trajectories.npz")
+            entry["trajectories"] = (base / "trajectories.npz").as_posix()
+        if progress and name in progress:
+            atomic_write(folder / base / "progress.csv", Path(progress[name]).read_bytes())
+            entry["progress"] = (base / "progress.csv").as_posix()
+        if agents and name in agents:
+            entry["agent"] = str(agents[name])
+        entries.append(StudyAgent(**entry))
+    write_study(folder, entries, parameters)
+    return entries
+
+
+# -- trajectories on disk ------------------------------------------------------------------
+
+
+def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
+    """Write trajectories as ``.npz`` (no pickles), atomically."""
+    with atomic_path(path) as temporary, open(temporary, "wb") as handle:
+        np.savez_compressed(handle, **trajectories.to_arrays())
+    return Path(path)
+
+
+def load_trajectories(path: str | Path, scenario: Scenario) -> Trajectories:
+    """Read trajectories saved by :func:`save_trajectories`."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+        return Trajectories.from_arrays(scenario, arrays)
+    except FileNotFoundError:
+        raise ReportError(located(path, None, "missing")) from None
+    except (KeyError, ValueError, IndexError, OSError) as exc:
+        raise ReportError(located(path, None, f"not a trajectories file ({exc})")) from None
+
+
+# -- training progress -----------------------------------------------------------------------
+
+
+def read_progress(path: str | Path) -> dict[str, np.ndarray]:
+    """The columns of a ``progress.csv`` (numbers), keyed by header."""
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+    except FileNotFoundError:
+        raise ReportError(located(path, None, "missing")) from None
+    if not rows:
+        return {}
+    columns: dict[str, list[float]] = {key: [] for key in rows[0]}
+    for row in rows:
+        for key in columns:
+            try:
+                columns[key].append(float(row[key]))
+            except (TypeError, ValueError):
+                columns[key].append(math.nan)
+    return {key: np.asarray(values) for key, values in columns.items()}

@@ -1,0 +1,242 @@
+"""``lyapunav improve``: rounds of analysis and focused retraining keep the best agent and
+improve a deliberately undertrained one; improve.json and OUT/best hold what they found."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from helpers import GRID_STEP, HORIZON, SEEDS, SMALL, TRACKING, same_weights, undertrained
+from lyapunav import load_agent, load_analysis
+from lyapunav.cli import main
+from lyapunav.errors import LyapunavError, PresetError
+from lyapunav.guided.focus import focus_mask
+from lyapunav.guided.improve import (
+    ANCHOR_WEIGHT,
+    ANCHORED_NOISE_START,
+    CANDIDATE_KINDS,
+    improve,
+    retraining_runs,
+)
+from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
+
+ROUNDS = 2
+#: Agent steps per seed and round: a few chunks of the shared trainer (cheap once compiled).
+STEPS = 6000
+
+
+@pytest.fixture(scope="module")
+def start(tmp_path_factory) -> Path:
+    """An agent trained for 1,000 steps only: far from stable (shared with test_tracking.py)."""
+    return undertrained(tmp_path_factory)[0]
+
+
+@pytest.fixture(scope="module")
+def improved(start, tmp_path_factory):
+    out = tmp_path_factory.mktemp("improve") / "out"
+    lines: list[str] = []
+    result = improve(
+        start,
+        out=out,
+        rounds=ROUNDS,
+        steps=STEPS,
+        seeds=SEEDS,
+        grid_step=GRID_STEP,
+        horizon=HORIZON,
+        tracking=TRACKING,
+        log=lines.append,
+    )
+    return result, out, json.loads((out / "improve.json").read_text()), lines
+
+
+def violating(folder: Path) -> int:
+    return int(load_analysis(folder).statistics["violating"])
+
+
+def key(entry: dict) -> tuple[int, int]:
+    """The order improve keeps the best by: fewest violating, then most goal-or-exit starts."""
+    return entry["violating"], -entry["navigating"]
+
+
+def test_improve_reduces_the_violating_starts_of_an_undertrained_agent(improved):
+    result, out, document, _ = improved
+    before = violating(out / "round-1" / "analysis")  # the start agent on the judging grid
+    assert before > 0
+    assert document["best"]["violating"] < before
+    assert result.best.metrics.violating == document["best"]["violating"]
+    assert result.best.name != "start"
+
+
+def test_improve_json_lists_every_round_and_its_candidates(improved, start):
+    result, out, document, lines = improved
+    noise = load_agent(start).metadata["preset"]["agent"]["noise"]
+    assert document["format"] == "lyapunav-improve"
+    assert document["settings"]["rounds"] == ROUNDS
+    assert document["settings"]["steps_per_round"] == STEPS
+    assert document["settings"]["seeds_per_round"] == SEEDS
+    assert document["judging"] == {"grid_step": GRID_STEP, "horizon": HORIZON}
+    rounds = document["rounds"]
+    assert [entry["round"] for entry in rounds] == list(range(1, ROUNDS + 1))
+    start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
+    best = {"name": "start", **start}
+    for entry in rounds:
+        number = entry["round"]
+        folder = out / f"round-{number}"
+        assert entry["continued"] == best["name"]
+        focused_on = load_analysis(folder / "analysis")  # the agent it continued, judged
+        assert focused_on.statistics["violating"] == best["violating"]
+        assert entry["focus_starts"] == int(focus_mask(focused_on).sum()) > 0
+        seeds = {number * SEEDS + index for index in range(SEEDS)}
+        # the first half of the seeds (rounded up) retrain within the trust region, the rest free
+        first = sorted(seeds)[: (SEEDS + 1) // 2]
+        assert entry["runs"] == [
+            {"name": "anchored", "anchor_weight": ANCHOR_WEIGHT, "seeds": first},
+            {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
+        ]
+        run_of = {f"seed-{n}": run["name"] for run in entry["runs"] for n in run["seeds"]}
+        for run in entry["runs"]:  # each run trained with its own anchor weight and noise
+            preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
+            assert preset["preset"]["agent"]["anchor_weight"] == run["anchor_weight"]
+            episode_start = "mean" if run["name"] == "free" else ANCHORED_NOISE_START
+            assert preset["preset"]["agent"]["noise"] == {**noise, "episode_start": episode_start}
+        names = [candidate["name"] for candidate in entry["candidates"]]
+        assert len(names) == len(set(names))
+        for seed in seeds:  # every seed's last agent is a candidate
+            assert f"round-{number}/seed-{seed}/last" in names
+        for candidate in entry["candidates"]:
+            _, seed, kind = candidate["name"].split("/")
+            assert int(seed.removeprefix("seed-")) in seeds and kind in CANDIDATE_KINDS
+            judged = folder / "candidates" / f"{seed}-{kind}"
+            assert violating(judged) == candidate["violating"]
+            assert Path(candidate["path"]) == folder / f"training-{run_of[seed]}" / seed / kind
+            assert candidate["navigating"] == candidate["goal"] + candidate["exit"]
+        # the round keeps the better of what it continued and its candidates (earlier on a tie)
+        for candidate in entry["candidates"]:
+            if key(candidate) < key(best):
+                best = candidate
+        assert entry["best"] == best["name"]
+    assert document["best"]["name"] == best["name"] == result.best.name
+    assert document["best"]["violating"] == best["violating"]
+    assert any(line.startswith("start: ") for line in lines)
+    assert f"round {ROUNDS}: best so far {best['name']}" in lines
+
+
+def test_the_best_agent_and_its_analysis_are_saved(improved):
+    result, out, document, _ = improved
+    best = document["best"]
+    agent = load_agent(out / "best")
+    assert agent.scenario.to_dict() == SMALL.to_dict()
+    assert agent.metadata["kind"] == "improved"
+    assert agent.metadata["improved_from"] == best["name"]
+    assert agent.metadata["judging"]["violating"] == best["violating"]
+    assert same_weights(out / "best", Path(best["path"]))
+    analysis = load_analysis(out / "best" / "analysis")
+    assert analysis.parameters["grid_step"] == GRID_STEP
+    assert analysis.parameters["horizon"] == HORIZON
+    assert analysis.verdict == best["verdict"] and analysis.stable == document["stable"]
+    source = load_agent(best["path"]).metadata  # the metrics carry the agent's counters
+    metrics = StabilityMetrics.of(analysis, source["episodes"], source["steps"]).to_dict()
+    assert metrics == {name: best[name] for name in metrics}
+    statistics = analysis.statistics
+    assert statistics["violating_area_m2"] == best["violating_area_m2"]
+    assert statistics["zones"] == best["zones"]
+
+
+def test_improve_refuses_bad_options_before_writing(start, tmp_path):
+    for options, option in (
+        ({"rounds": 0}, "--rounds"),
+        ({"steps": 0}, "--steps"),
+        ({"seeds": 0}, "--seeds"),
+        ({"focus_share": 1.5}, "--focus-share"),
+        ({"focus_share": float("nan")}, "--focus-share"),
+        ({"seed": -1}, "--seed"),
+        ({"seed": 2**32 - 2}, "--seed: round 3 would train seed"),
+        ({"anchor_weight": float("inf")}, "--anchor-weight"),
+        ({"anchor_weight": float("nan")}, "--anchor-weight"),
+        ({"anchored_share": float("nan")}, "--anchored-share"),
+        ({"grid_step": 0.0}, "--grid-step must be > 0"),
+        ({"grid_step": float("nan")}, "--grid-step must be finite"),
+        ({"grid_step": 20.0}, "--grid-step 20 m is larger than the area"),
+        ({"grid_step": 1e-4}, r"--grid-step 0.0001 m gives \d+ x \d+ starts"),
+        ({"horizon": 0}, "--horizon must be a positive whole number"),
+        ({"horizon": 10**7}, "--horizon must be at most 100,000"),
+        ({"tracking": TrackingSpec(5, 1e-4, 200)}, "--track-grid-step 0.0001 m gives"),
+        ({"overrides": {"agent.bogus": 1}}, "agent.bogus"),
+        ({"overrides": {"training.max_episodes": -5}}, "training.max_episodes"),
+        ({"overrides": {"actor.hidden_units": 64}}, "networks.*differ from the preset"),
+    ):
+        with pytest.raises(LyapunavError, match=option) as error:
+            improve(start, out=tmp_path / "never", **options)
+        assert "\n" not in str(error.value)
+        assert not (tmp_path / "never").exists(), option
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "notes.txt").write_text("mine")
+    with pytest.raises(PresetError, match="not empty"):
+        improve(start, out=used)
+    assert [path.name for path in used.iterdir()] == ["notes.txt"]
+
+
+# -- the command line -----------------------------------------------------------------------
+
+
+@pytest.fixture
+def _keep_xla_flags(monkeypatch):
+    """The command sets XLA_FLAGS when unset; keep the test process's environment as it was."""
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+
+
+@pytest.mark.usefixtures("_keep_xla_flags")
+def test_cli_improve(start, tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = ["improve", str(start), "--rounds", "1", "--steps", "2000", "--grid-step", "0.5",
+            "--horizon", "60", "--track-every", "0", "--quiet", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert f"saved to {out / 'best'}" in printed.replace("\n", "")
+    document = json.loads((out / "improve.json").read_text())
+    assert [entry["round"] for entry in document["rounds"]] == [1]
+    candidates = [candidate["name"] for candidate in document["rounds"][0]["candidates"]]
+    # --track-every 0: no best-stable agents, the last agent of each seed is the candidate
+    assert candidates == ["round-1/seed-2/last", "round-1/seed-3/last"]
+    best = document["best"]
+    assert load_agent(out / "best").metadata["improved_from"] == best["name"]
+    assert load_analysis(out / "best" / "analysis").statistics["violating"] == best["violating"]
+    # the folder is not empty now: refused with one line and exit status 2
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lyapunav: error: ")
+    assert str(out) in err[0] and "not empty" in err[0]
+
+
+@pytest.mark.usefixtures("_keep_xla_flags")
+@pytest.mark.parametrize(
+    ("extra", "named"),
+    [
+        (["--anchor-weight", "-1"], "--anchor-weight"),
+        (["--set", "agent.anchor_weight=5.0"], "--anchor-weight"),
+        (["--anchored-share", "1.5"], "--anchored-share"),
+        (["--grid-step", "0"], "--grid-step must be > 0"),
+        (["--horizon", "0"], "--horizon must be"),
+        (["--track-grid-step", "0"], "--track-grid-step"),
+        (["--track-every", "-1"], "--track-every"),
+    ],
+)
+def test_cli_improve_refuses_a_bad_trust_region(start, tmp_path, capsys, extra, named):
+    out = tmp_path / "refused"
+    assert main(["improve", str(start), "--quiet", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lyapunav: error: ") and named in err[0]
+    assert not out.exists()
+
+
+def test_a_share_of_each_rounds_seeds_retrains_within_the_trust_region():
+    assert retraining_runs(10, 2, 100.0) == [("anchored", 100.0, [10]), ("free", 0.0, [11])]
+    assert retraining_runs(10, 3, 5.0) == [("anchored", 5.0, [10, 11]), ("free", 0.0, [12])]
+    assert retraining_runs(0, 1, 100.0) == [("anchored", 100.0, [0])]
+    assert retraining_runs(0, 4, 100.0, 1.0) == [("anchored", 100.0, [0, 1, 2, 3])]
+    assert retraining_runs(0, 4, 100.0, 0.0) == [("free", 0.0, [0, 1, 2, 3])]
+    assert retraining_runs(0, 4, 0.0, 1.0) == [("free", 0.0, [0, 1, 2, 3])]
