@@ -7,6 +7,7 @@ over Deep Deterministic Policy Gradient", Mathematics 2023, 11, 132.
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 import gymnasium
 
@@ -45,7 +46,7 @@ _MODULES |= {
 }
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
     if name in _MODULES:

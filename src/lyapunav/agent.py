@@ -24,7 +24,7 @@ import datetime
 import functools
 import hashlib
 import platform
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -33,12 +33,15 @@ from typing import Any
 import jax
 import numpy as np
 import safetensors.numpy
+from jax.typing import ArrayLike
 
 from lyapunav.errors import AgentFileError, LyapunavError, located
 from lyapunav.files import atomic_write, inside, read_document, to_json
 from lyapunav.networks import (
     ACTION_BOUND,
     OBSERVATION_NAMES,
+    ActorApply,
+    CriticApply,
     InputScaling,
     Networks,
     Params,
@@ -176,21 +179,21 @@ class Agent:
     networks: Networks = Networks()
 
     @property
-    def actor_apply(self):
+    def actor_apply(self) -> ActorApply:
         """Pure: (actor_params, observation (..., 4)) -> steering direction (...,) in radians."""
         return self.networks.actor_apply
 
     @property
-    def critic_apply(self):
+    def critic_apply(self) -> CriticApply:
         """Pure: (critic_params, observation (..., 4), action (...,)) -> Q (...,)."""
         return self.networks.critic_apply
 
-    def act(self, observation) -> np.ndarray:
+    def act(self, observation: ArrayLike) -> np.ndarray:
         """The actor's action, (N, 4) -> (N,) or (4,) -> (), radians in [-pi, pi]."""
         observation = np.asarray(observation, np.float32)
         return np.asarray(_jitted(self.networks.actor_apply)(self.actor_params, observation))
 
-    def q(self, observation, action) -> np.ndarray:
+    def q(self, observation: ArrayLike, action: ArrayLike) -> np.ndarray:
         """The critic's value Q(observation, action), (N, 4), (N,) -> (N,)."""
         observation = np.asarray(observation, np.float32)
         action = np.asarray(action, np.float32)
@@ -203,7 +206,7 @@ class Agent:
 
 
 @functools.cache
-def _jitted(function):
+def _jitted(function: Callable[..., jax.Array]) -> Callable[..., jax.Array]:
     return jax.jit(function)
 
 

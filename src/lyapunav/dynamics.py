@@ -10,23 +10,25 @@ State s = (x, y, theta) (Eq. 14); action a = U3 = theta_v, the steering directio
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from lyapunav.scenario import TARGET_DISTANCE_FLOOR, Scenario
 
 
-def _xy(array) -> jnp.ndarray:
+def _xy(array: ArrayLike) -> jax.Array:
     return jnp.asarray(array)[..., :2]
 
 
-def target_distance(scenario: Scenario, xy) -> jnp.ndarray:
+def target_distance(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """dist_target = ||(x_t, y_t) - (x, y)|| (Eq. 12; also RelPos of Eq. 6). xy: (..., 2)."""
     xy = _xy(xy)
     target_x, target_y, _ = scenario.target
     return jnp.sqrt((xy[..., 0] - target_x) ** 2 + (xy[..., 1] - target_y) ** 2)
 
 
-def obstacle_distance(scenario: Scenario, xy) -> jnp.ndarray:
+def obstacle_distance(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """dist_obs = min_j ||obs_j - (x, y)|| (Eq. 11). xy: (..., 2). +inf without obstacles."""
     xy = _xy(xy)
     if len(scenario.obstacles) == 0:
@@ -38,7 +40,7 @@ def obstacle_distance(scenario: Scenario, xy) -> jnp.ndarray:
     return jnp.sqrt(jnp.min(gap_x * gap_x + gap_y * gap_y, axis=-1))
 
 
-def reward_terms(scenario: Scenario, xy) -> tuple[jnp.ndarray, jnp.ndarray]:
+def reward_terms(scenario: Scenario, xy: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """The two terms of Eq. 13 at positions (..., 2): lambda_1 / dist_target^2, lambda_2 dist_obs^2.
 
     dist_target is floored at ``TARGET_DISTANCE_FLOOR``. A scenario without obstacles has no
@@ -52,8 +54,8 @@ def reward_terms(scenario: Scenario, xy) -> tuple[jnp.ndarray, jnp.ndarray]:
 
 
 def distance_reward_terms(
-    scenario: Scenario, dist_target, dist_obs
-) -> tuple[jnp.ndarray, jnp.ndarray]:
+    scenario: Scenario, dist_target: ArrayLike, dist_obs: ArrayLike | None
+) -> tuple[jax.Array, jax.Array]:
     """The two terms of Eq. 13 from the distances of Eqs. 11-12 (``dist_obs`` is ignored, and may
     be None, on a map without obstacles). The reward increases with dist_obs and decreases with
     dist_target, so distance bounds give reward bounds (the horizon profile uses this)."""
@@ -64,24 +66,26 @@ def distance_reward_terms(
     return target_term, scenario.lambda_2 * jnp.asarray(dist_obs) ** 2
 
 
-def distance_reward(scenario: Scenario, dist_target, dist_obs) -> jnp.ndarray:
+def distance_reward(
+    scenario: Scenario, dist_target: ArrayLike, dist_obs: ArrayLike | None
+) -> jax.Array:
     """Eq. 13 from the distances dist_target (Eq. 12) and dist_obs (Eq. 11)."""
     target_term, obstacle_term = distance_reward_terms(scenario, dist_target, dist_obs)
     return target_term + obstacle_term
 
 
-def reward(scenario: Scenario, xy) -> jnp.ndarray:
+def reward(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """reward = lambda_1 (1 / dist_target)^2 + lambda_2 dist_obs^2 (Eq. 13) at (..., 2)."""
     target_term, obstacle_term = reward_terms(scenario, xy)
     return target_term + obstacle_term
 
 
-def fd(scenario: Scenario, rel_pos) -> jnp.ndarray:
+def fd(scenario: Scenario, rel_pos: ArrayLike) -> jax.Array:
     """The heading blend factor fd = 1 / (1 + exp(-alpha_3 RelPos)) (Eq. 7)."""
     return 1.0 / (1.0 + jnp.exp(-scenario.alpha_3 * jnp.asarray(rel_pos)))
 
 
-def step(scenario: Scenario, state, action) -> jnp.ndarray:
+def step(scenario: Scenario, state: ArrayLike, action: ArrayLike) -> jax.Array:
     """One agent decision and one Euler step of the vehicle (Eqs. 4-10).
 
     state: (..., 3) = (x, y, theta); action: (...,) steering direction U3 in radians.
@@ -100,24 +104,24 @@ def step(scenario: Scenario, state, action) -> jnp.ndarray:
     ).astype(jnp.result_type(state, jnp.float32))
 
 
-def wrap_angle(angle) -> jnp.ndarray:
+def wrap_angle(angle: ArrayLike) -> jax.Array:
     """The same angle in [-pi, pi)."""
     return jnp.mod(jnp.asarray(angle) + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
-def observe(scenario: Scenario, state) -> jnp.ndarray:
+def observe(scenario: Scenario, state: ArrayLike) -> jax.Array:
     """The observation (x, y, theta, RelPos), (..., 4) (SPEC.md, Observation)."""
     state = jnp.asarray(state)
     rel_pos = target_distance(scenario, state)
     return jnp.concatenate([state[..., :3], rel_pos[..., None]], axis=-1)
 
 
-def collided(scenario: Scenario, xy) -> jnp.ndarray:
+def collided(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """dist_obs < collision distance (Sec. 2.2). xy: (..., 2)."""
     return obstacle_distance(scenario, xy) < scenario.collision_distance
 
 
-def outside(scenario: Scenario, xy) -> jnp.ndarray:
+def outside(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """Outside the navigation area (leaving it ends the episode, Sec. 2.2). xy: (..., 2)."""
     xy = _xy(xy)
     x_min, x_max, y_min, y_max = scenario.area
@@ -125,6 +129,6 @@ def outside(scenario: Scenario, xy) -> jnp.ndarray:
     return (x < x_min) | (x > x_max) | (y < y_min) | (y > y_max)
 
 
-def reached_goal(scenario: Scenario, xy) -> jnp.ndarray:
+def reached_goal(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """Within the goal radius of the target (outcome classification, SPEC.md)."""
     return target_distance(scenario, xy) <= scenario.goal_radius

@@ -231,7 +231,9 @@ def require_empty_folder(out: Path, error: type[Exception], problem: str) -> Non
         raise error(f"{out}: {problem}")
 
 
-def inside(folder: str | Path, name: object, error: type[LyapunavError], source, key: str) -> Path:
+def inside(
+    folder: str | Path, name: object, error: type[LyapunavError], source: str | Path, key: str
+) -> Path:
     """``folder / name`` for a path ``name`` read from the file ``source`` (under ``key``).
 
     One of our files may only name files of its own folder: an absolute path, a ``..`` that

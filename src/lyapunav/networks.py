@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
@@ -58,6 +58,10 @@ ACTOR_HIDDEN = 50  # Table 2: ActorFC1 and ActorFC2 have 50 outputs
 Params = Any  # a pytree of jax arrays
 ScalingKind = Literal["none", "area", "target"]
 ActionEncoding = Literal["angle", "direction"]
+#: The pure, jax-traceable actor: (actor_params, observation (..., 4)) -> action (...,).
+ActorApply = Callable[[Params, jax.Array], jax.Array]
+#: The pure critic: (critic_params, observation (..., 4), action (...,)) -> Q (...,).
+CriticApply = Callable[[Params, jax.Array, jax.Array], jax.Array]
 
 
 @dataclass(frozen=True)
@@ -151,7 +155,7 @@ def _width(spec: dict[str, Any], *path: str | int) -> int:
     return value
 
 
-def _key(path) -> str:
+def _key(path: Sequence[str | int]) -> str:
     text = ""
     for part in path:
         text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else part)
@@ -210,7 +214,7 @@ def _dense(features: int, name: str) -> nn.Dense:
     )
 
 
-def _normalized(observation: jnp.ndarray, scaling: InputScaling) -> jnp.ndarray:
+def _normalized(observation: jax.Array, scaling: InputScaling) -> jax.Array:
     offset = jnp.asarray(scaling.observation_offset, jnp.float32)
     scale = jnp.asarray(scaling.observation_scale, jnp.float32)
     return (jnp.asarray(observation, jnp.float32) - offset) / scale
@@ -224,7 +228,7 @@ class Critic(nn.Module):
     encoding: ActionEncoding = "angle"
 
     @nn.compact
-    def __call__(self, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+    def __call__(self, observation: jax.Array, action: jax.Array) -> jax.Array:
         observation_path = _dense(self.hidden, "fc1")(_normalized(observation, self.scaling))
         observation_path = _dense(self.hidden, "fc2")(nn.relu(observation_path))  # relu1
         action = jnp.asarray(action, jnp.float32)
@@ -246,7 +250,7 @@ class Actor(nn.Module):
     encoding: ActionEncoding = "angle"
 
     @nn.compact
-    def __call__(self, observation: jnp.ndarray) -> jnp.ndarray:
+    def __call__(self, observation: jax.Array) -> jax.Array:
         hidden = nn.relu(_dense(self.hidden, "ActorFC1")(_normalized(observation, self.scaling)))
         hidden = nn.relu(_dense(self.hidden, "ActorFC2")(hidden))  # ActorRelu1, ActorRelu2
         if self.encoding == "direction":  # ActorAtan2 (module docstring)
@@ -310,7 +314,7 @@ class Networks:
         return actor_params, critic_params
 
     @property
-    def actor_apply(self) -> Callable[[Params, jnp.ndarray], jnp.ndarray]:
+    def actor_apply(self) -> ActorApply:
         """Pure: (actor_params, observation (..., 4)) -> action (...,).
 
         The same function object for equal scalings, so that jit caches keyed on it are shared.
@@ -318,7 +322,7 @@ class Networks:
         return _actor_apply(self.scaling, self.actor_hidden, self.action_encoding)
 
     @property
-    def critic_apply(self) -> Callable[[Params, jnp.ndarray, jnp.ndarray], jnp.ndarray]:
+    def critic_apply(self) -> CriticApply:
         """Pure: (critic_params, observation (..., 4), action (...,)) -> Q (...,)."""
         return _critic_apply(self.scaling, self.critic_hidden, self.action_encoding)
 
@@ -363,20 +367,24 @@ class Networks:
 
 
 @functools.cache
-def _actor_apply(scaling: InputScaling, hidden: int, encoding: ActionEncoding = "angle"):
+def _actor_apply(
+    scaling: InputScaling, hidden: int, encoding: ActionEncoding = "angle"
+) -> ActorApply:
     actor = Actor(scaling, hidden, encoding)
 
-    def actor_apply(params: Params, observation: jnp.ndarray) -> jnp.ndarray:
+    def actor_apply(params: Params, observation: jax.Array) -> jax.Array:
         return actor.apply({"params": params}, observation)
 
     return actor_apply
 
 
 @functools.cache
-def _critic_apply(scaling: InputScaling, hidden: int, encoding: ActionEncoding = "angle"):
+def _critic_apply(
+    scaling: InputScaling, hidden: int, encoding: ActionEncoding = "angle"
+) -> CriticApply:
     critic = Critic(scaling, hidden, encoding)
 
-    def critic_apply(params: Params, observation: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+    def critic_apply(params: Params, observation: jax.Array, action: jax.Array) -> jax.Array:
         return critic.apply({"params": params}, observation, action)
 
     return critic_apply

@@ -25,6 +25,7 @@ from typing import Any, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from lyapunav.agent import load_agent
 from lyapunav.errors import AnalysisError
@@ -80,7 +81,7 @@ class SteerToTarget:
 
     actor_apply = staticmethod(_bearing)
 
-    def act(self, observation) -> np.ndarray:
+    def act(self, observation: ArrayLike) -> np.ndarray:
         """The bearing to the target, (N, 4) -> (N,) radians (numpy)."""
         observation = np.asarray(observation, np.float32)
         target_x, target_y, _ = self.scenario.target
@@ -109,7 +110,7 @@ class MLPPolicy:
     ``layers`` is a list of (kernel (inputs, outputs), bias (outputs,)) pairs.
     """
 
-    def __init__(self, layers: list[tuple[Any, Any]], scale: float = ACTION_BOUND):
+    def __init__(self, layers: list[tuple[ArrayLike, ArrayLike]], scale: float = ACTION_BOUND):
         self.actor_params = {
             "layers": [
                 (jnp.asarray(kernel, jnp.float32), jnp.asarray(bias, jnp.float32))
@@ -130,7 +131,7 @@ class MLPPolicy:
             layers.append((rng.uniform(-limit, limit, (inputs, outputs)), np.zeros(outputs)))
         return cls(layers)
 
-    def act(self, observation) -> np.ndarray:
+    def act(self, observation: ArrayLike) -> np.ndarray:
         """The action (N, 4) -> (N,) in numpy, through the same function as the compiled path."""
         return np.asarray(_jitted_mlp(self.actor_params, jnp.asarray(observation, jnp.float32)))
 
@@ -188,7 +189,7 @@ def has_critic(policy: Any) -> bool:
     return callable(getattr(policy, "q", None))
 
 
-def compiled(policy: Any) -> Any:
+def compiled(policy: Any) -> CompiledPolicy:
     """The policy as a :class:`CompiledPolicy`: itself, or a :class:`HostPolicy` around ``act``.
 
     Anything else raises :class:`~lyapunav.errors.AnalysisError`.
@@ -276,7 +277,7 @@ def resolve_scenario(policy: Any, scenario: Scenario | str | None) -> Scenario:
 BUILTIN_POLICIES = {"steer-to-target": SteerToTarget}
 
 
-def load_policy(spec: str | Path, scenario: Scenario | None = None) -> Any:
+def load_policy(spec: str | Path, scenario: Scenario | None = None) -> CompiledPolicy:
     """A built-in policy by name (``steer-to-target``, for ``scenario``) or an agent from its
     folder or files (:func:`lyapunav.load_agent`; a bad file raises ``AgentFileError``)."""
     name = str(spec)

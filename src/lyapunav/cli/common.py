@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 
 from lyapunav.errors import AnalysisError
-from lyapunav.policies import load_policy
+from lyapunav.policies import CompiledPolicy, load_policy
 from lyapunav.scenario import Scenario
 
 #: The console of progress displays and messages: stderr, so that stdout carries only results.
@@ -43,7 +43,9 @@ def option_error(option: str, problem: str) -> AnalysisError:
     return AnalysisError(f"{option}: {problem}")
 
 
-def policy_and_scenario(agent: str, scenario: Path | None) -> tuple[Any, Scenario | None]:
+def policy_and_scenario(
+    agent: str, scenario: Path | None
+) -> tuple[CompiledPolicy, Scenario | None]:
     """The policy of AGENT and the scenario of --scenario (None: the agent's own, resolved later
     by the API)."""
     chosen = Scenario.resolve(scenario) if scenario is not None else None
@@ -70,7 +72,7 @@ class Display:
             disable=quiet,
         )
         self.total: int | None = None
-        self.tasks: dict[int, int] = {}
+        self.tasks: dict[int | str, int] = {}
 
     def __enter__(self) -> Display:
         self.progress.__enter__()
@@ -79,7 +81,7 @@ class Display:
     def __exit__(self, *exc: object) -> None:
         self.progress.__exit__(*exc)
 
-    def _task(self, key, label: str, total: int) -> int:
+    def _task(self, key: int | str, label: str, total: int) -> int:
         if key not in self.tasks:
             self.tasks[key] = self.progress.add_task("", total=total, label=label, info="")
         return self.tasks[key]

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
+from jax.typing import ArrayLike
 
 from lyapunav import dynamics
 from lyapunav.plots.maps import MapRenderer
@@ -27,32 +28,32 @@ _BOUND_MARGIN = 1e-3
 class EnvState(NamedTuple):
     """State of the functional environment: the vehicle (x, y, theta) and the episode's steps."""
 
-    vehicle: jnp.ndarray  # (..., 3)
-    steps: jnp.ndarray  # (...,) int32
+    vehicle: jax.Array  # (..., 3)
+    steps: jax.Array  # (...,) int32
 
 
 class StepInfo(NamedTuple):
     """What one transition reports besides the reward (all at the state reached)."""
 
-    target_distance: jnp.ndarray  # Eq. 12
-    obstacle_distance: jnp.ndarray  # Eq. 11
-    reward_target: jnp.ndarray  # lambda_1 / dist_target^2
-    reward_obstacle: jnp.ndarray  # lambda_2 dist_obs^2
-    collision: jnp.ndarray  # bool
-    exit: jnp.ndarray  # bool, left the area without collision
-    goal: jnp.ndarray  # bool, within the goal radius of the target
+    target_distance: jax.Array  # Eq. 12
+    obstacle_distance: jax.Array  # Eq. 11
+    reward_target: jax.Array  # lambda_1 / dist_target^2
+    reward_obstacle: jax.Array  # lambda_2 dist_obs^2
+    collision: jax.Array  # bool
+    exit: jax.Array  # bool, left the area without collision
+    goal: jax.Array  # bool, within the goal radius of the target
 
 
 class StepResult(NamedTuple):
     state: EnvState
-    observation: jnp.ndarray
-    reward: jnp.ndarray
-    terminated: jnp.ndarray
-    truncated: jnp.ndarray
+    observation: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
     info: StepInfo
 
 
-def sample_start(scenario: Scenario, key: jax.Array) -> jnp.ndarray:
+def sample_start(scenario: Scenario, key: jax.Array) -> jax.Array:
     """One training start (x0, y0, theta0) from the scenario's start distribution (Sec. 3).
 
     Starts within the collision distance of an obstacle are drawn again (SPEC.md, Decision): for
@@ -69,12 +70,12 @@ def sample_start(scenario: Scenario, key: jax.Array) -> jnp.ndarray:
         low = jnp.asarray([start.x[0], start.y[0]], dtype=jnp.float32)
         high = jnp.asarray([start.x[1], start.y[1]], dtype=jnp.float32)
 
-        def draw(carry):
+        def draw(carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
             key, _ = carry
             key, sub = jax.random.split(key)
             return key, jax.random.uniform(sub, (2,), minval=low, maxval=high)
 
-        def occupied(carry):
+        def occupied(carry: tuple[jax.Array, jax.Array]) -> jax.Array:
             xy = carry[1]
             return dynamics.collided(scenario, xy) | dynamics.outside(scenario, xy)
 
@@ -89,21 +90,23 @@ class NavigationFunctional:
     ``truncated`` once ``max_episode_steps`` steps are done (1,000 in training, Table 4).
     """
 
-    def __init__(self, scenario: Scenario | str | Path | None = None, max_episode_steps=1000):
+    def __init__(
+        self, scenario: Scenario | str | Path | None = None, max_episode_steps: int = 1000
+    ):
         self.scenario = Scenario.resolve(scenario)
         self.max_episode_steps = int(max_episode_steps)
 
-    def reset(self, key: jax.Array) -> tuple[EnvState, jnp.ndarray]:
+    def reset(self, key: jax.Array) -> tuple[EnvState, jax.Array]:
         """A new episode from the scenario's start distribution."""
         return self.reset_to(sample_start(self.scenario, key))
 
-    def reset_to(self, vehicle) -> tuple[EnvState, jnp.ndarray]:
+    def reset_to(self, vehicle: ArrayLike) -> tuple[EnvState, jax.Array]:
         """A new episode from a given (x, y, theta), (..., 3)."""
         vehicle = jnp.asarray(vehicle, dtype=jnp.float32)
         steps = jnp.zeros(vehicle.shape[:-1], dtype=jnp.int32)
         return EnvState(vehicle, steps), dynamics.observe(self.scenario, vehicle)
 
-    def step(self, state: EnvState, action) -> StepResult:
+    def step(self, state: EnvState, action: ArrayLike) -> StepResult:
         """One agent step: Eqs. 4-10, the reward of Eq. 13 and the termination of Sec. 2.2."""
         scenario = self.scenario
         vehicle = dynamics.step(scenario, state.vehicle, action)
@@ -154,7 +157,9 @@ def observation_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def _transition_vector(functional: NavigationFunctional, vehicle_and_action) -> jnp.ndarray:
+def _transition_vector(
+    functional: NavigationFunctional, vehicle_and_action: ArrayLike
+) -> jax.Array:
     """One step of the functional env, (x, y, theta, U3) in and one float32 vector out.
 
     One argument and one result keep the per-step dispatch cost of the Gymnasium env low.
@@ -232,7 +237,9 @@ class NavigationEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: Scenario | str | Path | None = None, render_mode=None):
+    def __init__(
+        self, scenario: Scenario | str | Path | None = None, render_mode: str | None = None
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         self.scenario = Scenario.resolve(scenario)
@@ -246,7 +253,9 @@ class NavigationEnv(gym.Env):
         self._path: list[np.ndarray] = []
         self._renderer = None
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if options and options.get("state") is not None:
             vehicle = self._checked_state(options["state"])
@@ -263,7 +272,7 @@ class NavigationEnv(gym.Env):
         }
         return obs, info
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         steering = min(max(float(np.asarray(action).reshape(-1)[0]), -math.pi), math.pi)
         packed = np.array((*self._vehicle.tolist(), steering), dtype=np.float32)
         out = np.asarray(self._transition(packed))
@@ -281,7 +290,7 @@ class NavigationEnv(gym.Env):
         }
         return out[3:7], values[7], collision or exit_, False, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
 
@@ -289,12 +298,12 @@ class NavigationEnv(gym.Env):
             self._renderer = MapRenderer(self.scenario)
         return self._renderer.frame(np.asarray(self._path), self._vehicle)
 
-    def close(self):
+    def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
 
-    def _checked_state(self, state) -> np.ndarray:
+    def _checked_state(self, state: ArrayLike) -> np.ndarray:
         vehicle = np.asarray(state, dtype=np.float32).reshape(-1)
         if vehicle.shape != (3,) or not np.isfinite(vehicle).all():
             raise ValueError("options['state'] must be three finite numbers (x, y, theta)")

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import colors
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Rectangle
 
@@ -27,7 +28,10 @@ from lyapunav.plots.trajectories import (
     trajectories_figure,
     trajectory_values_figure,
 )
-from lyapunav.rollout import OUTCOMES
+from lyapunav.rollout import OUTCOMES, Trajectories
+
+if TYPE_CHECKING:
+    from lyapunav.analysis.lyapunov import LyapunovAnalysis
 
 #: Largest number of grid points per axis drawn in a 3-D surface (larger grids are strided).
 SURFACE_POINTS = 161
@@ -38,24 +42,26 @@ _QUANTITIES = {
 }
 
 
-def _values(result, quantity: str) -> np.ndarray:
+def _values(result: LyapunovAnalysis, quantity: str) -> np.ndarray:
     if quantity not in _QUANTITIES:
         raise ValueError(f"quantity must be one of {', '.join(_QUANTITIES)}, got {quantity!r}")
     return result.lyapunov if quantity == "lyapunov" else result.lyapunov_increment
 
 
-def _label(result, quantity: str) -> str:
+def _label(result: LyapunovAnalysis, quantity: str) -> str:
     text, _ = _QUANTITIES[quantity]
     if result.parameters.get("value") == "critic":
         text = text.replace("reward", "V")
     return text
 
 
-def _floor(result, quantity: str) -> float | None:
+def _floor(result: LyapunovAnalysis, quantity: str) -> float | None:
     return -result.max_reward if quantity == "increment" else None
 
 
-def surface_figure(result, quantity: str = "lyapunov", clip_peak: bool = False) -> Figure:
+def surface_figure(
+    result: LyapunovAnalysis, quantity: str = "lyapunov", clip_peak: bool = False
+) -> Figure:
     """The surface of L (Figures 10a, 15a) or of Delta_n L (Figures 10b, 15b) over the area.
 
     ``clip_peak``: leave out the target peak and clip to the counted starts' range of interest
@@ -93,7 +99,7 @@ def surface_figure(result, quantity: str = "lyapunov", clip_peak: bool = False) 
     return figure
 
 
-def increment_regions_figure(result) -> Figure:
+def increment_regions_figure(result: LyapunovAnalysis) -> Figure:
     """Figures 13 and 18: (a) the starts with Delta_n L >= 0 (Eq. 19 broken), (b) those with
     Delta_n L < 0, among the counted starts; the target peak and infeasible starts are blank."""
     increment = result.lyapunov_increment
@@ -119,7 +125,7 @@ def increment_regions_figure(result) -> Figure:
     return figure
 
 
-def violations_figure(result, labels: int = 10) -> Figure:
+def violations_figure(result: LyapunovAnalysis, labels: int = 10) -> Figure:
     """Figure 19: the counted starts that break Eq. 19 with their Delta_n L, the ``labels``
     worst labelled (X, Y, Z = Delta L) and the violation zones boxed with their numbers."""
     violating = result.violating
@@ -144,7 +150,9 @@ def violations_figure(result, labels: int = 10) -> Figure:
     return figure
 
 
-def worst_violations(result, count: int, separation: float | None = None) -> list[tuple]:
+def worst_violations(
+    result: LyapunovAnalysis, count: int, separation: float | None = None
+) -> list[tuple]:
     """Up to ``count`` violating starts (row, column), the worst Delta L first, each at least
     ``separation`` m (default 12% of the area's width) from those picked before it, so that
     their labels do not pile up on one spot."""
@@ -164,7 +172,7 @@ def worst_violations(result, count: int, separation: float | None = None) -> lis
     return picked
 
 
-def _label_worst(axes, result, labels: int) -> int:
+def _label_worst(axes: Axes, result: LyapunovAnalysis, labels: int) -> int:
     increment = result.lyapunov_increment
     picked = worst_violations(result, labels)
     for rank, (row, column) in enumerate(picked, start=1):
@@ -181,7 +189,7 @@ def _label_worst(axes, result, labels: int) -> int:
     return len(picked)
 
 
-def _box_zones(axes, result, count: int = 20) -> None:
+def _box_zones(axes: Axes, result: LyapunovAnalysis, count: int = 20) -> None:
     half_x = (result.x[1] - result.x[0]) / 2 if result.x.size > 1 else 0.5
     half_y = (result.y[1] - result.y[0]) / 2 if result.y.size > 1 else 0.5
     for zone in result.zones[:count]:
@@ -200,7 +208,7 @@ def _box_zones(axes, result, count: int = 20) -> None:
         axes.text(x_max + half_x, y_max + half_y, f"zone {zone.id}", fontsize=7, color="purple")
 
 
-def outcome_figure(result) -> Figure:
+def outcome_figure(result: LyapunovAnalysis) -> Figure:
     """The navigation outcome of every start over the horizon: goal, exit, collision or still
     running (SPEC.md), infeasible starts in grey and the target peak outlined."""
     codes = np.where(result.infeasible, len(OUTCOMES), result.outcome).astype(float)
@@ -241,7 +249,10 @@ ANALYSIS_FIGURES: dict[str, tuple[Callable[..., Figure], dict[str, Any]]] = {
 
 
 def write_analysis_figures(
-    result, folder: str | Path, trajectories=None, suffix: str = ".png"
+    result: LyapunovAnalysis,
+    folder: str | Path,
+    trajectories: Trajectories | None = None,
+    suffix: str = ".png",
 ) -> list[Path]:
     """Write every figure of :data:`ANALYSIS_FIGURES` to ``folder`` (and, given trajectories,
     ``trajectories`` and ``trajectory_values``, Figures 9/14 and 8), and those of the sections

@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import math
 import textwrap
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import colors
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
@@ -31,11 +33,14 @@ from lyapunav.plots.grids import colour_norm, interest_range, map_image
 from lyapunav.plots.maps import draw_scenario
 from lyapunav.plots.trajectories import trajectories_figure
 
+if TYPE_CHECKING:
+    from lyapunav.analysis.lyapunov import LyapunovAnalysis
+
 #: Heading maps drawn at most (a sweep with more headings draws the first ones).
 MAX_HEADING_MAPS = 24
 
 
-def _outline(axes, result, mask: np.ndarray, colour: str = "k") -> None:
+def _outline(axes: Axes, result: LyapunovAnalysis, mask: np.ndarray, colour: str = "k") -> None:
     """A contour around the cells of ``mask`` (the violating starts)."""
     if mask.any() and result.x.size > 1 and result.y.size > 1:
         axes.contour(
@@ -43,11 +48,13 @@ def _outline(axes, result, mask: np.ndarray, colour: str = "k") -> None:
         )
 
 
-def _increment_scale(result, values: np.ndarray, counted: np.ndarray) -> tuple[float, float]:
+def _increment_scale(
+    result: LyapunovAnalysis, values: np.ndarray, counted: np.ndarray
+) -> tuple[float, float]:
     return interest_range(values, counted & np.isfinite(values), -result.max_reward)
 
 
-def heading_worst_figure(result) -> Figure:
+def heading_worst_figure(result: LyapunovAnalysis) -> Figure:
     """(a) the worst Delta_n L over the headings at each position, the violating positions
     outlined; (b) the heading that gives it."""
     sweep = result.headings
@@ -88,7 +95,7 @@ def heading_worst_figure(result) -> Figure:
     return figure
 
 
-def heading_maps_figure(result) -> Figure:
+def heading_maps_figure(result: LyapunovAnalysis) -> Figure:
     """Delta_n L at each start heading, one map per heading, on one colour scale; the
     violating starts outlined."""
     sweep = result.headings
@@ -124,7 +131,7 @@ def heading_maps_figure(result) -> Figure:
     return figure
 
 
-def stable_horizon_figure(result) -> Figure:
+def stable_horizon_figure(result: LyapunovAnalysis) -> Figure:
     """Per position, the smallest n from which Delta L stays negative through the horizon
     (the largest over the headings of a sweep); in red where it never does."""
     profile = result.profile
@@ -156,7 +163,10 @@ def stable_horizon_figure(result) -> Figure:
     return figure
 
 
-def holding_share_figure(results, names=None) -> Figure:
+def holding_share_figure(
+    results: LyapunovAnalysis | Sequence[LyapunovAnalysis],
+    names: Sequence[str | None] | None = None,
+) -> Figure:
     """The share of counted starts that satisfy Eq. 19 against the horizon n, one curve per
     analysis; the smallest n from which the verdict is stable marked."""
     results = results if isinstance(results, list | tuple) else [results]
@@ -190,7 +200,7 @@ def holding_share_figure(results, names=None) -> Figure:
     return figure
 
 
-def certificate_figure(result) -> Figure:
+def certificate_figure(result: LyapunovAnalysis) -> Figure:
     """The random starts of the certificate on the map: Eq. 19 holds, breaks, or the start is
     in the target peak; the certificate in words as the title."""
     check = result.certificate
@@ -222,7 +232,7 @@ def certificate_figure(result) -> Figure:
     return figure
 
 
-def counterexamples_figure(result) -> Figure:
+def counterexamples_figure(result: LyapunovAnalysis) -> Figure:
     """The trajectories from the counterexamples that the search found off the grid."""
     found = result.counterexamples
     title = (
@@ -243,7 +253,7 @@ BEYOND_FIGURES: dict[str, tuple[str, Callable[..., Figure]]] = {
 }
 
 
-def beyond_figures(result) -> dict[str, Callable[[], Figure]]:
+def beyond_figures(result: LyapunovAnalysis) -> dict[str, Callable[[], Figure]]:
     """The figures that the result's sections allow: stem -> a function drawing it."""
     figures = {}
     for stem, (section, function) in BEYOND_FIGURES.items():

@@ -10,16 +10,21 @@ Both are categorical maps: the same colours and the same axes for every agent.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import colors
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from lyapunav.plots.grids import map_image
 from lyapunav.plots.trajectories import OUTCOME_STYLE
 from lyapunav.rollout import OUTCOMES
+
+if TYPE_CHECKING:
+    from lyapunav.analysis.lyapunov import LyapunovAnalysis
 
 #: Categories of the sign map: code -> (label, colour).
 SIGN_CATEGORIES = (
@@ -31,14 +36,14 @@ SIGN_CATEGORIES = (
 KINDS = ("sign", "outcome")
 
 
-def sign_codes(result) -> np.ndarray:
+def sign_codes(result: LyapunovAnalysis) -> np.ndarray:
     """0 where Eq. 19 holds, 1 at a violation, 2 in the target peak, 3 at an infeasible start."""
     codes = np.where(result.violating, 1, 0)
     codes = np.where(result.peak, 2, codes)
     return np.where(result.infeasible, 3, codes)
 
 
-def outcome_codes_map(result) -> np.ndarray:
+def outcome_codes_map(result: LyapunovAnalysis) -> np.ndarray:
     """The outcome code of every start, ``len(OUTCOMES)`` at an infeasible start."""
     return np.where(result.infeasible, len(OUTCOMES), result.outcome)
 
@@ -49,7 +54,7 @@ def _categories(kind: str) -> list[tuple[str, str]]:
     return [(name, OUTCOME_STYLE[name][0]) for name in OUTCOMES] + [("infeasible start", "0.8")]
 
 
-def draw_categorical(axes, result, kind: str) -> np.ndarray:
+def draw_categorical(axes: Axes, result: LyapunovAnalysis, kind: str) -> np.ndarray:
     """Draw one agent's sign or outcome map on ``axes``; returns the counts per category."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
@@ -62,7 +67,9 @@ def draw_categorical(axes, result, kind: str) -> np.ndarray:
     return np.bincount(codes.ravel(), minlength=len(categories))
 
 
-def comparison_figure(results: Sequence, names: Sequence[str], kind: str = "sign") -> Figure:
+def comparison_figure(
+    results: Sequence[LyapunovAnalysis], names: Sequence[str], kind: str = "sign"
+) -> Figure:
     """The agents' sign maps (or outcome maps) side by side, same colours and axes."""
     count = len(results)
     figure, axes_row = plt.subplots(

@@ -4,7 +4,7 @@ colour scale of L and Delta L, and the range of values worth showing.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib import colors
@@ -12,6 +12,9 @@ from matplotlib.axes import Axes
 from matplotlib.image import AxesImage
 
 from lyapunav.plots.maps import draw_scenario
+
+if TYPE_CHECKING:
+    from lyapunav.analysis.lyapunov import LyapunovAnalysis
 
 
 def interest_range(
@@ -33,7 +36,7 @@ def interest_range(
     return low - margin, high + margin
 
 
-def grid_extent(result: Any) -> tuple[float, float, float, float]:
+def grid_extent(result: LyapunovAnalysis) -> tuple[float, float, float, float]:
     """The area the grid's cells cover (each cell centred on its start), for ``imshow``."""
     x, y = result.x, result.y
     half_x = (x[1] - x[0]) / 2 if x.size > 1 else 0.5
@@ -41,7 +44,7 @@ def grid_extent(result: Any) -> tuple[float, float, float, float]:
     return (x[0] - half_x, x[-1] + half_x, y[0] - half_y, y[-1] + half_y)
 
 
-def map_image(axes: Axes, result: Any, values: np.ndarray, **style: Any) -> AxesImage:
+def map_image(axes: Axes, result: LyapunovAnalysis, values: np.ndarray, **style: Any) -> AxesImage:
     """Grid values as an image under the map (origin at the lower left, cells centred)."""
     image = axes.imshow(
         values, origin="lower", extent=grid_extent(result), interpolation="nearest", **style

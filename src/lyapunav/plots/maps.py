@@ -6,6 +6,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -26,7 +27,7 @@ def save_figure(figure: Figure, path: str | Path, dpi: int = 150) -> Path:
     return path
 
 
-def draw_scenario(axes, scenario: Scenario, *, outline: bool = True) -> None:
+def draw_scenario(axes: Axes, scenario: Scenario, *, outline: bool = True) -> None:
     """Draw the map as in Figure 6: obstacle points as blue crosses, the target as a green circle,
     the area outline (dashed, so that the exit, where no obstacle points stand, is visible)."""
     x_min, x_max, y_min, y_max = scenario.area
