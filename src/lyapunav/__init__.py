@@ -30,7 +30,7 @@ _register()
 _LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent": "lyapunav.agent"}
 _LAZY |= {"train": "lyapunav.training", "Preset": "lyapunav.training.presets"}
 _LAZY |= {
-    "simulate": "lyapunav.rollout",
+    "simulate": "lyapunav.trajectories",
     "analyze": "lyapunav.analysis.lyapunov",
     "load_analysis": "lyapunav.analysis.lyapunov",
 }
@@ -41,7 +41,7 @@ _MODULES = {"improve": "lyapunav.guided.improve"}
 _MODULES |= {
     name: f"lyapunav.{name}"
     for name in ("agent", "analysis", "dynamics", "env", "guided", "networks", "plots")
-    + ("policies", "report", "reproduce", "rollout", "scenario", "training")
+    + ("policies", "report", "reproduce", "rollout", "scenario", "training", "trajectories")
 }
 
 

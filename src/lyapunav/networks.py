@@ -44,7 +44,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from lyapunav.scenario import FLOAT32_MAX, FLOAT32_TINY, Scenario
+from lyapunav.scenario import Scenario
+from lyapunav.scenario_spec import FLOAT32_MAX, FLOAT32_TINY
 
 #: The observation (SPEC.md, Observation): (x, y, theta, RelPos).
 OBSERVATION_NAMES = ("x", "y", "theta", "rel_pos")

@@ -33,10 +33,10 @@ from lyapunav.analysis.lyapunov import analyze
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
 from lyapunav.report.build import save_study, write_report
-from lyapunav.rollout import simulate, trajectory_starts
 from lyapunav.scenario import Scenario
 from lyapunav.training.presets import Preset
 from lyapunav.training.run import AGENT_KINDS, train
+from lyapunav.trajectories import simulate, trajectory_starts
 
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
 QUICK_STEPS = 150_000

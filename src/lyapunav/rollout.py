@@ -13,13 +13,11 @@ running at step n. A state reached by the terminating step (a collision or an ex
 A start already in collision or outside the area terminates at step 0 (``collision`` or ``exit``).
 
 **Collision checks.** A check costs a minimum over every obstacle point (Eq. 11), per step and
-start: as much as the actor itself on the paper's map. The obstacle distance is 1-Lipschitz, so a
-vehicle whose distance D was measured at q is still at least D - |p - q| away at p. Every
-``_CHECK_BLOCK`` steps the starts that could come within the collision distance during the next
-block (each step moves the vehicle by V dt, Eqs. 4-5) are moved to the front of the batch and
-checked exactly, as one slice, at every step of the block with :func:`dynamics.obstacle_distance`;
-the others cannot collide and are not checked. The terminations are the same as checking every start
-at every step (tested against :class:`~lyapunav.env.navigation.NavigationFunctional`).
+start: as much as the actor itself on the paper's map. The obstacle distance is 1-Lipschitz, so
+every ``_CHECK_BLOCK`` steps only the starts that could come within the collision distance during
+the next block are checked, exactly, at every step of it (``_Checks``). The terminations are the
+same as checking every start at every step (tested against
+:class:`~lyapunav.env.navigation.NavigationFunctional`).
 
 **Horizon profile.** Given a :class:`Profile`, the same scan also follows the sign of
 Delta_j L = value(s_0) - value(s_j) (Eq. 19) at every step j = 1..n, per start, with running
@@ -36,34 +34,24 @@ critic as the value, Q(s_j, pi(s_j)) is evaluated at every step with the action 
 
 from __future__ import annotations
 
-import functools
-from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from lyapunav import dynamics
-from lyapunav.errors import AnalysisError, option
-from lyapunav.policies import (
-    ACTION_BOUND,
-    NonFiniteActionError,
-    check_actions,
-    compiled,
-    resolve_scenario,
-)
-from lyapunav.scenario import FLOAT32_MAX, Scenario
+from lyapunav.policies import ACTION_BOUND, NonFiniteActionError
+from lyapunav.scenario import Scenario
 
+#: A policy's actor inside compiled code: ``actor_apply(actor_params, observation) -> action``.
+ActorApply = Callable[[Any, jax.Array], jax.Array]
 #: Navigation outcomes (SPEC.md), by code: the arrays store the index into this tuple.
 OUTCOMES = ("none", "goal", "exit", "collision")
 NONE, GOAL, EXIT, COLLISION = range(len(OUTCOMES))
 
-#: The longest closed loop, in steps: 500 times the paper's n = 200 and 100 times an episode of
-#: Table 4; the vehicle crosses the paper's area 700 times on the way.
-MAX_HORIZON = 100_000
-#: The most states one :func:`simulate` records (starts x (steps + 1), 12 bytes each).
-MAX_RECORDED_STATES = 50_000_000
 #: Starts x obstacle points per compiled batch at most: the distances of Eq. 11 are held in
 #: memory (about 16 bytes a pair), so large maps run in smaller batches.
 DISTANCE_PAIRS = 1 << 24
@@ -142,12 +130,16 @@ class _Loop(NamedTuple):
         return self.permuted(jnp.argsort(self.slot_start))
 
 
-def raw_action(actor_apply, actor_params, scenario: Scenario, state: jax.Array) -> jax.Array:
+def raw_action(
+    actor_apply: ActorApply, actor_params: Any, scenario: Scenario, state: ArrayLike
+) -> jax.Array:
     """a = pi(s) (Eq. 16) on the observation of s, as the policy returns it (float32)."""
     return jnp.asarray(actor_apply(actor_params, dynamics.observe(scenario, state)), jnp.float32)
 
 
-def policy_action(actor_apply, actor_params, scenario: Scenario, state: jax.Array) -> jax.Array:
+def policy_action(
+    actor_apply: ActorApply, actor_params: Any, scenario: Scenario, state: ArrayLike
+) -> jax.Array:
     """a = pi(s) (Eq. 16) on the observation of s, clipped to the action space [-pi, pi]."""
     action = raw_action(actor_apply, actor_params, scenario, state)
     return jnp.clip(action, -ACTION_BOUND, ACTION_BOUND)
@@ -288,20 +280,13 @@ class _RewardProfile:
         dist_target = dynamics.target_distance(self.scenario, moved[front])
         values = dynamics.distance_reward(self.scenario, dist_target, checked_distance[front])
         decided = ~was_running[front] | (loop.sign[front] != _UNDECIDED)
-        loop, holding = _profile_step(
-            loop._replace(
-                value_start=loop.value_start[front],
-                tracked=loop.tracked[front],
-                sign=loop.sign[front],
-                last_break=loop.last_break[front],
-            ),
-            decided,
-            stop[front],
-            values,
-            step,
-            step < self.steps,
+        head = loop._replace(
+            value_start=loop.value_start[front],
+            tracked=loop.tracked[front],
+            sign=loop.sign[front],
+            last_break=loop.last_break[front],
         )
-        return loop, holding
+        return _profile_step(head, decided, stop[front], values, step, step < self.steps)
 
     def rest_of_block(self, loop: _Loop, size: int, step_indices) -> tuple[_Loop, jax.Array]:
         """The slots after the first ``size`` over a whole block: their signs were decided by
@@ -338,9 +323,9 @@ def _profile_step(loop: _Loop, decided, stop, values, step_index, counts):
 
 def closed_loop(
     scenario: Scenario,
-    actor_apply,
+    actor_apply: ActorApply,
     actor_params: Any,
-    starts: jax.Array,
+    starts: ArrayLike,
     steps: int,
     record: bool = False,
     profile: Profile | None = None,
@@ -348,10 +333,10 @@ def closed_loop(
     """Run Eq. 18 for ``steps`` steps from starts (N, 3); pure and traceable (jit it around).
 
     Each step: observation, action (Eq. 16), motion (Eqs. 4-10), then the termination of
-    Sec. 2.2 (collision first, then leaving the area) at the state reached. ``record`` keeps
-    the states of every step (for :func:`simulate`); the grid analysis needs only the summary.
-    ``goal_step`` is the first j at which s_j was within the goal radius while running (-1 if
-    never). ``profile`` adds the horizon profile of Eq. 19 (module docstring) to the summary.
+    Sec. 2.2 (collision first, then leaving the area) at the state reached. ``record`` keeps the
+    states of every step (for :func:`~lyapunav.trajectories.simulate`); the grid analysis needs
+    only the summary. ``goal_step`` is the first j at which s_j was within the goal radius while
+    running (-1 if never). ``profile`` adds the horizon profile of Eq. 19 (module docstring).
     """
     starts = jnp.asarray(starts, jnp.float32)
     checks = _Checks(scenario, starts.shape[0])
@@ -440,15 +425,8 @@ def closed_loop(
     newly = loop.running & (loop.goal_step < 0) & dynamics.reached_goal(scenario, loop.state)
     goal_step = jnp.where(newly, steps, loop.goal_step)
     path = jnp.concatenate(paths) if record else None
-    summary = LoopSummary(
-        loop.state,
-        loop.end_step,
-        loop.termination,
-        goal_step >= 0,
-        path,
-        goal_step,
-        nonfinite_step=loop.nonfinite_step,
-    )
+    ends = (loop.state, loop.end_step, loop.termination, goal_step >= 0, path, goal_step)
+    summary = LoopSummary(*ends, nonfinite_step=loop.nonfinite_step)
     if profile is None:
         return summary
     return _finish_profile(scenario, actor_apply, actor_params, profile, loop, holdings, summary)
@@ -475,7 +453,7 @@ def _finish_profile(scenario, actor_apply, actor_params, profile, loop, holdings
     )
 
 
-def check_finite_actions(starts: np.ndarray, nonfinite_step: np.ndarray) -> None:
+def check_finite_actions(starts: ArrayLike, nonfinite_step: ArrayLike) -> None:
     """Refuse rollouts in which the policy returned NaN or inf: they have no outcome (a NaN
     state never collides, leaves or arrives), so counting them as ``none`` or ``goal`` would be
     wrong. The message names how many starts, the first step and a start where it happened."""
@@ -491,196 +469,9 @@ def check_finite_actions(starts: np.ndarray, nonfinite_step: np.ndarray) -> None
     )
 
 
-def outcome_codes(termination, reached_goal):
+def outcome_codes(termination: ArrayLike, reached_goal: ArrayLike) -> np.ndarray:
     """The navigation outcome code per start: GOAL if reached, else how the rollout ended."""
     return np.where(np.asarray(reached_goal), GOAL, np.asarray(termination)).astype(np.int8)
-
-
-@functools.partial(jax.jit, static_argnames=("scenario", "actor_apply", "steps"))
-def _trajectories(actor_params, starts, *, scenario, actor_apply, steps):
-    return closed_loop(scenario, actor_apply, actor_params, starts, steps, record=True)
-
-
-_reward = jax.jit(dynamics.reward, static_argnums=0)
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectories:
-    """Closed-loop trajectories from N starts (:func:`simulate`).
-
-    ``states`` (N, steps+1, 3): s_0..s_n, frozen from ``end_step`` on when the rollout
-    terminated; ``outcome`` (N,) str, one of :data:`OUTCOMES`; ``end_step`` (N,) int;
-    ``goal_step`` (N,) int: the first step within the goal radius, -1 if never.
-    """
-
-    scenario: Scenario
-    states: np.ndarray
-    outcome: np.ndarray
-    end_step: np.ndarray
-    termination: np.ndarray
-    reached_goal: np.ndarray
-    goal_step: np.ndarray | None = None
-
-    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
-        """The trajectories as plain arrays (outcomes as codes), names prefixed."""
-        arrays = {
-            "states": self.states,
-            "outcome": np.asarray([OUTCOMES.index(name) for name in self.outcome], np.int8),
-            "end_step": self.end_step,
-            "termination": self.termination,
-            "reached_goal": self.reached_goal,
-        }
-        if self.goal_step is not None:
-            arrays["goal_step"] = self.goal_step
-        return {prefix + name: array for name, array in arrays.items()}
-
-    @classmethod
-    def from_arrays(
-        cls, scenario: Scenario, arrays: dict[str, np.ndarray], prefix: str = ""
-    ) -> Trajectories:
-        """The inverse of :meth:`to_arrays`; a missing or mis-shaped array raises ValueError."""
-        try:
-            states = arrays[prefix + "states"]
-        except KeyError:
-            raise ValueError(f"{prefix}states is missing") from None
-        if states.ndim != 3 or states.shape[2] != 3:
-            raise ValueError(f"{prefix}states has shape {states.shape}, expected (N, steps+1, 3)")
-        count = states.shape[0]
-        loaded = {}
-        for name in ("outcome", "end_step", "termination", "reached_goal", "goal_step"):
-            array = arrays.get(prefix + name)
-            if array is None and name == "goal_step":
-                continue
-            if array is None or array.shape != (count,):
-                shape = None if array is None else array.shape
-                raise ValueError(f"{prefix}{name} has shape {shape}, expected ({count},)")
-            loaded[name] = array
-        if loaded["outcome"].min(initial=0) < 0 or loaded["outcome"].max(initial=0) >= len(
-            OUTCOMES
-        ):
-            raise ValueError(f"{prefix}outcome holds codes outside 0..3")
-        return cls(
-            scenario=scenario,
-            states=states,
-            outcome=np.asarray(OUTCOMES)[loaded["outcome"].astype(int)],
-            end_step=loaded["end_step"],
-            termination=loaded["termination"],
-            reached_goal=loaded["reached_goal"].astype(bool),
-            goal_step=loaded.get("goal_step"),
-        )
-
-    @property
-    def starts(self) -> np.ndarray:
-        return self.states[:, 0]
-
-    @property
-    def final_states(self) -> np.ndarray:
-        return self.states[:, -1]
-
-    @property
-    def steps(self) -> int:
-        return self.states.shape[1] - 1
-
-    def rewards(self) -> np.ndarray:
-        """reward(s_k) (Eq. 13) along every trajectory, (N, steps+1); compiled, so that the
-        distances to every obstacle point are reduced on the fly, not held in memory."""
-        return np.asarray(_reward(self.scenario, self.states[..., :2]), np.float64)
-
-    def lyapunov(self, max_reward: float | None = None) -> np.ndarray:
-        """L(s_k) = MaxReward - reward(s_k) (Eq. 19) along every trajectory, (N, steps+1)."""
-        peak = self.scenario.max_reward if max_reward is None else max_reward
-        return peak - self.rewards()
-
-    def lyapunov_increment(self) -> np.ndarray:
-        """Delta_n L = reward(s_0) - reward(s_n) (Eq. 19) per trajectory, (N,)."""
-        rewards = self.rewards()
-        return rewards[:, 0] - rewards[:, -1]
-
-
-def checked_starts(starts) -> np.ndarray:
-    """Starts as an (N, 3) float32 array of finite (x, y, theta); (3,) is one start."""
-    array = np.asarray(starts, dtype=np.float64)
-    if array.ndim == 1:
-        array = array[None]
-    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
-        raise AnalysisError(f"starts must have shape (N, 3) as (x, y, theta), got {array.shape}")
-    if not (np.abs(array) <= FLOAT32_MAX).all():
-        raise AnalysisError("starts must be finite numbers (in float32)")
-    return array.astype(np.float32)
-
-
-def checked_steps(steps, name: str = "steps", unit: str = "steps") -> int:
-    """A positive whole number of ``unit`` (an int, or a float with a whole value)."""
-    whole = isinstance(steps, int | np.integer) or (
-        isinstance(steps, float | np.floating) and float(steps).is_integer()
-    )
-    if isinstance(steps, bool) or not whole or steps <= 0:
-        raise AnalysisError(f"{name} must be a positive whole number of {unit}, got {steps!r}")
-    return int(steps)
-
-
-def checked_horizon(steps, name: str = "horizon") -> int:
-    """A number of closed-loop steps, at most :data:`MAX_HORIZON`."""
-    steps = checked_steps(steps, name)
-    if steps > MAX_HORIZON:
-        raise AnalysisError(
-            f"{name} must be at most {MAX_HORIZON:,} steps (the vehicle travels "
-            f"{MAX_HORIZON:,} x V dt), got {steps:,}"
-        )
-    return steps
-
-
-def trajectory_starts(scenario: Scenario, theta0: float = 0.0, per_axis: int = 4) -> np.ndarray:
-    """Starts spread over the area for figures like 9 and 14: a ``per_axis`` x ``per_axis``
-    lattice inside the area (its edges left out), without those in collision."""
-    x_min, x_max, y_min, y_max = scenario.area
-    xs = np.linspace(x_min, x_max, per_axis + 2)[1:-1]
-    ys = np.linspace(y_min, y_max, per_axis + 2)[1:-1]
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2).round(2)
-    free = grid[scenario.is_free(grid)]
-    return np.concatenate([free, np.full((len(free), 1), theta0)], axis=1).astype(np.float32)
-
-
-def simulate(
-    policy: Any, starts, steps: int, scenario: Scenario | str | None = None
-) -> Trajectories:
-    """Closed-loop trajectories of a policy from (N, 3) starts over ``steps`` steps (Eq. 18).
-
-    ``policy``: an agent, a :class:`~lyapunav.policies.CompiledPolicy` or any object with
-    ``act``; ``scenario``: a Scenario, ``"paper"``, a file, or None for the policy's own (an
-    agent's training scenario) or the paper's. Figures 9 and 14 draw such trajectories.
-    """
-    steps = checked_horizon(steps, option("steps"))
-    starts = checked_starts(starts)
-    states = starts.shape[0] * (steps + 1)
-    if states > MAX_RECORDED_STATES:
-        raise AnalysisError(
-            f"{starts.shape[0]:,} starts x {steps + 1:,} states are {states:.3g} states to "
-            f"record, more than {MAX_RECORDED_STATES:.3g}; choose fewer starts or steps"
-        )
-    scenario = resolve_scenario(policy, scenario)
-    runner = compiled(policy)
-    check_actions(runner, scenario)
-    summary = _trajectories(
-        runner.actor_params,
-        jnp.asarray(starts),
-        scenario=scenario,
-        actor_apply=runner.actor_apply,
-        steps=steps,
-    )
-    check_finite_actions(starts, summary.nonfinite_step)
-    path = np.moveaxis(np.asarray(summary.path), 0, 1)
-    states = np.concatenate([starts[:, None], path], axis=1)
-    codes = outcome_codes(summary.termination, summary.reached_goal)
-    return Trajectories(
-        scenario=scenario,
-        states=states,
-        outcome=np.asarray(OUTCOMES)[codes],
-        end_step=np.asarray(summary.end_step),
-        termination=np.asarray(summary.termination),
-        reached_goal=np.asarray(summary.reached_goal),
-        goal_step=np.asarray(summary.goal_step),
-    )
 
 
 __all__ = [
@@ -689,14 +480,13 @@ __all__ = [
     "GOAL",
     "NONE",
     "OUTCOMES",
+    "ActorApply",
     "LoopSummary",
     "Profile",
-    "Trajectories",
     "check_finite_actions",
     "closed_loop",
     "distance_batch",
     "outcome_codes",
     "policy_action",
-    "simulate",
-    "trajectory_starts",
+    "raw_action",
 ]

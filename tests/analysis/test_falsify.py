@@ -54,7 +54,7 @@ def test_the_search_catches_the_pocket(wall):
 
 def analyze_start(scenario, start) -> float:
     from lyapunav import dynamics
-    from lyapunav.rollout import simulate
+    from lyapunav.trajectories import simulate
 
     trajectories = simulate(Pocket(), np.array([start]), 100, scenario)
     rewards = np.asarray(dynamics.reward(scenario, trajectories.states[0, [0, -1], :2]))

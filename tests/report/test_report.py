@@ -22,7 +22,7 @@ from lyapunav.report.build import (
     write_report,
     write_study,
 )
-from lyapunav.rollout import simulate
+from lyapunav.trajectories import simulate
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 

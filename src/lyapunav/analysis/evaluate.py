@@ -35,7 +35,8 @@ from lyapunav.rollout import (
     distance_batch,
     policy_action,
 )
-from lyapunav.scenario import FLOAT32_MAX, Scenario
+from lyapunav.scenario import Scenario
+from lyapunav.scenario_spec import FLOAT32_MAX
 
 #: The most starts of one analysis, grid or random (about 50 bytes per start are kept): the
 #: 0.01 m grid of the paper's area at 8 headings has 12.7 million.

@@ -32,15 +32,9 @@ from lyapunav.analysis.classify import classify, lyapunov_function, lyapunov_inc
 from lyapunav.analysis.evaluate import check_workload, checked_max_reward, evaluate_starts
 from lyapunav.errors import AnalysisError, option
 from lyapunav.policies import check_actions, compiled, has_critic, resolve_scenario
-from lyapunav.rollout import (
-    OUTCOMES,
-    Trajectories,
-    checked_horizon,
-    checked_steps,
-    outcome_codes,
-    simulate,
-)
+from lyapunav.rollout import OUTCOMES, outcome_codes
 from lyapunav.scenario import Scenario
+from lyapunav.trajectories import Trajectories, checked_horizon, checked_steps, simulate
 
 
 class GridAnalysis(Protocol):

@@ -31,7 +31,7 @@ import numpy as np
 from lyapunav.analysis.classify import Eq19Starts
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
-from lyapunav.scenario import FLOAT32_MAX
+from lyapunav.scenario_spec import FLOAT32_MAX
 
 #: The per-start arrays of a sweep, (K, ny, nx) (final_state (K, ny, nx, 3)), by name.
 SWEEP_ARRAYS = (

@@ -77,14 +77,9 @@ from lyapunav.policies import (
     has_critic,
     resolve_scenario,
 )
-from lyapunav.rollout import (
-    OUTCOMES,
-    Trajectories,
-    checked_horizon,
-    checked_steps,
-    outcome_codes,
-)
+from lyapunav.rollout import OUTCOMES, outcome_codes
 from lyapunav.scenario import Scenario
+from lyapunav.trajectories import Trajectories, checked_horizon, checked_steps
 from lyapunav.version import __version__
 
 #: What the Lyapunov function is built from (Sec. 2.3 text; Figure 4's pseudocode).

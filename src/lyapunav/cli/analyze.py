@@ -25,7 +25,7 @@ from lyapunav.plots import (
     trajectory_values_figure,
     write_analysis_figures,
 )
-from lyapunav.rollout import checked_steps, simulate, trajectory_starts
+from lyapunav.trajectories import checked_steps, simulate, trajectory_starts
 
 console = Console()
 

@@ -18,7 +18,7 @@ from lyapunav.files import atomic_write, to_json
 from lyapunav.plots import save_figure
 from lyapunav.plots.trajectories import trajectories_figure
 from lyapunav.policies import resolve_scenario
-from lyapunav.rollout import checked_horizon
+from lyapunav.trajectories import checked_horizon
 
 console = Console()
 

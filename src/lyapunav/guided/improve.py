@@ -85,10 +85,10 @@ from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
 from lyapunav.guided.focus import DEFAULT_SHARE, check_share, focus_mask
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
-from lyapunav.rollout import checked_horizon
 from lyapunav.scenario import Scenario
 from lyapunav.training import run as training
 from lyapunav.training.presets import Preset
+from lyapunav.trajectories import checked_horizon
 
 FORMAT = "lyapunav-improve"
 FORMAT_VERSION = 1

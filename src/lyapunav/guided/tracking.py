@@ -35,9 +35,9 @@ import numpy as np
 from lyapunav.analysis.lyapunov import analyze
 from lyapunav.errors import PresetError, located
 from lyapunav.policies import NonFiniteActionError
-from lyapunav.rollout import MAX_HORIZON
 from lyapunav.scenario import Scenario
 from lyapunav.training.ddpg import NO_SNAPSHOT, Tracking
+from lyapunav.trajectories import MAX_HORIZON
 
 DEFAULT_EVERY = 50
 DEFAULT_GRID_STEP = 0.5

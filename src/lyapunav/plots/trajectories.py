@@ -8,7 +8,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from lyapunav.plots.maps import draw_scenario
-from lyapunav.rollout import OUTCOMES, Trajectories
+from lyapunav.rollout import OUTCOMES
+from lyapunav.trajectories import Trajectories
 
 #: Colour and marker of the end point of a trajectory, by navigation outcome.
 OUTCOME_STYLE = {

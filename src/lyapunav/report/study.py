@@ -22,8 +22,8 @@ import numpy as np
 from lyapunav.analysis.lyapunov import LyapunovAnalysis
 from lyapunav.errors import LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, inside, read_document, read_marker
-from lyapunav.rollout import Trajectories
 from lyapunav.scenario import Scenario
+from lyapunav.trajectories import Trajectories
 
 STUDY_FORMAT = "lyapunav-study"
 STUDY_VERSION = 1
