@@ -10,7 +10,7 @@ from helpers import small_data
 from lyapunav import LyapunavError, Scenario
 from lyapunav.analysis.lyapunov import load_analysis
 from lyapunav.cli import main
-from lyapunav.report.build import read_study
+from lyapunav.report.study import read_study
 from lyapunav.reproduce import reproduce
 
 TINY = {

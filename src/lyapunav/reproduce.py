@@ -32,7 +32,8 @@ from lyapunav.agent import load_agent
 from lyapunav.analysis.lyapunov import analyze
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
-from lyapunav.report.build import save_study, write_report
+from lyapunav.report.build import write_report
+from lyapunav.report.study import save_study
 from lyapunav.scenario import Scenario
 from lyapunav.training.presets import Preset
 from lyapunav.training.run import AGENT_KINDS, train

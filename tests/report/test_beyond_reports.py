@@ -10,7 +10,8 @@ from lyapunav import Scenario, analyze, load_analysis
 from lyapunav.analysis.compare import compare_analyses
 from lyapunav.cli import main
 from lyapunav.policies import MLPPolicy, SteerToTarget
-from lyapunav.report.build import save_study, write_report
+from lyapunav.report.build import write_report
+from lyapunav.report.study import save_study
 
 PNG = b"\x89PNG\r\n\x1a\n"
 BEYOND = {

@@ -13,13 +13,16 @@ import pytest
 from lyapunav import Scenario
 from lyapunav.analysis.lyapunov import analyze
 from lyapunav.policies import MLPPolicy, SteerToTarget
-from lyapunav.report.build import (
+from lyapunav.report.build import write_report
+from lyapunav.report.figures import tracked
+from lyapunav.report.study import (
     ReportError,
     StudyAgent,
     load_trajectories,
+    read_progress,
     read_study,
+    save_study,
     save_trajectories,
-    write_report,
     write_study,
 )
 from lyapunav.trajectories import simulate
@@ -41,8 +44,8 @@ def study(tmp_path_factory):
         episodes = np.arange(1, 61)
         rows = ["episode,episode_return,average_return,violating_share,goal_share,exit_share"]
         for e in episodes:  # the stability tracked every 10 episodes, for "steer" only
-            tracked = name == "steer" and e % 10 == 0
-            cells = f"{1 / e},{0.5},{0.1}" if tracked else ",,"
+            is_tracked = name == "steer" and e % 10 == 0
+            cells = f"{1 / e},{0.5},{0.1}" if is_tracked else ",,"
             rows.append(f"{e},{np.sin(e)},{e / 10},{cells}")
         progress.write_text("\n".join(rows) + "\n")
         agents.append(
@@ -59,8 +62,6 @@ def study(tmp_path_factory):
 
 
 def test_the_stability_tracked_in_training_is_plotted(study):
-    from lyapunav.report.build import read_progress, tracked
-
     assert (study / "figures" / "stability_curves.png").stat().st_size > 10_000
     markdown = (study / "report.md").read_text()
     assert "![stability during training](figures/stability_curves.png)" in markdown
@@ -185,8 +186,6 @@ HOSTILE = ("<img src=x onerror=alert(1)>", "<script>window.pwned = 1</script>|[x
 @pytest.fixture(scope="module")
 def hostile_study(tmp_path_factory):
     """A study whose agents are named with markup, as a user's --name or folder name may be."""
-    from lyapunav.report.build import save_study
-
     folder = tmp_path_factory.mktemp("hostile")
     scenario = Scenario.paper()
     result = analyze(SteerToTarget(scenario), scenario, grid_step=2.0, horizon=20)

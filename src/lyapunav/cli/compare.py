@@ -14,8 +14,8 @@ from lyapunav.errors import LyapunavError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import save_figure
 from lyapunav.plots.comparison import comparison_figure
-from lyapunav.report.build import save_study, write_report
-from lyapunav.report.study import made_by
+from lyapunav.report.build import write_report
+from lyapunav.report.study import made_by, save_study
 from lyapunav.scenario import Scenario
 
 console = Console()

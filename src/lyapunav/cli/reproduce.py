@@ -12,7 +12,7 @@ from lyapunav.analysis.compare import compare_analyses
 from lyapunav.analysis.lyapunov import load_analysis
 from lyapunav.cli.common import Display
 from lyapunav.cli.compare import comparison_table
-from lyapunav.report.build import read_study
+from lyapunav.report.study import read_study
 from lyapunav.reproduce import reproduce
 from lyapunav.training.ddpg import use_fast_cpu_settings
 

@@ -1,10 +1,11 @@
 """Study folders: the manifest ``study.json`` and the saved results it names.
 
 A *study* is a folder with a manifest, ``study.json``, naming the agents and, for each, its
-saved analysis, trajectories and training progress; :mod:`lyapunav.report.build` builds the reports
-from these files alone. Every path in the manifest is relative to the study folder and must lie
-inside it (no absolute path, no ``..`` or symbolic link leading out), and the agents' names are
-distinct, since the report finds each agent's results and figures by name.
+saved analysis, trajectories and training progress; :mod:`lyapunav.report.build` builds the
+reports from these files alone (:func:`load_agents` reads them back). Every path in the manifest
+is relative to the study folder and must lie inside it (no absolute path, no ``..`` or symbolic
+link leading out), and the agents' names are distinct, since the report finds each agent's
+results and figures by name.
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ import csv
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lyapunav.analysis.lyapunov import LyapunovAnalysis
+from lyapunav.analysis.lyapunov import LyapunovAnalysis, load_analysis
 from lyapunav.errors import LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, inside, read_document, read_marker
 from lyapunav.scenario import Scenario
@@ -200,3 +201,35 @@ def read_progress(path: str | Path) -> dict[str, np.ndarray]:
             except (TypeError, ValueError):
                 columns[key].append(math.nan)
     return {key: np.asarray(values) for key, values in columns.items()}
+
+
+# -- the study, loaded -----------------------------------------------------------------------
+
+
+@dataclass
+class ReportAgent:
+    """An agent of the study with its loaded results and, once drawn, its figures (stem ->
+    path, set by :func:`~lyapunav.report.figures.write_figures`)."""
+
+    entry: StudyAgent
+    analysis: LyapunovAnalysis
+    trajectories: Trajectories | None
+    progress: dict[str, np.ndarray] | None
+    figures: dict[str, Path] = field(default_factory=dict)
+
+
+def load_agents(folder: str | Path) -> tuple[list[ReportAgent], dict[str, Any]]:
+    """The agents of a study folder with their saved results, and the study's parameters."""
+    folder = Path(folder)
+    entries, parameters = read_study(folder)
+    agents = []
+    for entry in entries:
+        analysis = load_analysis(folder / entry.analysis)
+        trajectories = (
+            load_trajectories(folder / entry.trajectories, analysis.scenario)
+            if entry.trajectories
+            else None
+        )
+        progress = read_progress(folder / entry.progress) if entry.progress else None
+        agents.append(ReportAgent(entry, analysis, trajectories, progress))
+    return agents, parameters

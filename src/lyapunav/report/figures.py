@@ -1,0 +1,189 @@
+"""The report's figures: the study's figures, drawn again from the saved results.
+
+The training and stability curves come from each agent's ``progress.csv``; the maps, the
+comparison and each agent's figures from :mod:`lyapunav.plots`; the interactive 3-D surfaces of L
+and Delta L (Eq. 19) are plotly figures that the HTML report embeds with plotly.js inlined.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import plotly.graph_objects as go
+import plotly.io as pio
+from matplotlib.figure import Figure
+
+from lyapunav.analysis.lyapunov import LyapunovAnalysis
+from lyapunav.plots import save_figure, scenario_figure
+from lyapunav.plots.analysis import write_analysis_figures
+from lyapunav.plots.beyond import holding_share_figure
+from lyapunav.plots.comparison import comparison_figure
+from lyapunav.plots.grids import interest_range
+from lyapunav.report.study import ReportAgent, folder_names
+
+#: The study's figures by key, with what each shows (the alt text of the reports).
+STUDY_FIGURES = {
+    "scenario": "the map",
+    "training": "training curves",
+    "stability": "stability during training",
+    "comparison_sign": "Delta L sign maps",
+    "comparison_outcome": "outcome maps",
+    "comparison_profiles": "horizon profiles",
+}
+#: The columns of a progress.csv that the training curves read, each under its accepted names.
+EPISODE_COLUMNS = ("episode",)
+RETURN_COLUMNS = ("episode_return", "return")
+AVERAGE_COLUMNS = ("average_return", "moving_average_return", "average")
+
+
+def _column(progress: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarray | None:
+    return next((progress[name] for name in names if name in progress), None)
+
+
+def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
+    """Returns of the training episodes and their moving average, one colour per agent."""
+
+    figure, axes = plt.subplots(figsize=(8, 4.5))
+    for index, (name, progress) in enumerate(curves.items()):
+        episode = _column(progress, EPISODE_COLUMNS)
+        returns = _column(progress, RETURN_COLUMNS)
+        average = _column(progress, AVERAGE_COLUMNS)
+        if episode is None:
+            continue
+        colour = f"C{index}"
+        if returns is not None:
+            axes.plot(episode, returns, color=colour, alpha=0.25, linewidth=0.8)
+        if average is not None:
+            axes.plot(episode, average, color=colour, linewidth=1.8, label=f"{name} (average)")
+    axes.set_xlabel("episode")
+    # Eq. 13 grows as 5 / dist^2 near the target: a few near passes reach 1e5 and more, so the
+    # axis is linear up to 100 and logarithmic beyond, to keep the ordinary episodes readable.
+    axes.set_yscale("symlog", linthresh=100.0)
+    axes.set_ylabel("episode return (symlog)")
+    axes.set_title("Training: episode returns (light) and their moving average (50 episodes)")
+    axes.grid(alpha=0.3)
+    if axes.get_legend_handles_labels()[0]:
+        axes.legend(fontsize=8)
+    return figure
+
+
+def tracked(progress: dict[str, np.ndarray]) -> np.ndarray | None:
+    """The rows of a progress.csv where the stability was tracked, or None."""
+    share = progress.get("violating_share")
+    if share is None or not np.isfinite(share).any():
+        return None
+    return np.isfinite(share)
+
+
+def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
+    """The stability tracked during training against the episodes: the violating share of the
+    counted starts and the goal-or-exit share of the feasible starts, on the tracking grid."""
+
+    figure, (violating, navigating) = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    for index, (name, progress) in enumerate(curves.items()):
+        rows = tracked(progress)
+        if rows is None:
+            continue
+        episode = progress["episode"][rows]
+        colour = f"C{index}"
+        share = progress["violating_share"][rows]
+        violating.plot(episode, share, "o-", color=colour, label=name)
+        navigation = progress["goal_share"][rows] + progress["exit_share"][rows]
+        navigating.plot(episode, navigation, "o-", color=colour, label=name)
+        # best-stable: the fewest violating, then the most goal-or-exit, then the earliest
+        best = np.lexsort((episode, -navigation, share))[0]
+        for axes, values in ((violating, share), (navigating, navigation)):
+            axes.plot(episode[best], values[best], "*", color=colour, markersize=14, mec="k")
+    violating.set_ylabel("violating share of the counted starts")
+    navigating.set_ylabel("goal or exit share of the feasible starts")
+    navigating.axhline(0.9, color="0.5", linestyle="--", linewidth=1)
+    for axes in (violating, navigating):
+        axes.set_xlabel("episode")
+        axes.set_ylim(-0.02, 1.02)
+        axes.grid(alpha=0.3)
+    violating.set_title("Eq. 19 broken (tracking grid; star: best-stable)")
+    navigating.set_title("navigation objectives (dashed: 90%)")
+    if violating.get_legend_handles_labels()[0]:
+        violating.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+# -- interactive surfaces -------------------------------------------------------------------
+
+
+def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
+    """A plotly 3-D surface of L or Delta L over the counted starts, clipped to their range."""
+
+    if quantity == "lyapunov":
+        values, title, floor = result.lyapunov, "L = MaxReward - value(s0)", None
+    else:
+        values = result.lyapunov_increment
+        title, floor = "Delta_n L = value(s0) - value(s_n)", -result.max_reward
+    low, high = interest_range(values, result.counted, floor)
+    shown = np.where(result.counted, np.clip(values, low, high), np.nan)
+    figure = go.Figure(
+        go.Surface(
+            x=result.x,
+            y=result.y,
+            z=shown,
+            colorscale="Viridis",
+            cmin=low,
+            cmax=high,
+            colorbar={"title": {"text": "L" if quantity == "lyapunov" else "Delta L"}},
+        )
+    )
+    figure.update_layout(
+        title=f"{title} (counted starts; clipped to [{low:.4g}, {high:.4g}])",
+        scene={"xaxis_title": "x [m]", "yaxis_title": "y [m]", "zaxis_title": quantity},
+        height=520,
+        margin={"l": 0, "r": 0, "t": 50, "b": 0},
+    )
+    return pio.to_html(
+        figure, include_plotlyjs=False, full_html=False, div_id=div_id, config={"responsive": True}
+    )
+
+
+def write_figures(folder: Path, agents: list[ReportAgent]) -> dict[str, Path]:
+    """Draw every figure of the report from the saved results into ``folder``, the study's
+    figures first (returned, name -> path), each agent's under ``agents/NAME`` (kept in
+    ``agent.figures``, stem -> path)."""
+
+    scenario = agents[0].analysis.scenario
+    figures = {"scenario": save_figure(scenario_figure(scenario), folder / "scenario.png")}
+    curves = {agent.entry.name: agent.progress for agent in agents if agent.progress}
+    if curves:
+        figures["training"] = save_figure(
+            training_curves_figure(curves), folder / "training_curves.png"
+        )
+    stability = {
+        name: progress for name, progress in curves.items() if tracked(progress) is not None
+    }
+    if stability:
+        figures["stability"] = save_figure(
+            stability_curves_figure(stability), folder / "stability_curves.png"
+        )
+    analyses = [agent.analysis for agent in agents]
+    names = [agent.entry.name for agent in agents]
+    for kind in ("sign", "outcome"):
+        path = folder / f"comparison_{kind}_maps.png"
+        figures[f"comparison_{kind}"] = save_figure(comparison_figure(analyses, names, kind), path)
+    if any(result.profile is not None for result in analyses):
+        path = folder / "comparison_profiles.png"
+        figures["comparison_profiles"] = save_figure(holding_share_figure(analyses, names), path)
+    for agent, stem in zip(agents, folder_names(names), strict=True):
+        drawn = write_analysis_figures(agent.analysis, folder / "agents" / stem, agent.trajectories)
+        agent.figures = {path.stem: path for path in drawn}
+    return figures
+
+
+__all__ = [
+    "STUDY_FIGURES",
+    "stability_curves_figure",
+    "surface_html",
+    "tracked",
+    "training_curves_figure",
+    "write_figures",
+]

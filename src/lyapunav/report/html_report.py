@@ -1,0 +1,121 @@
+"""``report.html``: one self-contained, offline page, rendered from a Jinja2 template.
+
+The page comes from ``templates/report.html.j2`` with autoescaping, so that agent and scenario
+names, which users choose, are text in the page and never markup or script; only the inlined
+plotly.js and the plotly surfaces (:func:`~lyapunav.report.figures.surface_html`) are marked safe.
+The static figures are embedded as PNG data.
+"""
+
+from __future__ import annotations
+
+import base64
+from pathlib import Path
+from typing import Any
+
+import jinja2
+from markupsafe import Markup
+from plotly.offline import get_plotlyjs
+
+from lyapunav.analysis.compare import Comparison
+from lyapunav.report.figures import STUDY_FIGURES, surface_html
+from lyapunav.report.sections import (
+    beyond_sections,
+    cell_text,
+    parameter_rows,
+    scenario_rows,
+    violations_table,
+)
+from lyapunav.report.study import ReportAgent
+
+#: The HTML templates; autoescaping makes every value text unless marked safe.
+_TEMPLATES = jinja2.Environment(
+    loader=jinja2.PackageLoader("lyapunav.report", "templates"),
+    autoescape=True,
+    undefined=jinja2.StrictUndefined,
+    trim_blocks=True,
+    lstrip_blocks=True,
+    keep_trailing_newline=True,
+)
+
+
+def html_page(
+    agents: list[ReportAgent],
+    comparison: Comparison,
+    figures: dict[str, Path],
+    parameters: dict[str, Any],
+) -> str:
+    """report.html: the template rendered with the study's tables and figures, images inlined as
+    PNG data and plotly.js inlined, so that the page opens offline."""
+    scenario = agents[0].analysis.scenario
+    nav = [("scenario", "Scenario"), ("training", "Training"), ("comparison", "Comparison")]
+    nav += [(f"agent-{i}", agent.entry.name) for i, agent in enumerate(agents)]
+    return _TEMPLATES.get_template("report.html.j2").render(
+        scenario=scenario.name,
+        plotlyjs=Markup(get_plotlyjs()),
+        nav=[*nav, ("parameters", "Parameters")],
+        scenario_table=_table(["", ""], scenario_rows(scenario)),
+        figures={key: _image(path, STUDY_FIGURES[key]) for key, path in figures.items()},
+        comparison_table=_table(
+            ["quantity", *[row.name for row in comparison.rows]],
+            [[label, *cells] for label, cells in comparison.table()],
+        ),
+        conclusion=comparison.conclusion,
+        agents=[_html_agent(index, agent) for index, agent in enumerate(agents)],
+        parameters=_table(["parameter", "value"], parameter_rows(parameters, comparison)),
+    )
+
+
+def _html_agent(index: int, agent: ReportAgent) -> dict[str, Any]:
+    """What the template shows of one agent."""
+    name, result = agent.entry.name, agent.analysis
+    alts = {
+        "trajectories": f"trajectories of {name}",
+        "increment_regions": f"Delta L sign map of {name}",
+        "outcomes": f"outcome map of {name}",
+        "violations": f"violating starts of {name}",
+    }
+    figures = {
+        stem: _image(path, alts.get(stem, f"{stem} of {name}"))
+        for stem, path in agent.figures.items()
+    }
+    violations = violations_table(result)
+    sections = [
+        {
+            "anchor": section.anchor,
+            "title": section.title,
+            "text": section.text,
+            "table": None if section.table is None else _table(*section.table),
+            "figures": [figures[stem] for stem in section.figures if stem in figures],
+        }
+        for section in beyond_sections(result)
+    ]
+    return {
+        "index": index,
+        "name": name,
+        "stable": result.stable,
+        "verdict": result.verdict,
+        "figures": figures,
+        "surfaces": [
+            Markup(surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),
+            Markup(surface_html(result, "increment", f"surface-increment-{index}")),
+        ],
+        "violations": None if violations is None else _table(*violations),
+        "sections": sections,
+    }
+
+
+def _image(path: Path, alt: str) -> dict[str, str]:
+    """An image for the template: its alt text and the PNG inlined as a data URI."""
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return {"alt": alt, "src": f"data:image/png;base64,{data}"}
+
+
+def _table(header: list[Any], rows: list[list[Any]]) -> dict[str, list]:
+    """A table for the template: the header and the rows of formatted cells."""
+    return {
+        "header": [str(name) for name in header],
+        "rows": [[cell_text(v) for v in r] for r in rows],
+    }
+
+
+__all__ = ["html_page"]
