@@ -45,8 +45,8 @@ class Trajectories:
     """Closed-loop trajectories from N starts (:func:`simulate`).
 
     ``states`` (N, steps+1, 3): s_0..s_n, frozen from ``end_step`` on when the rollout
-    terminated; ``outcome`` (N,) str, one of :data:`OUTCOMES`; ``end_step`` (N,) int;
-    ``goal_step`` (N,) int: the first step within the goal radius, -1 if never.
+    terminated; ``outcome`` (N,) str, one of :data:`~lyapunav.rollout.OUTCOMES`; ``end_step``
+    (N,) int; ``goal_step`` (N,) int: the first step within the goal radius, -1 if never.
     """
 
     scenario: Scenario

@@ -138,8 +138,8 @@ def save_study(
     agents: dict[str, Path] | None = None,
 ) -> list[StudyAgent]:
     """Save a study: each analysis (and trajectories, training progress) under
-    ``agents/NAME/``, and the manifest ``study.json``; :func:`write_report` then builds the
-    report from these files alone."""
+    ``agents/NAME/``, and the manifest ``study.json``;
+    :func:`~lyapunav.report.build.write_report` then builds the report from these files alone."""
     folder = Path(folder)
     entries = []
     for stem, (name, result) in zip(folder_names(list(analyses)), analyses.items(), strict=True):
