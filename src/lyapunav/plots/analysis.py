@@ -28,7 +28,8 @@ from lyapunav.plots.trajectories import (
     trajectories_figure,
     trajectory_values_figure,
 )
-from lyapunav.rollout import OUTCOMES, Trajectories
+from lyapunav.rollout import OUTCOMES
+from lyapunav.trajectories import Trajectories
 
 if TYPE_CHECKING:
     from lyapunav.analysis.lyapunov import LyapunovAnalysis
