@@ -32,7 +32,7 @@ import numpy as np
 
 from lyapunav import Scenario, analyze, dynamics
 from lyapunav.analysis.evaluate import _evaluate
-from lyapunav.analysis.lyapunov import grid_starts, start_grid
+from lyapunav.analysis.grid import grid_starts, start_grid
 from lyapunav.env.navigation import NavigationEnv
 from lyapunav.policies import MLPPolicy
 

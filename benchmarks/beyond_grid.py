@@ -32,7 +32,8 @@ import numpy as np
 
 from lyapunav import Scenario, analyze
 from lyapunav.analysis.evaluate import balanced_chunk, evaluate_starts
-from lyapunav.analysis.lyapunov import DEFAULT_CHUNK, grid_starts, start_grid
+from lyapunav.analysis.grid import grid_starts, start_grid
+from lyapunav.analysis.options import DEFAULT_CHUNK
 from lyapunav.policies import MLPPolicy
 
 HORIZON = 200

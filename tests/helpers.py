@@ -10,7 +10,7 @@ import numpy as np
 import safetensors.numpy
 
 from lyapunav import Scenario, load_agent
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.policies import SteerToTarget
 from lyapunav.training import run as training

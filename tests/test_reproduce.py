@@ -8,7 +8,7 @@ import pytest
 
 from helpers import small_data
 from lyapunav import LyapunavError, Scenario
-from lyapunav.analysis.lyapunov import load_analysis
+from lyapunav.analysis.result import load_analysis
 from lyapunav.cli import main
 from lyapunav.report.build import read_study
 from lyapunav.reproduce import reproduce

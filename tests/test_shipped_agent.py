@@ -14,7 +14,7 @@ import pytest
 
 from lyapunav import load_agent
 from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "stable-direction"
 

@@ -31,8 +31,8 @@ _LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent"
 _LAZY |= {"train": "lyapunav.training", "Preset": "lyapunav.training.presets"}
 _LAZY |= {
     "simulate": "lyapunav.rollout",
-    "analyze": "lyapunav.analysis.lyapunov",
-    "load_analysis": "lyapunav.analysis.lyapunov",
+    "analyze": "lyapunav.analysis.analyze",
+    "load_analysis": "lyapunav.analysis.result",
 }
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from lyapunav.agent import load_agent
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
 from lyapunav.report.build import save_study, write_report

@@ -12,7 +12,7 @@ import pytest
 from helpers import paper_data
 from lyapunav import Scenario, analyze, dynamics, load_analysis, simulate
 from lyapunav.analysis.horizon import NEVER, NOT_COUNTED
-from lyapunav.analysis.lyapunov import GRIDS_NAME, JSON_NAME
+from lyapunav.analysis.store import GRIDS_NAME, JSON_NAME
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.rollout import EXIT

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from lyapunav import LyapunavError, Scenario
-from lyapunav.analysis.compare import compare, compare_analyses, where_in_area
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.compare import compare, compare_analyses
+from lyapunav.analysis.conclusion import where_in_area
 from lyapunav.policies import SteerToTarget
 
 

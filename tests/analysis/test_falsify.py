@@ -8,8 +8,8 @@ import pytest
 
 from helpers import BrokenInBand
 from lyapunav import LyapunavError
+from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.falsify import falsify
-from lyapunav.analysis.lyapunov import analyze
 from lyapunav.policies import SteerToTarget
 
 
@@ -64,7 +64,7 @@ def analyze_start(scenario, start) -> float:
 def test_a_heading_sweep_seeds_the_search_within_its_bounds(wall):
     """Seeded from a heading sweep (headings up to 2 pi), the search over [-pi, pi] runs (it
     failed on the seeds' headings above pi) and its seeds are the same headings, wrapped."""
-    from lyapunav.analysis.falsify import _seeds_from_grid
+    from lyapunav.analysis.search import _seeds_from_grid
 
     grid = analyze(SteerToTarget(wall), wall, grid_step=1.0, horizon=60, headings=[0.0, 4.0, 6.0])
     seeds = _seeds_from_grid(grid, 50)

@@ -14,7 +14,7 @@ import pytest
 
 from helpers import SMALL
 from lyapunav import dynamics
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
 from lyapunav.env.navigation import sample_start
 from lyapunav.errors import PresetError
 from lyapunav.guided.focus import (

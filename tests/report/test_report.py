@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from lyapunav import Scenario
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
 from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.report.build import (
     ReportError,

@@ -118,15 +118,6 @@ def _percent(share: float) -> str:
     return f"{100.0 * share:.3g}%"
 
 
-def checked_confidence(confidence: Any) -> float:
-    """A confidence level in (0, 1)."""
-    if isinstance(confidence, bool) or not isinstance(confidence, int | float | np.number):
-        raise AnalysisError(f"confidence must be a number in (0, 1), got {confidence!r}")
-    if not 0.0 < float(confidence) < 1.0:
-        raise AnalysisError(f"confidence must be in (0, 1), got {confidence!r}")
-    return float(confidence)
-
-
 def random_feasible_starts(
     scenario: Scenario, count: int, rng: np.random.Generator, theta: float | None = None
 ) -> np.ndarray:

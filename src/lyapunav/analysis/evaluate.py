@@ -1,16 +1,14 @@
 """The compiled evaluation of many starts: each start's closed loop (Eq. 18) and the values at
 s_0 and s_n that the Lyapunov function and its increment are built from (Eq. 19).
 
-The grid analysis (:mod:`lyapunav.analysis.lyapunov`), the random-start certificate and the
-counterexample
-search (:mod:`lyapunav.analysis.falsify`) all evaluate their starts here, within the same limits
-(:func:`check_workload`) and with the same checks of their options.
+The grid analysis (:mod:`lyapunav.analysis.analyze`), the random-start certificate and the
+counterexample search (:mod:`lyapunav.analysis.search`) all evaluate their starts here, within
+the same limits (:func:`check_workload`).
 """
 
 from __future__ import annotations
 
 import functools
-import math
 from typing import Any
 
 import jax
@@ -28,6 +26,7 @@ from rich.progress import (
 
 from lyapunav import dynamics
 from lyapunav.errors import AnalysisError
+from lyapunav.policies import describe, has_critic
 from lyapunav.rollout import (
     Profile,
     check_finite_actions,
@@ -35,7 +34,7 @@ from lyapunav.rollout import (
     distance_batch,
     policy_action,
 )
-from lyapunav.scenario import FLOAT32_MAX, Scenario
+from lyapunav.scenario import Scenario
 
 #: The most starts of one analysis, grid or random (about 50 bytes per start are kept): the
 #: 0.01 m grid of the paper's area at 8 headings has 12.7 million.
@@ -202,26 +201,23 @@ def evaluate_starts(
     return result
 
 
-def checked_number(value: Any, name: str) -> float:
-    """A number finite in float32, in which the rollouts compute."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise AnalysisError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise AnalysisError(f"{name} must be finite, got {value!r}")
-    if abs(float(value)) > FLOAT32_MAX:
-        raise AnalysisError(f"{name} must be finite in float32, got {value!r}")
-    return float(value)
-
-
-def checked_max_reward(value: Any, name: str = "max reward") -> float:
-    """MaxReward of Eq. 19: positive (L = MaxReward - value(s_0) must be able to be > 0) and
-    finite in float32, in which the values it is compared with are computed."""
-    peak = checked_number(value, name)
-    if not 0 < peak <= FLOAT32_MAX:
+def check_critic(runner: Any, scenario: Scenario) -> None:
+    """A value "critic" needs a critic that gives one Q per observation (Figure 4): refuse,
+    before any work, a policy without one or a critic of another shape."""
+    if not has_critic(runner):
         raise AnalysisError(
-            f"{name} must be > 0 and at most {FLOAT32_MAX:.4g} (float32), got {value!r}"
+            f"value 'critic' needs a critic, and {describe(runner)['type']} has none "
+            "(critic_apply + critic_params, or q)"
         )
-    return peak
+    observation = jnp.asarray([[*scenario.target[:2], 0.0, 0.0]] * 2, jnp.float32)
+    try:
+        values = np.asarray(
+            runner.critic_apply(runner.critic_params, observation, jnp.zeros(2, jnp.float32))
+        )
+    except Exception as exc:
+        raise AnalysisError(f"the critic fails on observations of shape (2, 4): {exc}") from None
+    if values.shape != (2,):
+        raise AnalysisError(f"the critic returned shape {values.shape} for 2 observations")
 
 
 def check_workload(starts: float, horizon: int, scenario: Scenario, what: str, fix: str) -> None:
@@ -252,9 +248,8 @@ __all__ = [
     "MAX_STARTS",
     "MAX_START_STEPS",
     "balanced_chunk",
+    "check_critic",
     "check_workload",
-    "checked_max_reward",
-    "checked_number",
     "evaluate_starts",
     "peak_value",
     "state_value",

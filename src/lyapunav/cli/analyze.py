@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.analysis.certificate import checked_confidence
-from lyapunav.analysis.falsify import checked_budget
-from lyapunav.analysis.headings import checked_headings, parse_headings
-from lyapunav.analysis.lyapunov import analyze, is_analysis_folder
+from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.headings import parse_headings
+from lyapunav.analysis.options import AnalysisOptions, OptionError
+from lyapunav.analysis.result import LyapunovAnalysis
+from lyapunav.analysis.search import Falsification
+from lyapunav.analysis.store import is_analysis_folder
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
-from lyapunav.cli.falsify import counterexample_table
-from lyapunav.errors import AnalysisError, LyapunavError
+from lyapunav.errors import AnalysisError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import (
     FIGURE_FORMATS,
@@ -25,7 +26,7 @@ from lyapunav.plots import (
     trajectory_values_figure,
     write_analysis_figures,
 )
-from lyapunav.rollout import checked_steps, simulate, trajectory_starts
+from lyapunav.rollout import Trajectories, checked_steps, simulate, trajectory_starts
 
 console = Console()
 
@@ -55,19 +56,18 @@ def parse_start(text: str) -> tuple[float, float, float]:
 
 
 def _figure_path(out: Path) -> None:
-
     if out.suffix.lower() not in FIGURE_FORMATS:
         raise option_error("--out", f"must end in one of {', '.join(FIGURE_FORMATS)}")
 
 
-def _value(entry: dict) -> str:
+def _value(entry: dict[str, Any]) -> str:
     if entry["value"] is None:
         return "-"
     x, y = entry["at"]
     return f"{entry['value']:.6g} at ({x:g}, {y:g})"
 
 
-def summary_table(result) -> Table:
+def summary_table(result: LyapunovAnalysis) -> Table:
     """The verdict and the statistics of an analysis, as the paper reports them (Sec. 3)."""
     statistics = result.statistics
     colour = "green" if result.stable else "red"
@@ -114,7 +114,7 @@ def summary_table(result) -> Table:
     return table
 
 
-def beyond_rows(result) -> list[tuple[str, str]]:
+def beyond_rows(result: LyapunovAnalysis) -> list[tuple[str, str]]:
     """The rows of the summary for the sections beyond the grid that the result holds."""
     rows = []
     if result.headings is not None:
@@ -139,7 +139,7 @@ def beyond_rows(result) -> list[tuple[str, str]]:
     return rows
 
 
-def zones_table(result, count: int = 5) -> Table:
+def zones_table(result: LyapunovAnalysis, count: int = 5) -> Table:
     """The worst violation zones."""
     table = Table(title=f"Violation zones (worst {min(count, len(result.zones))})")
     for column in ("zone", "cells", "area m^2", "x range", "y range", "worst Delta L", "at"):
@@ -156,6 +156,56 @@ def zones_table(result, count: int = 5) -> Table:
             f"({zone.worst_at[0]:g}, {zone.worst_at[1]:g})",
         )
     return table
+
+
+def counterexample_table(result: Falsification, count: int = 10) -> Table:
+    """The worst counterexamples to Eq. 19 that the search found."""
+    table = Table(
+        title=f"Counterexamples to Eq. 19 (worst {min(count, len(result.counterexamples))})"
+    )
+    for column in ("#", "x", "y", "theta", "L", "Delta L", "outcome", "end step"):
+        table.add_column(column, justify="right")
+    for rank, example in enumerate(result.counterexamples[:count], start=1):
+        x, y, theta = example.start
+        table.add_row(
+            str(rank),
+            f"{x:.4f}",
+            f"{y:.4f}",
+            f"{theta:.4f}",
+            f"{example.lyapunov:.6g}",
+            f"{example.lyapunov_increment:.6g}",
+            example.outcome,
+            str(example.end_step),
+        )
+    return table
+
+
+#: The options of ``lyapunav analyze`` whose messages name their flag first (``--headings: ...``);
+#: the others name it themselves (``grid_step (--grid-step) must be > 0 m``).
+FLAGS = {
+    "headings": "--headings",
+    "random_starts": "--random-starts",
+    "confidence": "--confidence",
+    "counterexamples": "--counterexamples",
+}
+
+
+def analysis_options(flags: dict[str, str], **values: Any) -> AnalysisOptions:
+    """A command's options, checked once before any work: a bad option of ``flags`` (by name)
+    is one line after its flag, the others as :class:`AnalysisOptions` words them."""
+    try:
+        return AnalysisOptions(**values)
+    except OptionError as exc:
+        if exc.option not in flags:
+            raise
+        raise option_error(flags[exc.option], _flag_problem(exc)) from None
+
+
+def _flag_problem(exc: OptionError) -> str:
+    """The problem of an option as the command line words it after the flag."""
+    if exc.option == "random_starts":
+        return f"N must be > 0, got {exc.value}"
+    return str(exc).removeprefix("headings: ")
 
 
 #: Why ``--out`` is refused: it is not missing, empty, or an earlier analysis (replaced whole).
@@ -228,13 +278,8 @@ def analyze_command(
         raise option_error("--format", "must be one of png, svg, pdf")
     check_output_folder(out, is_analysis_folder, AnalysisError, OUT_PROBLEM)
     starts = [parse_start(text) for text in start or []]
-    beyond = beyond_options(
-        headings, random_starts, confidence, random_headings, counterexamples, theta0
-    )
-    policy, chosen = policy_and_scenario(agent, scenario)
-    result = analyze(
-        policy,
-        chosen,
+    options = analysis_options(
+        FLAGS,
         grid_step=grid_step,
         horizon=horizon,
         theta0=theta0,
@@ -244,10 +289,15 @@ def analyze_command(
         progress=True,
         horizon_profile=horizon_profile,
         seed=seed,
-        **beyond,
+        **beyond_options(headings, random_starts, confidence, random_headings, counterexamples),
     )
+    policy, chosen = policy_and_scenario(agent, scenario)
+    result = analyze(policy, chosen, options=options)
     trajectories = simulate(
-        policy, starts or trajectory_starts(result.scenario, theta0), horizon, result.scenario
+        policy,
+        starts or trajectory_starts(result.scenario, options.theta0),
+        options.horizon,
+        result.scenario,
     )
     with replaced_folder(out, is_analysis_folder, AnalysisError, OUT_PROBLEM) as folder:
         result.save(folder)
@@ -263,37 +313,27 @@ def analyze_command(
 
 
 def beyond_options(
-    headings, random_starts, confidence, random_headings, counterexamples, theta0
-) -> dict:
-    """Check the options beyond the grid before any work; one-line errors (exit status 2)."""
-
-    options: dict = {}
-    try:
-        if headings is not None:
-            options["headings"] = parse_headings(headings)
-            checked_headings(options["headings"], theta0)
-    except LyapunavError as exc:
-        problem = str(exc).removeprefix("--headings: ").removeprefix("headings: ")
-        raise option_error("--headings", problem) from None
-    if random_starts is not None:
-        if random_starts <= 0:
-            raise option_error("--random-starts", f"N must be > 0, got {random_starts}")
-        options["random_starts"] = random_starts
-    elif confidence is not None or random_headings:
+    headings: str | None,
+    random_starts: int | None,
+    confidence: float | None,
+    random_headings: bool,
+    counterexamples: int | None,
+) -> dict[str, Any]:
+    """The options beyond the grid as given on the command line: ``--headings`` parsed, and
+    the flags that need ``--random-starts`` refused without it (one line, exit status 2)."""
+    if random_starts is None and (confidence is not None or random_headings):
         flag = "--confidence" if confidence is not None else "--random-headings"
         raise option_error(flag, "needs --random-starts N")
+    values: dict[str, Any] = {
+        "random_starts": random_starts,
+        "random_headings": random_headings,
+        "counterexamples": counterexamples,
+    }
+    if headings is not None:
+        values["headings"] = parse_headings(headings)
     if confidence is not None:
-        try:
-            options["confidence"] = checked_confidence(confidence)
-        except LyapunavError as exc:
-            raise option_error("--confidence", str(exc)) from None
-    options["random_headings"] = random_headings
-    if counterexamples is not None:
-        try:
-            options["counterexamples"] = checked_budget(counterexamples)
-        except LyapunavError as exc:
-            raise option_error("--counterexamples", str(exc)) from None
-    return options
+        values["confidence"] = confidence
+    return values
 
 
 def simulate_command(
@@ -327,7 +367,7 @@ def simulate_command(
     console.print(f"wrote {out}" + (f" and {values}" if values else ""), soft_wrap=True)
 
 
-def trajectories_table(trajectories) -> Table:
+def trajectories_table(trajectories: Trajectories) -> Table:
     """Per start: outcome, end step, final state, L(s_0) and Delta L (Eq. 19)."""
     table = Table(title=f"Trajectories (n = {trajectories.steps} steps)")
     for column in ("start", "outcome", "ended at step", "final state", "L(s0)", "Delta L"):

@@ -9,7 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.analysis.compare import checked_names, compare
+from lyapunav.analysis.compare import Comparison, checked_names, compare
+from lyapunav.analysis.options import AnalysisOptions
+from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.errors import LyapunavError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import save_figure
@@ -21,7 +23,7 @@ from lyapunav.scenario import Scenario
 console = Console()
 
 
-def comparison_table(comparison) -> Table:
+def comparison_table(comparison: Comparison) -> Table:
     """The comparison as a rich table: one column per agent."""
     table = Table(title=f"Comparison on scenario '{comparison.scenario_name}'")
     table.add_column("quantity", style="bold")
@@ -55,13 +57,17 @@ OUT_PROBLEM = (
 
 
 def _earlier_comparison(folder: Path) -> bool:
-
     return made_by(folder, "compare")
 
 
-def _write_comparison(folder: Path, comparison, analyses, progress, report: bool) -> None:
+def _write_comparison(
+    folder: Path,
+    comparison: Comparison,
+    analyses: list[LyapunovAnalysis],
+    progress: dict[str, Path],
+    report: bool,
+) -> None:
     """The study of a comparison: each analysis, comparison.json/.md, the figures, the report."""
-
     names = [row.name for row in comparison.rows]
     study = dict(zip(names, analyses, strict=True))
     save_study(folder, study, {"command": "compare"}, progress=progress)
@@ -108,12 +114,11 @@ def compare_command(
 
     if name is not None:
         checked_names(name, len(items), "--name")
+    options = AnalysisOptions(grid_step=grid_step, horizon=horizon, theta0=theta0, value=value)
     if out is not None:
         check_output_folder(out, _earlier_comparison, LyapunavError, OUT_PROBLEM)
     chosen = Scenario.resolve(scenario) if scenario is not None else None
-    comparison, analyses = compare(
-        items, name, chosen, grid_step=grid_step, horizon=horizon, theta0=theta0, value=value
-    )
+    comparison, analyses = compare(items, name, chosen, options=options)
     console.print(comparison_table(comparison))
     console.print(comparison.conclusion, soft_wrap=False)
     if out is None:
@@ -129,7 +134,6 @@ def report_command(
 ) -> None:
     """Rebuild report.html and report.md of a study from its saved results (no recomputing);
     the report's figures (FOLDER/figures) are replaced whole."""
-
     html_path, md_path = write_report(folder)
     console.print(f"wrote {html_path} and {md_path}", soft_wrap=True)
 

@@ -8,40 +8,16 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
-from lyapunav.analysis.falsify import check_search, checked_budget, falsify
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.falsify import falsify
+from lyapunav.cli.analyze import analysis_options, counterexample_table
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
-from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, to_json
 from lyapunav.plots import save_figure
 from lyapunav.plots.trajectories import trajectories_figure
-from lyapunav.policies import resolve_scenario
-from lyapunav.rollout import checked_horizon
 
 console = Console()
-
-
-def counterexample_table(result, count: int = 10) -> Table:
-    table = Table(
-        title=f"Counterexamples to Eq. 19 (worst {min(count, len(result.counterexamples))})"
-    )
-    for column in ("#", "x", "y", "theta", "L", "Delta L", "outcome", "end step"):
-        table.add_column(column, justify="right")
-    for rank, example in enumerate(result.counterexamples[:count], start=1):
-        x, y, theta = example.start
-        table.add_row(
-            str(rank),
-            f"{x:.4f}",
-            f"{y:.4f}",
-            f"{theta:.4f}",
-            f"{example.lyapunov:.6g}",
-            f"{example.lyapunov_increment:.6g}",
-            example.outcome,
-            str(example.end_step),
-        )
-    return table
 
 
 def falsify_command(
@@ -73,35 +49,29 @@ def falsify_command(
 
     if out is not None and out.exists() and not out.is_dir():
         raise option_error("--out", f"{out} exists and is not a folder")
-    try:
-        checked_budget(budget)
-    except LyapunavError as exc:
-        raise option_error("--budget", str(exc)) from None
     if not 0 <= grid_step < math.inf:
         raise option_error("--grid-step", f"must be >= 0 m (0: no grid), got {grid_step:g}")
-    policy, chosen = policy_and_scenario(agent, scenario)
-    check_search(resolve_scenario(policy, chosen), checked_horizon(horizon, "--horizon"), budget)
-    grid = None
-    if grid_step > 0:
-        grid = analyze(
-            policy, chosen, grid_step=grid_step, horizon=horizon, theta0=theta0 or 0.0, value=value
-        )
-    result = falsify(
-        policy,
-        chosen,
+    grid = {"grid_step": grid_step} if grid_step > 0 else {}
+    options = analysis_options(
+        {"counterexamples": "--budget"},
         horizon=horizon,
-        budget=budget,
-        theta=theta0,
-        analysis=grid,
-        seed=seed,
+        theta0=0.0 if theta0 is None else theta0,
+        search_headings=theta0 is None,
         value=value,
+        seed=seed,
+        counterexamples=budget,
+        **grid,
     )
+    policy, chosen = policy_and_scenario(agent, scenario)
+    if grid:  # the search seeded from the worst cells of the grid, as ``analyze`` runs it
+        result = analyze(policy, chosen, options=options).counterexamples
+    else:
+        result = falsify(policy, chosen, options=options)
     if result.found:
         console.print(counterexample_table(result))
     console.print(result.statement(), soft_wrap=False)
     if out is None:
         return
-
     atomic_write(out / "falsify.json", to_json(result.to_dict()))
     if result.trajectories is not None:
         figure = trajectories_figure(result.trajectories, "Counterexamples to Eq. 19")

@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 
 from lyapunav.analysis.compare import compare_analyses
-from lyapunav.analysis.lyapunov import load_analysis
+from lyapunav.analysis.result import load_analysis
 from lyapunav.cli.common import Display
 from lyapunav.cli.compare import comparison_table
 from lyapunav.report.build import read_study

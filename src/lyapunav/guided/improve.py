@@ -80,7 +80,9 @@ from typing import Any
 
 from lyapunav.agent import Agent, load_agent, save_agent
 from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
-from lyapunav.analysis.lyapunov import analyze, check_grid_workload, checked_grid_step
+from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.grid import check_grid_workload
+from lyapunav.analysis.options import checked_grid_step
 from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
 from lyapunav.guided.focus import DEFAULT_SHARE, check_share, focus_mask

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lyapunav.analysis.lyapunov import analyze
+from lyapunav.analysis.analyze import analyze
 from lyapunav.errors import PresetError, located
 from lyapunav.policies import NonFiniteActionError
 from lyapunav.rollout import MAX_HORIZON

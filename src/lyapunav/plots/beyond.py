@@ -1,5 +1,5 @@
 """Figures of the analysis beyond the grid: heading sweep, horizon profile, certificate and
-counterexamples (each a function of a :class:`~lyapunav.analysis.lyapunov.LyapunovAnalysis` with the
+counterexamples (each a function of a :class:`~lyapunav.analysis.result.LyapunovAnalysis` with the
 section; :data:`BEYOND_FIGURES` says which figure needs which section).
 
 - ``heading_worst``: per position, the worst Delta_n L over the start headings and the heading

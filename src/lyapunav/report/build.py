@@ -50,7 +50,7 @@ from plotly.offline import get_plotlyjs
 
 from lyapunav import markdown
 from lyapunav.analysis.compare import Comparison, compare_analyses
-from lyapunav.analysis.lyapunov import LyapunovAnalysis, load_analysis
+from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.files import atomic_write, replaced_folder
 from lyapunav.plots import save_figure, scenario_figure
 from lyapunav.plots.analysis import write_analysis_figures

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from lyapunav.analysis.lyapunov import LyapunovAnalysis
+from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.errors import LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, inside, read_document, read_marker
 from lyapunav.rollout import Trajectories

@@ -69,7 +69,7 @@ import numpy as np
 import safetensors.numpy
 
 from lyapunav.agent import Agent, load_agent, package_versions, save_agent
-from lyapunav.analysis.lyapunov import LyapunovAnalysis, load_analysis
+from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
 from lyapunav.files import atomic_write, read_document, require_empty_folder, to_json, writing
 from lyapunav.guided.focus import DEFAULT_SHARE, focus_from_analysis, no_focus

@@ -1,8 +1,8 @@
-"""The Lyapunov analysis (Eq. 19): values by hand, masks, zones, verdict, critic, files, errors."""
+"""The Lyapunov analysis (Eq. 19) end to end: values by hand, masks, zones, verdict, critic,
+chunks and bad requests."""
 
 from __future__ import annotations
 
-import json
 import math
 
 import jax.numpy as jnp
@@ -10,14 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import BrokenInBand, paper_data
-from lyapunav import Scenario, analyze, load_analysis
-from lyapunav.analysis.lyapunov import (
-    GRIDS_NAME,
-    JSON_NAME,
-    LyapunovAnalysis,
-    grid_axis,
-    violation_zones,
-)
+from lyapunav import Scenario, analyze
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.rollout import COLLISION, GOAL, NONE
@@ -44,21 +37,6 @@ def one_block() -> Scenario:
         "rectangle": [{"min": [6.0, 6.0], "max": [7.0, 7.0], "spacing": 0.5}],
     }
     return Scenario.from_dict(data, source="one-block")
-
-
-@pytest.fixture(scope="module")
-def paper_coarse():
-    """SteerToTarget on the paper map, 1 m grid, n = 50 (shared by several tests)."""
-    return analyze(SteerToTarget(), Scenario.paper(), grid_step=1.0, horizon=50)
-
-
-def test_grid_axis_holds_every_step_inside_the_area():
-    axis = grid_axis(0.0, 14.0, 0.1)
-    assert axis.size == 141 and axis[0] == 0.0 and axis[-1] == 14.0
-    assert axis[6] == 0.6
-    odd = grid_axis(0.0, 14.0, 0.3)
-    assert odd.size == 47 and odd[-1] <= 14.0
-    np.testing.assert_array_equal(grid_axis(0.0, 1.0, 1.0), [0.0, 1.0])
 
 
 def test_open_field_is_stable_and_reaches_the_goal_from_everywhere(open_field):
@@ -125,70 +103,6 @@ def test_masks_on_the_paper_map(paper_coarse):
     assert statistics["violating_fraction"] == pytest.approx(
         statistics["violating"] / statistics["counted"]
     )
-
-
-def _synthetic(value_start, value_end, infeasible=None, step=1.0) -> LyapunovAnalysis:
-    value_start = np.asarray(value_start, np.float32)
-    shape = value_start.shape
-    return LyapunovAnalysis(
-        scenario=Scenario.paper(),
-        parameters={"grid_step": step, "horizon": 1, "theta0": 0.0, "value": "reward"}
-        | {"max_reward": 100.0, "connectivity": 4},
-        policy={},
-        x=np.arange(shape[1]) * step,
-        y=np.arange(shape[0]) * step,
-        value_start=value_start,
-        value_end=np.asarray(value_end, np.float32),
-        final_state=np.zeros((*shape, 3), np.float32),
-        end_step=np.ones(shape, np.int32),
-        outcome=np.zeros(shape, np.int8),
-        termination=np.zeros(shape, np.int8),
-        infeasible=np.zeros(shape, bool) if infeasible is None else np.asarray(infeasible),
-    )
-
-
-def test_masks_and_verdict_on_a_synthetic_grid():
-    value_start = [[1.0, 1.0, 150.0], [1.0, 1.0, 1.0]]
-    value_end = [[2.0, 0.5, 1.0], [np.nan, 1.0, 5.0]]
-    infeasible = [[False, False, False], [False, False, True]]
-    result = _synthetic(value_start, value_end, infeasible)
-    np.testing.assert_array_equal(result.peak, [[False, False, True], [False, False, False]])
-    np.testing.assert_array_equal(result.counted, [[True, True, False], [True, True, False]])
-    np.testing.assert_allclose(result.lyapunov[0, :2], [99.0, 99.0])
-    np.testing.assert_allclose(result.lyapunov_increment[0, :2], [-1.0, 0.5])
-    # Delta L = 0.5 > 0 breaks Eq. 19, so do Delta L = 0 (not < 0) and a NaN.
-    np.testing.assert_array_equal(result.violating, [[False, True, False], [True, True, False]])
-    assert not result.stable and result.statistics["violating"] == 3
-    stable = _synthetic([[1.0, 1.0]], [[2.0, 3.0]])
-    assert stable.stable and stable.verdict == "stable"
-    empty = _synthetic([[1.0]], [[2.0]], infeasible=[[True]])
-    assert not empty.stable and empty.verdict == "no counted starts"
-
-
-def test_zones_use_4_connectivity_and_come_worst_first():
-    violating = np.array(
-        [
-            [1, 1, 0, 0, 0],
-            [1, 0, 0, 0, 1],
-            [0, 0, 0, 1, 0],  # touches the cell above-right only by a corner
-            [0, 0, 0, 0, 0],
-        ],
-        dtype=bool,
-    )
-    increment = np.full(violating.shape, -1.0)
-    increment[0, 0], increment[0, 1], increment[1, 0] = 0.5, 2.0, 0.1
-    increment[1, 4], increment[2, 3] = 3.0, 0.0
-    x, y = np.arange(5) * 0.5, np.arange(4) * 0.5
-    labels, zones = violation_zones(violating, increment, x, y)
-    assert [zone.cells for zone in zones] == [1, 3, 1]
-    assert [zone.worst_increment for zone in zones] == [3.0, 2.0, 0.0]
-    first, second, third = zones
-    assert first.worst_at == (2.0, 0.5) and first.bbox == (2.0, 2.0, 0.5, 0.5)
-    assert second.bbox == (0.0, 0.5, 0.0, 0.5) and second.worst_at == (0.5, 0.0)
-    assert second.area_m2 == pytest.approx(0.75)
-    assert second.centroid == pytest.approx((0.5 / 3, 0.5 / 3))
-    assert third.worst_at == (1.5, 1.0)
-    assert labels[1, 4] == 1 and labels[0, 0] == 2 and labels[2, 3] == 3 and labels[3].sum() == 0
 
 
 class LinearCritic:
@@ -265,106 +179,6 @@ def test_chunks_give_the_same_result_and_show_progress(paper_coarse, capsys):
         chunked.lyapunov_increment, paper_coarse.lyapunov_increment, rtol=1e-5
     )
     assert "Lyapunov analysis" in capsys.readouterr().err
-
-
-def test_save_and_load_round_trip(paper_coarse, tmp_path):
-    folder = paper_coarse.save(tmp_path / "result")
-    assert sorted(path.name for path in folder.iterdir()) == [JSON_NAME, GRIDS_NAME]
-    loaded = load_analysis(folder)
-    for name, array in paper_coarse.grids().items():
-        np.testing.assert_array_equal(loaded.grids()[name], array, err_msg=name)
-    assert loaded.statistics == paper_coarse.statistics
-    assert loaded.zones == paper_coarse.zones
-    assert loaded.parameters == paper_coarse.parameters
-    assert loaded.scenario.to_dict() == paper_coarse.scenario.to_dict()
-    assert loaded.verdict == paper_coarse.verdict
-    document = json.loads((folder / JSON_NAME).read_text())
-    assert document["verdict"] == "unstable" and document["parameters"]["horizon"] == 50
-    assert document["zones"][0]["worst_increment"] == paper_coarse.zones[0].worst_increment
-    assert LyapunovAnalysis.load(folder / JSON_NAME).verdict == paper_coarse.verdict
-
-
-def _tamper_json(folder, change):
-    path = folder / JSON_NAME
-    document = json.loads(path.read_text())
-    change(document)
-    path.write_text(json.dumps(document))
-
-
-def _old_grids(folder, data: bytes = b"", **arrays):
-    """Replace analysis.npz by ``data`` or ``arrays`` in a file without the sha256 (as written
-    before analysis.json recorded it), so that the checks of the grids themselves are reached."""
-    if arrays:
-        np.savez(folder / GRIDS_NAME, **arrays)
-    else:
-        (folder / GRIDS_NAME).write_bytes(data)
-    _tamper_json(folder, lambda document: document.pop("grids_sha256"))
-
-
-@pytest.mark.parametrize(
-    ("damage", "match"),
-    [
-        (lambda f: (f / JSON_NAME).unlink(), "missing"),
-        (lambda f: (f / GRIDS_NAME).unlink(), "missing"),
-        (lambda f: (f / JSON_NAME).write_text("{"), "not valid JSON"),
-        (lambda f: _tamper_json(f, lambda d: d.update(format="other")), "format"),
-        (lambda f: _tamper_json(f, lambda d: d.update(format_version=9)), "version"),
-        (lambda f: _tamper_json(f, lambda d: d.pop("scenario")), "scenario"),
-        (lambda f: _tamper_json(f, lambda d: d["statistics"].update(counted=1)), "belong"),
-        (lambda f: (f / GRIDS_NAME).write_bytes(b"PK\x03\x04 truncated"), "npz.*sha256"),
-        (lambda f: _old_grids(f, b"PK\x03\x04 truncated"), "npz"),
-        (lambda f: _old_grids(f, x=np.arange(3.0)), "missing"),
-        (lambda f: _old_grids(f, x=np.array([object()])), "npz"),
-        (lambda f: _tamper_json(f, lambda d: d.update(grids_sha256=3)), "grids_sha256"),
-    ],
-)
-def test_damaged_analysis_folders_give_clear_errors(paper_coarse, tmp_path, damage, match):
-    folder = paper_coarse.save(tmp_path / "result")
-    damage(folder)
-    with pytest.raises(AnalysisError, match=match) as error:
-        load_analysis(folder)
-    assert "\n" not in str(error.value)
-
-
-def test_analysis_json_records_the_sha256_of_the_grids(paper_coarse, tmp_path):
-    import hashlib
-
-    folder = paper_coarse.save(tmp_path / "result")
-    digest = json.loads((folder / JSON_NAME).read_text())["grids_sha256"]
-    assert digest == hashlib.sha256((folder / GRIDS_NAME).read_bytes()).hexdigest()
-
-
-def test_swapped_grids_of_two_analyses_are_refused(paper_coarse, tmp_path):
-    """The sha256 refuses a pair of files that do not belong together, before any count."""
-    first = paper_coarse.save(tmp_path / "first")
-    second = analyze(SteerToTarget(), grid_step=1.0, horizon=50, theta0=0.5).save(
-        tmp_path / "second"
-    )
-    grids = {
-        name: (folder / GRIDS_NAME).read_bytes() for name, folder in [("a", first), ("b", second)]
-    }
-    (first / GRIDS_NAME).write_bytes(grids["b"])
-    (second / GRIDS_NAME).write_bytes(grids["a"])
-    for folder in (first, second):
-        with pytest.raises(AnalysisError, match="sha256") as error:
-            load_analysis(folder)
-        message = str(error.value)
-        assert str(folder / GRIDS_NAME) in message and "\n" not in message
-
-
-def test_an_analysis_without_the_sha256_still_loads(paper_coarse, tmp_path):
-    folder = paper_coarse.save(tmp_path / "result")
-    _tamper_json(folder, lambda document: document.pop("grids_sha256"))
-    assert load_analysis(folder).statistics == paper_coarse.statistics
-
-
-def test_shape_mismatch_in_the_grids_is_reported(paper_coarse, tmp_path):
-    folder = paper_coarse.save(tmp_path / "result")
-    grids = dict(paper_coarse.grids())
-    grids["lyapunov"] = grids["lyapunov"][:-1]
-    _old_grids(folder, **grids)
-    with pytest.raises(AnalysisError, match="lyapunov.*shape"):
-        load_analysis(folder)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,138 @@
+"""The comparison in words, in the spirit of Sec. 3.3 for agents K and J: which agent is stable,
+which meets the navigation objectives, and which zones need more training (the largest, named by
+where they lie in the area).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from lyapunav.analysis.rows import (
+    NAVIGATION_THRESHOLD,
+    AgentRow,
+    as_number,
+    as_percent,
+    as_point,
+)
+
+#: Zones named in the conclusion, per agent.
+ZONES_IN_WORDS = 3
+
+
+_PLACES = (
+    ("bottom-left", "bottom", "bottom-right"),
+    ("left", "centre", "right"),
+    ("top-left", "top", "top-right"),
+)
+
+
+def where_in_area(point: Sequence[float], area: tuple[float, float, float, float]) -> str:
+    """A place in words, by the ninth of the area it falls in: 'the top-left of the area'."""
+    x_min, x_max, y_min, y_max = area
+    column = min(2, max(0, int(3 * (point[0] - x_min) / (x_max - x_min))))
+    row = min(2, max(0, int(3 * (point[1] - y_min) / (y_max - y_min))))
+    return f"the {_PLACES[row][column]} of the area"
+
+
+def _stability_sentence(row: AgentRow, area: tuple[float, float, float, float]) -> str:
+    if row.verdict == "no counted starts":
+        return f"{row.name} has no counted starts, so its stability cannot be judged."
+    headings = f" at each of {row.headings} start headings" if row.headings else ""
+    if row.stable:
+        return (
+            f"{row.name} is stable: the Lyapunov function decreases within n = {row.horizon} "
+            f"steps from every one of its {row.counted:,} counted starts{headings} (max L = "
+            f"{as_number(row.max_lyapunov)}, min Delta L = {as_number(row.min_increment)})."
+        )
+    zones = sorted(row.zone_list, key=lambda zone: -zone.cells)[:ZONES_IN_WORDS]
+    places = "; ".join(
+        f"{zone.area_m2:.2f} m² around ({zone.centroid[0]:.1f}, {zone.centroid[1]:.1f}) in "
+        f"{where_in_area(zone.centroid, area)}"
+        for zone in zones
+    )
+    share = 1 - (row.decreasing_share or 0.0)
+    return (
+        f"{row.name} is not stable: Delta L >= 0 from {row.violations:,} of its "
+        f"{row.counted:,} counted starts ({as_percent(share)}, {row.violating_area_m2:.2f} m² in "
+        f"{row.zones} zone{'s' if row.zones != 1 else ''}); the worst, Delta L = "
+        f"{as_number(row.worst_increment)} at {as_point(row.worst_at)}. The zones that need more "
+        f"training (the largest): {places}{_more(row.zones - ZONES_IN_WORDS)}."
+    )
+
+
+def _more(count: int) -> str:
+    return f"; and {count} smaller zone{'s' if count != 1 else ''}" if count > 0 else ""
+
+
+def _navigation_sentence(row: AgentRow) -> str:
+    verdict = "meets" if row.navigates else "does not meet"
+    return (
+        f"{row.name} reaches the goal from {as_percent(row.outcomes['goal'])} of the feasible "
+        f"starts, exits from {as_percent(row.outcomes['exit'])}, collides from "
+        f"{as_percent(row.outcomes['collision'])} and is still running after n = {row.horizon} "
+        f"steps from {as_percent(row.outcomes['none'])}: it {verdict} the navigation objectives "
+        f"(goal or exit without collision from at least {as_percent(NAVIGATION_THRESHOLD)})."
+    )
+
+
+def _overall(rows: Sequence[AgentRow]) -> str:
+    both = [row.name for row in rows if row.stable and row.navigates]
+    if both:
+        return f"Stable and meeting the navigation objectives: {', '.join(both)}."
+    stable = [row.name for row in rows if row.stable]
+    navigating = [row.name for row in rows if row.navigates]
+    parts = ["No agent is both stable and meeting the navigation objectives"]
+    if stable:
+        parts.append(f"stable but not navigating: {', '.join(stable)}")
+    if navigating:
+        parts.append(f"navigating but not stable: {', '.join(navigating)}")
+    if not stable and not navigating:
+        parts.append("none is stable and none navigates")
+    return "; ".join(parts) + "."
+
+
+def _beyond_sentences(row: AgentRow) -> list[str]:
+    """What the sections beyond the grid add, in words."""
+    sentences = []
+    if row.worst_heading is not None and not row.stable:
+        sentences.append(
+            f"Over its {row.headings} start headings the worst is theta0 = "
+            f"{row.worst_heading:.4g} rad ({row.worst_heading_violating:,} violating positions)."
+        )
+    if row.profile:
+        if row.stable_from_n is not None:
+            sentences.append(
+                f"{row.name}'s verdict is stable at every horizon from n = {row.stable_from_n} "
+                f"through n = {row.horizon}."
+            )
+        else:
+            sentences.append(f"{row.name}'s verdict is not stable at n = {row.horizon}.")
+    if row.certificate_statement is not None:
+        sentences.append(f"For {row.name}: {row.certificate_statement}")
+    if row.counterexamples_found is not None:
+        if row.counterexamples_found:
+            sentences.append(
+                f"The counterexample search found {row.counterexamples_found} starts between "
+                f"the grid points where {row.name} breaks Eq. 19 (the worst, Delta L = "
+                f"{as_number(row.counterexample_worst)})."
+            )
+        else:
+            sentences.append(
+                f"The counterexample search found no start where {row.name} breaks Eq. 19 "
+                f"among {row.counterexamples_searched:,} searched."
+            )
+    return sentences
+
+
+def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]) -> str:
+    """The comparison in words, in the spirit of Sec. 3.3; ``area`` names where zones lie."""
+    sentences = []
+    for row in rows:
+        sentences.append(_stability_sentence(row, area))
+        sentences += _beyond_sentences(row)
+        sentences.append(_navigation_sentence(row))
+    sentences.append(_overall(rows))
+    return " ".join(sentences)
+
+
+__all__ = ["ZONES_IN_WORDS", "conclusion", "where_in_area"]

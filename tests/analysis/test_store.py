@@ -1,0 +1,114 @@
+"""Saved analyses: the round trip, the sha256 of the grids, damaged folders refused clearly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from lyapunav import analyze, load_analysis
+from lyapunav.analysis.result import LyapunovAnalysis
+from lyapunav.analysis.store import GRIDS_NAME, JSON_NAME
+from lyapunav.errors import AnalysisError
+from lyapunav.policies import SteerToTarget
+
+
+def test_save_and_load_round_trip(paper_coarse, tmp_path):
+    folder = paper_coarse.save(tmp_path / "result")
+    assert sorted(path.name for path in folder.iterdir()) == [JSON_NAME, GRIDS_NAME]
+    loaded = load_analysis(folder)
+    for name, array in paper_coarse.grids().items():
+        np.testing.assert_array_equal(loaded.grids()[name], array, err_msg=name)
+    assert loaded.statistics == paper_coarse.statistics
+    assert loaded.zones == paper_coarse.zones
+    assert loaded.parameters == paper_coarse.parameters
+    assert loaded.scenario.to_dict() == paper_coarse.scenario.to_dict()
+    assert loaded.verdict == paper_coarse.verdict
+    document = json.loads((folder / JSON_NAME).read_text())
+    assert document["verdict"] == "unstable" and document["parameters"]["horizon"] == 50
+    assert document["zones"][0]["worst_increment"] == paper_coarse.zones[0].worst_increment
+    assert LyapunovAnalysis.load(folder / JSON_NAME).verdict == paper_coarse.verdict
+
+
+def _tamper_json(folder, change):
+    path = folder / JSON_NAME
+    document = json.loads(path.read_text())
+    change(document)
+    path.write_text(json.dumps(document))
+
+
+def _old_grids(folder, data: bytes = b"", **arrays):
+    """Replace analysis.npz by ``data`` or ``arrays`` in a file without the sha256 (as written
+    before analysis.json recorded it), so that the checks of the grids themselves are reached."""
+    if arrays:
+        np.savez(folder / GRIDS_NAME, **arrays)
+    else:
+        (folder / GRIDS_NAME).write_bytes(data)
+    _tamper_json(folder, lambda document: document.pop("grids_sha256"))
+
+
+@pytest.mark.parametrize(
+    ("damage", "match"),
+    [
+        (lambda f: (f / JSON_NAME).unlink(), "missing"),
+        (lambda f: (f / GRIDS_NAME).unlink(), "missing"),
+        (lambda f: (f / JSON_NAME).write_text("{"), "not valid JSON"),
+        (lambda f: _tamper_json(f, lambda d: d.update(format="other")), "format"),
+        (lambda f: _tamper_json(f, lambda d: d.update(format_version=9)), "version"),
+        (lambda f: _tamper_json(f, lambda d: d.pop("scenario")), "scenario"),
+        (lambda f: _tamper_json(f, lambda d: d["statistics"].update(counted=1)), "belong"),
+        (lambda f: (f / GRIDS_NAME).write_bytes(b"PK\x03\x04 truncated"), "npz.*sha256"),
+        (lambda f: _old_grids(f, b"PK\x03\x04 truncated"), "npz"),
+        (lambda f: _old_grids(f, x=np.arange(3.0)), "missing"),
+        (lambda f: _old_grids(f, x=np.array([object()])), "npz"),
+        (lambda f: _tamper_json(f, lambda d: d.update(grids_sha256=3)), "grids_sha256"),
+    ],
+)
+def test_damaged_analysis_folders_give_clear_errors(paper_coarse, tmp_path, damage, match):
+    folder = paper_coarse.save(tmp_path / "result")
+    damage(folder)
+    with pytest.raises(AnalysisError, match=match) as error:
+        load_analysis(folder)
+    assert "\n" not in str(error.value)
+
+
+def test_analysis_json_records_the_sha256_of_the_grids(paper_coarse, tmp_path):
+    import hashlib
+
+    folder = paper_coarse.save(tmp_path / "result")
+    digest = json.loads((folder / JSON_NAME).read_text())["grids_sha256"]
+    assert digest == hashlib.sha256((folder / GRIDS_NAME).read_bytes()).hexdigest()
+
+
+def test_swapped_grids_of_two_analyses_are_refused(paper_coarse, tmp_path):
+    """The sha256 refuses a pair of files that do not belong together, before any count."""
+    first = paper_coarse.save(tmp_path / "first")
+    second = analyze(SteerToTarget(), grid_step=1.0, horizon=50, theta0=0.5).save(
+        tmp_path / "second"
+    )
+    grids = {
+        name: (folder / GRIDS_NAME).read_bytes() for name, folder in [("a", first), ("b", second)]
+    }
+    (first / GRIDS_NAME).write_bytes(grids["b"])
+    (second / GRIDS_NAME).write_bytes(grids["a"])
+    for folder in (first, second):
+        with pytest.raises(AnalysisError, match="sha256") as error:
+            load_analysis(folder)
+        message = str(error.value)
+        assert str(folder / GRIDS_NAME) in message and "\n" not in message
+
+
+def test_an_analysis_without_the_sha256_still_loads(paper_coarse, tmp_path):
+    folder = paper_coarse.save(tmp_path / "result")
+    _tamper_json(folder, lambda document: document.pop("grids_sha256"))
+    assert load_analysis(folder).statistics == paper_coarse.statistics
+
+
+def test_shape_mismatch_in_the_grids_is_reported(paper_coarse, tmp_path):
+    folder = paper_coarse.save(tmp_path / "result")
+    grids = dict(paper_coarse.grids())
+    grids["lyapunov"] = grids["lyapunov"][:-1]
+    _old_grids(folder, **grids)
+    with pytest.raises(AnalysisError, match="lyapunov.*shape"):
+        load_analysis(folder)
