@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from lyapunav import load_agent
-from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
 from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "stable-direction"
 

@@ -74,9 +74,11 @@ class Certificate:
         trials: int,
         confidence: float,
         horizon: int,
-        over_headings=False,
-        **details,
+        over_headings: bool = False,
+        **details: Any,
     ) -> Certificate:
+        """The certificate of ``violations`` among ``trials`` random starts, its bound at
+        ``confidence`` (:func:`clopper_pearson_upper`); ``details``: the other fields."""
         return cls(
             trials=int(trials),
             violations=int(violations),

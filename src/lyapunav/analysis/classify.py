@@ -13,19 +13,20 @@ import functools
 from typing import NamedTuple
 
 import numpy as np
+from jax.typing import ArrayLike
 
 
-def lyapunov_function(max_reward: float, value_start) -> np.ndarray:
+def lyapunov_function(max_reward: float, value_start: ArrayLike) -> np.ndarray:
     """L = MaxReward - value(s_0) (Eq. 19)."""
     return max_reward - np.asarray(value_start, np.float64)
 
 
-def lyapunov_increment(value_start, value_end) -> np.ndarray:
+def lyapunov_increment(value_start: ArrayLike, value_end: ArrayLike) -> np.ndarray:
     """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
     return np.asarray(value_start, np.float64) - np.asarray(value_end, np.float64)
 
 
-def decreases(lyapunov, increment) -> np.ndarray:
+def decreases(lyapunov: ArrayLike, increment: ArrayLike) -> np.ndarray:
     """The condition of Eq. 19: L > 0 and Delta_n L < 0 (False where either is NaN)."""
     return (np.asarray(lyapunov) > 0) & (np.asarray(increment) < 0)
 
@@ -44,7 +45,7 @@ class Eq19Masks(NamedTuple):
     violating: np.ndarray
 
 
-def classify(infeasible, lyapunov, increment) -> Eq19Masks:
+def classify(infeasible: ArrayLike, lyapunov: ArrayLike, increment: ArrayLike) -> Eq19Masks:
     """Eq. 19's masks from the infeasible starts, L and Delta_n L (all broadcast together).
 
     The one place these masks are computed, so that the grid, the heading sweep, the random-start

@@ -9,11 +9,13 @@ the same limits (:func:`check_workload`).
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -26,7 +28,7 @@ from rich.progress import (
 
 from lyapunav import dynamics
 from lyapunav.errors import AnalysisError
-from lyapunav.policies import describe, has_critic
+from lyapunav.policies import CompiledPolicy, describe, has_critic
 from lyapunav.rollout import (
     Profile,
     check_finite_actions,
@@ -48,7 +50,14 @@ MAX_START_STEPS = 1e10
 MAX_DISTANCE_WORK = 2e12
 
 
-def state_value(scenario, actor_apply, critic_apply, actor_params, critic_params, state):
+def state_value(
+    scenario: Scenario,
+    actor_apply: Callable,
+    critic_apply: Callable | None,
+    actor_params: Any,
+    critic_params: Any,
+    state: ArrayLike,
+) -> jax.Array:
     """The value the Lyapunov function is built from: reward(s) (Eq. 13), or Q(s, pi(s))
     (Eq. 17, Figure 4) when a critic is given."""
     if critic_apply is None:
@@ -143,7 +152,7 @@ def balanced_chunk(total: int, chunk: int) -> int:
 
 
 def evaluate_starts(
-    runner,
+    runner: CompiledPolicy,
     scenario: Scenario,
     starts: np.ndarray,
     horizon: int,
@@ -201,7 +210,7 @@ def evaluate_starts(
     return result
 
 
-def check_critic(runner: Any, scenario: Scenario) -> None:
+def check_critic(runner: CompiledPolicy, scenario: Scenario) -> None:
     """A value "critic" needs a critic that gives one Q per observation (Figure 4): refuse,
     before any work, a policy without one or a critic of another shape."""
     if not has_critic(runner):

@@ -79,8 +79,8 @@ from pathlib import Path
 from typing import Any
 
 from lyapunav.agent import Agent, load_agent, save_agent
-from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
 from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
 from lyapunav.analysis.grid import check_grid_workload
 from lyapunav.analysis.options import checked_grid_step
 from lyapunav.errors import PresetError, located
