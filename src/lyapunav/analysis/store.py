@@ -81,17 +81,39 @@ class Saved(Protocol):
     profile: HorizonProfile | None
     certificate: RandomStartCheck | None
     counterexamples: Falsification | None
-    lyapunov: np.ndarray
-    lyapunov_increment: np.ndarray
-    peak: np.ndarray
-    counted: np.ndarray
-    violating: np.ndarray
-    zone_labels: np.ndarray
-    zones: list[Zone]
-    max_reward: float
-    statistics: dict[str, Any]
-    verdict: str
-    stable: bool
+
+    @property
+    def lyapunov(self) -> np.ndarray: ...
+
+    @property
+    def lyapunov_increment(self) -> np.ndarray: ...
+
+    @property
+    def peak(self) -> np.ndarray: ...
+
+    @property
+    def counted(self) -> np.ndarray: ...
+
+    @property
+    def violating(self) -> np.ndarray: ...
+
+    @property
+    def zone_labels(self) -> np.ndarray: ...
+
+    @property
+    def zones(self) -> list[Zone]: ...
+
+    @property
+    def max_reward(self) -> float: ...
+
+    @property
+    def statistics(self) -> dict[str, Any]: ...
+
+    @property
+    def verdict(self) -> str: ...
+
+    @property
+    def stable(self) -> bool: ...
 
 
 Analysis = TypeVar("Analysis", bound=Saved)
