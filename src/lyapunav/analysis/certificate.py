@@ -74,9 +74,11 @@ class Certificate:
         trials: int,
         confidence: float,
         horizon: int,
-        over_headings=False,
-        **details,
+        over_headings: bool = False,
+        **details: Any,
     ) -> Certificate:
+        """The certificate of ``violations`` among ``trials`` random starts, its bound at
+        ``confidence`` (:func:`clopper_pearson_upper`); ``details``: the other fields."""
         return cls(
             trials=int(trials),
             violations=int(violations),
@@ -116,15 +118,6 @@ class Certificate:
 def _percent(share: float) -> str:
     """A share as a percentage with three significant digits (99%, 0.0461%, 12.5%)."""
     return f"{100.0 * share:.3g}%"
-
-
-def checked_confidence(confidence: Any) -> float:
-    """A confidence level in (0, 1)."""
-    if isinstance(confidence, bool) or not isinstance(confidence, int | float | np.number):
-        raise AnalysisError(f"confidence must be a number in (0, 1), got {confidence!r}")
-    if not 0.0 < float(confidence) < 1.0:
-        raise AnalysisError(f"confidence must be in (0, 1), got {confidence!r}")
-    return float(confidence)
 
 
 def random_feasible_starts(

@@ -1,21 +1,21 @@
 """The compiled evaluation of many starts: each start's closed loop (Eq. 18) and the values at
 s_0 and s_n that the Lyapunov function and its increment are built from (Eq. 19).
 
-The grid analysis (:mod:`lyapunav.analysis.lyapunov`), the random-start certificate and the
-counterexample
-search (:mod:`lyapunav.analysis.falsify`) all evaluate their starts here, within the same limits
-(:func:`check_workload`) and with the same checks of their options.
+The grid analysis (:mod:`lyapunav.analysis.analyze`), the random-start certificate and the
+counterexample search (:mod:`lyapunav.analysis.search`) all evaluate their starts here, within
+the same limits (:func:`check_workload`).
 """
 
 from __future__ import annotations
 
 import functools
-import math
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -28,6 +28,7 @@ from rich.progress import (
 
 from lyapunav import dynamics
 from lyapunav.errors import AnalysisError
+from lyapunav.policies import CompiledPolicy, describe, has_critic
 from lyapunav.rollout import (
     Profile,
     check_finite_actions,
@@ -36,7 +37,6 @@ from lyapunav.rollout import (
     policy_action,
 )
 from lyapunav.scenario import Scenario
-from lyapunav.scenario_spec import FLOAT32_MAX
 
 #: The most starts of one analysis, grid or random (about 50 bytes per start are kept): the
 #: 0.01 m grid of the paper's area at 8 headings has 12.7 million.
@@ -50,7 +50,14 @@ MAX_START_STEPS = 1e10
 MAX_DISTANCE_WORK = 2e12
 
 
-def state_value(scenario, actor_apply, critic_apply, actor_params, critic_params, state):
+def state_value(
+    scenario: Scenario,
+    actor_apply: Callable,
+    critic_apply: Callable | None,
+    actor_params: Any,
+    critic_params: Any,
+    state: ArrayLike,
+) -> jax.Array:
     """The value the Lyapunov function is built from: reward(s) (Eq. 13), or Q(s, pi(s))
     (Eq. 17, Figure 4) when a critic is given."""
     if critic_apply is None:
@@ -145,7 +152,7 @@ def balanced_chunk(total: int, chunk: int) -> int:
 
 
 def evaluate_starts(
-    runner,
+    runner: CompiledPolicy,
     scenario: Scenario,
     starts: np.ndarray,
     horizon: int,
@@ -203,26 +210,23 @@ def evaluate_starts(
     return result
 
 
-def checked_number(value: Any, name: str) -> float:
-    """A number finite in float32, in which the rollouts compute."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise AnalysisError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise AnalysisError(f"{name} must be finite, got {value!r}")
-    if abs(float(value)) > FLOAT32_MAX:
-        raise AnalysisError(f"{name} must be finite in float32, got {value!r}")
-    return float(value)
-
-
-def checked_max_reward(value: Any, name: str = "max reward") -> float:
-    """MaxReward of Eq. 19: positive (L = MaxReward - value(s_0) must be able to be > 0) and
-    finite in float32, in which the values it is compared with are computed."""
-    peak = checked_number(value, name)
-    if not 0 < peak <= FLOAT32_MAX:
+def check_critic(runner: CompiledPolicy, scenario: Scenario) -> None:
+    """A value "critic" needs a critic that gives one Q per observation (Figure 4): refuse,
+    before any work, a policy without one or a critic of another shape."""
+    if not has_critic(runner):
         raise AnalysisError(
-            f"{name} must be > 0 and at most {FLOAT32_MAX:.4g} (float32), got {value!r}"
+            f"value 'critic' needs a critic, and {describe(runner)['type']} has none "
+            "(critic_apply + critic_params, or q)"
         )
-    return peak
+    observation = jnp.asarray([[*scenario.target[:2], 0.0, 0.0]] * 2, jnp.float32)
+    try:
+        values = np.asarray(
+            runner.critic_apply(runner.critic_params, observation, jnp.zeros(2, jnp.float32))
+        )
+    except Exception as exc:
+        raise AnalysisError(f"the critic fails on observations of shape (2, 4): {exc}") from None
+    if values.shape != (2,):
+        raise AnalysisError(f"the critic returned shape {values.shape} for 2 observations")
 
 
 def check_workload(starts: float, horizon: int, scenario: Scenario, what: str, fix: str) -> None:
@@ -253,9 +257,8 @@ __all__ = [
     "MAX_STARTS",
     "MAX_START_STEPS",
     "balanced_chunk",
+    "check_critic",
     "check_workload",
-    "checked_max_reward",
-    "checked_number",
     "evaluate_starts",
     "peak_value",
     "state_value",

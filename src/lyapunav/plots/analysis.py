@@ -32,7 +32,7 @@ from lyapunav.rollout import OUTCOMES
 from lyapunav.trajectories import Trajectories
 
 if TYPE_CHECKING:
-    from lyapunav.analysis.lyapunov import LyapunovAnalysis
+    from lyapunav.analysis.result import LyapunovAnalysis
 
 #: Largest number of grid points per axis drawn in a 3-D surface (larger grids are strided).
 SURFACE_POINTS = 161

@@ -1,5 +1,5 @@
 """Figures of the analysis beyond the grid: heading sweep, horizon profile, certificate and
-counterexamples (each a function of a :class:`~lyapunav.analysis.lyapunov.LyapunovAnalysis` with the
+counterexamples (each a function of a :class:`~lyapunav.analysis.result.LyapunovAnalysis` with the
 section; :data:`BEYOND_FIGURES` says which figure needs which section).
 
 - ``heading_worst``: per position, the worst Delta_n L over the start headings and the heading
@@ -34,7 +34,7 @@ from lyapunav.plots.maps import draw_scenario
 from lyapunav.plots.trajectories import trajectories_figure
 
 if TYPE_CHECKING:
-    from lyapunav.analysis.lyapunov import LyapunovAnalysis
+    from lyapunav.analysis.result import LyapunovAnalysis
 
 #: Heading maps drawn at most (a sweep with more headings draws the first ones).
 MAX_HEADING_MAPS = 24

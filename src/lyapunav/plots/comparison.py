@@ -24,7 +24,7 @@ from lyapunav.plots.trajectories import OUTCOME_STYLE
 from lyapunav.rollout import OUTCOMES
 
 if TYPE_CHECKING:
-    from lyapunav.analysis.lyapunov import LyapunovAnalysis
+    from lyapunav.analysis.result import LyapunovAnalysis
 
 #: Categories of the sign map: code -> (label, colour).
 SIGN_CATEGORIES = (

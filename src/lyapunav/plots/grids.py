@@ -14,7 +14,7 @@ from matplotlib.image import AxesImage
 from lyapunav.plots.maps import draw_scenario
 
 if TYPE_CHECKING:
-    from lyapunav.analysis.lyapunov import LyapunovAnalysis
+    from lyapunav.analysis.result import LyapunovAnalysis
 
 
 def interest_range(

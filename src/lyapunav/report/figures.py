@@ -15,7 +15,7 @@ import plotly.graph_objects as go
 import plotly.io as pio
 from matplotlib.figure import Figure
 
-from lyapunav.analysis.lyapunov import LyapunovAnalysis
+from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.plots import save_figure, scenario_figure
 from lyapunav.plots.analysis import write_analysis_figures
 from lyapunav.plots.beyond import holding_share_figure

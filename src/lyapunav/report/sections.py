@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from lyapunav.analysis.compare import Comparison
-from lyapunav.analysis.lyapunov import LyapunovAnalysis
+from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario import Scenario
 
