@@ -24,8 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-from lyapunav.training.ddpg import use_fast_cpu_settings
 from lyapunav.training.presets import parse_override
+from lyapunav.training.xla import use_fast_cpu_settings
 
 
 def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float) -> dict:
@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="guided")
     args = parser.parse_args(argv)
     use_fast_cpu_settings()
+    from lyapunav.guided import runs
     from lyapunav.guided.improve import improve
-    from lyapunav.training import run as training
 
     out = Path(args.out)
     overrides = dict(parse_override(text) for text in args.settings)
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for seed in seeds:
         began = time.perf_counter()
-        initial = training.train(
+        initial = runs.train(
             args.preset,
             "paper",
             out=out / f"seed-{seed}" / "initial",
@@ -99,9 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         unguided_dir = out / f"seed-{seed}" / "unguided"
         shutil.copytree(initial.run_dir, unguided_dir)
         began = time.perf_counter()
-        training.resume(
-            unguided_dir, overrides={"training.max_total_steps": budget}, tensorboard=False
-        )
+        runs.resume(unguided_dir, overrides={"training.max_total_steps": budget}, tensorboard=False)
         unguided_wall = initial_wall + time.perf_counter() - began
         judging = out / f"seed-{seed}" / "judged"
         rows.append(

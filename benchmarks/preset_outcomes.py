@@ -27,10 +27,10 @@ import numpy as np
 
 import lyapunav
 from lyapunav import Scenario
+from lyapunav.guided import runs
 from lyapunav.rollout import OUTCOMES
-from lyapunav.training import run as training
-from lyapunav.training.ddpg import use_fast_cpu_settings
 from lyapunav.training.presets import parse_override
+from lyapunav.training.xla import use_fast_cpu_settings
 
 
 def open_field() -> Scenario:
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as temporary:
         out = Path(args.out) if args.out else Path(temporary) / "run"
         started = time.perf_counter()
-        result = training.train(
+        result = runs.train(
             args.preset,
             scenario,
             out=out,

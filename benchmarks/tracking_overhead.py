@@ -16,16 +16,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.training.xla import use_fast_cpu_settings
 
 
 def timed(steps: int, seeds: int, every: int, preset: str) -> tuple[float, int]:
+    from lyapunav.guided import runs
     from lyapunav.guided.tracking import TrackingSpec
-    from lyapunav.training import run as training
 
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
-        result = training.train(
+        result = runs.train(
             preset,
             "paper",
             out=Path(folder) / "run",

@@ -29,8 +29,9 @@ import jax
 import numpy as np
 
 import lyapunav
-from lyapunav.training.ddpg import DDPG, use_fast_cpu_settings
+from lyapunav.training.ddpg import DDPG
 from lyapunav.training.presets import Preset
+from lyapunav.training.xla import use_fast_cpu_settings
 
 TARGET_SINGLE = 10.0
 TARGET_POPULATION = 15.0

@@ -11,9 +11,10 @@ import safetensors.numpy
 
 from lyapunav import Scenario, load_agent
 from lyapunav.analysis.lyapunov import analyze
+from lyapunav.guided import runs
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.policies import SteerToTarget
-from lyapunav.training import run as training
+from lyapunav.training.launch import DEFAULT_CHUNK_STEPS
 from lyapunav.training.presets import Preset
 
 #: A small, fast training configuration for ``lyapunav train`` (the command-line form of
@@ -76,7 +77,7 @@ SETTINGS = {
     "training.max_steps_per_episode": 60,
 }
 SEEDS = 2
-CHUNK = training.DEFAULT_CHUNK_STEPS
+CHUNK = DEFAULT_CHUNK_STEPS
 GRID_STEP = 0.5
 HORIZON = 60
 TRACKING = TrackingSpec(every=5, grid_step=GRID_STEP, horizon=HORIZON)
@@ -101,7 +102,7 @@ def undertrained(tmp_path_factory) -> tuple[Path, Path]:
     """
     if not _UNDERTRAINED:
         root = tmp_path_factory.mktemp("undertrained")
-        result = training.train(
+        result = runs.train(
             preset(1000),
             SMALL,
             out=root / "run",

@@ -28,7 +28,7 @@ _register()
 
 #: Imported on first use, so that ``import lyapunav`` stays light (JAX networks, training).
 _LAZY = {"Agent": "lyapunav.agent", "load_agent": "lyapunav.agent", "save_agent": "lyapunav.agent"}
-_LAZY |= {"train": "lyapunav.training", "Preset": "lyapunav.training.presets"}
+_LAZY |= {"train": "lyapunav.guided.runs", "Preset": "lyapunav.training.presets"}
 _LAZY |= {
     "simulate": "lyapunav.rollout",
     "analyze": "lyapunav.analysis.lyapunov",

@@ -7,7 +7,7 @@ the horizon profile, a random-start certificate and a counterexample search beyo
 compared (Sec. 3.3), and the report is written. The result is a study folder
 (:mod:`lyapunav.report.build`) with the training run inside::
 
-    <out>/training/             the training run (lyapunav.training.run): run.json, seed-<k>/...
+    <out>/training/             the training run (lyapunav.guided.runs): run.json, seed-<k>/...
     <out>/agents/seed-<k>/      each agent's analysis, figures and trajectories
     <out>/comparison.*, report.html, report.md, study.json, reproduce.json
 
@@ -32,11 +32,11 @@ from lyapunav.agent import load_agent
 from lyapunav.analysis.lyapunov import analyze
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
+from lyapunav.guided.runs import AGENT_KINDS, train
 from lyapunav.report.build import save_study, write_report
 from lyapunav.rollout import simulate, trajectory_starts
 from lyapunav.scenario import Scenario
 from lyapunav.training.presets import Preset
-from lyapunav.training.run import AGENT_KINDS, train
 
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
 QUICK_STEPS = 150_000

@@ -18,7 +18,8 @@ import lyapunav
 from helpers import SMALL_TRAINING
 from lyapunav.cli import main
 from lyapunav.cli.common import Display
-from lyapunav.training import run as training
+from lyapunav.guided.runs import PROGRESS_COLUMNS
+from lyapunav.training.checkpoints import checkpoint_folder
 
 SMALL = SMALL_TRAINING
 
@@ -157,7 +158,7 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch)
     out = tmp_path / "stopped"
     assert train("--steps", "100000", *SMALL, "--out", str(out), "--quiet") == 130
     assert f"lyapunav train --resume {out}" in capsys.readouterr().err
-    state = json.loads((training.checkpoint_folder(out) / "state.json").read_text())
+    state = json.loads((checkpoint_folder(out) / "state.json").read_text())
     assert state["total_steps"] == [100]
     assert lyapunav.load_agent(out / "seed-0" / "last").metadata["steps"] == 100
 
@@ -189,11 +190,11 @@ def progress_rows(out: Path) -> list[int]:
     path = out / "seed-0" / "progress.csv"
     lines = path.read_text().splitlines()[1:] if path.exists() else []
     cells = [line.split(",") for line in lines]  # a row being written is left out
-    return [int(row[0]) for row in cells if len(row) == len(training.PROGRESS_COLUMNS)]
+    return [int(row[0]) for row in cells if len(row) == len(PROGRESS_COLUMNS)]
 
 
 def checkpoint_steps(out: Path) -> int:
-    state = json.loads((training.checkpoint_folder(out) / "state.json").read_text())
+    state = json.loads((checkpoint_folder(out) / "state.json").read_text())
     return state["total_steps"][0]
 
 

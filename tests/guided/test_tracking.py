@@ -1,6 +1,5 @@
 """Stability tracking during training (lyapunav.guided.tracking), the best-stable agent, and
-continuing
-an agent with focused starts (training.train_from, ``lyapunav train --from --focus``)."""
+continuing an agent with focused starts (runs.train_from, ``lyapunav train --from --focus``)."""
 
 from __future__ import annotations
 
@@ -30,9 +29,11 @@ from helpers import (
 from lyapunav import Scenario, load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
+from lyapunav.guided import runs
 from lyapunav.guided.focus import capacity_for, focus_mask
-from lyapunav.guided.tracking import COLUMNS, StabilityMetrics, TrackingSpec, better
-from lyapunav.training import run as training
+from lyapunav.guided.tracking import COLUMNS, StabilityMetrics, TrackingSpec, best_stable, better
+from lyapunav.training.checkpoints import checkpoint_folder
+from lyapunav.training.run import TrainingInterrupted
 
 
 def table(path: Path) -> list[dict[str, str]]:
@@ -88,7 +89,7 @@ TRACKED_SEEDS = [2, 12]
 @pytest.fixture(scope="module")
 def tracked(tmp_path_factory):
     out = tmp_path_factory.mktemp("tracked") / "run"
-    result = training.train(
+    result = runs.train(
         preset(4000),
         SMALL,
         out=out,
@@ -105,8 +106,8 @@ def test_progress_csv_has_the_tracking_columns(tracked):
     result, out = tracked
     for status in result.agents:
         rows = table(out / f"seed-{status.seed}" / "progress.csv")
-        assert tuple(rows[0].keys()) == training.PROGRESS_COLUMNS
-        assert training.PROGRESS_COLUMNS[-len(COLUMNS) :] == COLUMNS
+        assert tuple(rows[0].keys()) == runs.PROGRESS_COLUMNS
+        assert runs.PROGRESS_COLUMNS[-len(COLUMNS) :] == COLUMNS
         assert [int(row["episode"]) for row in rows] == list(range(1, status.episodes + 1))
         tracked = [row for row in rows if row["violating_share"] != ""]
         # one snapshot per chunk at most; the first at the end of episode `every`
@@ -150,7 +151,9 @@ def test_best_stable_agent_matches_a_separate_analysis(tracked):
         ]
         assert int(row["total_steps"]) == stability["total_steps"]
         assert_row_matches(row, separate)
-        assert status.best_stable is not None and status.best_stable.episode == stability["episode"]
+        assert (
+            best_stable(status) is not None and best_stable(status).episode == stability["episode"]
+        )
 
 
 def test_best_stable_is_the_tracked_row_with_the_fewest_violating_starts(tracked):
@@ -194,7 +197,7 @@ def test_tensorboard_holds_the_stability_scalars(tracked):
 
 def test_tracking_off_fills_no_column_and_keeps_no_best_stable(tmp_path):
     out = tmp_path / "untracked"
-    result = training.train(
+    result = runs.train(
         preset(2000),
         SMALL,
         out=out,
@@ -206,7 +209,7 @@ def test_tracking_off_fills_no_column_and_keeps_no_best_stable(tmp_path):
     )
     assert json.loads((out / "run.json").read_text())["tracking"]["every"] == 0
     for status in result.agents:
-        assert status.best_stable is None
+        assert best_stable(status) is None
         folder = out / f"seed-{status.seed}"
         rows = table(folder / "progress.csv")
         assert len(rows) == status.episodes > TRACKING.every
@@ -244,7 +247,7 @@ def test_a_snapshot_whose_actor_returns_nan_is_skipped_with_a_warning(paper):
 
 
 def continue_focused(agent: Path, focus: Path, out: Path, steps: int = 2000, **options):
-    return training.train_from(
+    return runs.train_from(
         agent,
         out=out,
         focus=focus,
@@ -281,8 +284,8 @@ def test_continued_run_logs_the_start_agent_at_episode_0(start, continued):
         assert_row_matches(first, expected)
         assert [int(row["episode"]) for row in rows] == list(range(status.episodes + 1))
         # best-stable is never worse than the agent the run continued
-        assert status.best_stable is not None
-        assert status.best_stable.violating <= expected.violating
+        assert best_stable(status) is not None
+        assert best_stable(status).violating <= expected.violating
 
 
 def test_continued_run_records_its_origin(start, continued):
@@ -331,7 +334,7 @@ def test_a_focus_on_another_scenario_is_refused(start, tmp_path):
     with pytest.raises(PresetError, match="scenario 'moved'.*not the agent's scenario 'small'"):
         continue_focused(agent, other, tmp_path / "refused")
     with pytest.raises(PresetError, match="--focus-share"):
-        training.train_from(agent, out=tmp_path / "refused", focus=focus, focus_share=1.5)
+        runs.train_from(agent, out=tmp_path / "refused", focus=focus, focus_share=1.5)
     assert not (tmp_path / "refused").exists()
 
 
@@ -346,16 +349,16 @@ def test_an_interrupted_focused_run_resumes_to_the_same_result(start, continued,
         if len(reports) == 2:  # the first report comes before any chunk
             os.kill(os.getpid(), signal.SIGINT)
 
-    with pytest.raises(training.TrainingInterrupted):
+    with pytest.raises(TrainingInterrupted):
         continue_focused(agent, focus, out, progress=interrupt_after_the_first_chunk)
-    state = json.loads((training.checkpoint_folder(out) / "state.json").read_text())
+    state = json.loads((checkpoint_folder(out) / "state.json").read_text())
     assert state["total_steps"] == [CHUNK, CHUNK]
-    result = training.resume(out, tensorboard=False)
+    result = runs.resume(out, tensorboard=False)
     assert [status.total_steps for status in result.agents] == [2000, 2000]
     config = json.loads((out / "run.json").read_text())
     assert config["focus"] == json.loads((reference / "run.json").read_text())["focus"]
     for seed in (0, 1):
-        for kind in training.AGENT_KINDS:
+        for kind in runs.AGENT_KINDS:
             assert same_weights(out / f"seed-{seed}" / kind, reference / f"seed-{seed}" / kind)
         assert without_wall_time(out / f"seed-{seed}" / "progress.csv") == without_wall_time(
             reference / f"seed-{seed}" / "progress.csv"
@@ -393,7 +396,7 @@ def test_cli_train_from_an_agent_with_focus(start, tmp_path, capsys):
     assert config["initial_agent"]["path"] == str(load_agent(agent).path)
     assert config["preset"]["training"]["max_total_steps"] == 2000
     for seed in (0, 1):
-        for kind in training.AGENT_KINDS:
+        for kind in runs.AGENT_KINDS:
             assert (out / f"seed-{seed}" / kind / "agent.json").is_file()
         assert table(out / f"seed-{seed}" / "progress.csv")[0]["episode"] == "0"
 

@@ -11,23 +11,24 @@ import optax
 import pytest
 
 from lyapunav.rollout import NONE
-from lyapunav.training.ddpg import (
-    ACTION,
-    DDPG,
-    OBSERVATION,
-    TERMINAL,
-    OUNoise,
-    buffer_add,
-    buffer_sample,
+from lyapunav.training.ddpg import DDPG
+from lyapunav.training.noise import OUNoise, ou_noise_step
+from lyapunav.training.optimizers import (
     clip_by_tensor_norm,
-    empty_buffer,
-    moving_average,
     optimizer,
-    ou_noise_step,
     regularize_and_clip,
     soft_update,
 )
 from lyapunav.training.presets import NetworkTrainingSpec, NoiseSpec, Preset
+from lyapunav.training.record import moving_average
+from lyapunav.training.replay import (
+    ACTION,
+    OBSERVATION,
+    TERMINAL,
+    buffer_add,
+    buffer_sample,
+    empty_buffer,
+)
 
 #: A small configuration that every loop test shares, so that it compiles once: two agents,
 #: chunks of CHUNK steps; the stop value is out of reach unless a test lowers it.
@@ -385,7 +386,7 @@ def test_training_without_tracking_anchors_to_the_agent_it_started_from(trainer)
     state = trainer.init_population([0, 1])
     start = agent(trainer.init_population([9, 9]).learner, 0)
     state = trainer.start_from(state, start.actor, start.critic)
-    assert leaves_equal(agent(state.tracking.best_actor, 1), start.actor)
+    assert leaves_equal(agent(state.snapshots.best_actor, 1), start.actor)
 
 
 # -- the direction encoding (inputs.action_encoding) -------------------------------------------
@@ -423,7 +424,7 @@ def test_direction_encoding_trains(trainer):
 
 
 def test_stationary_std_is_the_long_run_spread_of_the_ou_noise():
-    from lyapunav.training.ddpg import ou_stationary_std
+    from lyapunav.training.noise import ou_stationary_std
 
     spec = NoiseSpec(variance=0.5, variance_decay_rate=0.0, mean=0.2)
     noise = OUNoise(jnp.full((4000,), 0.2), jnp.asarray(0.5))
@@ -437,7 +438,7 @@ def test_stationary_std_is_the_long_run_spread_of_the_ou_noise():
 
 
 def test_episode_start_noise_is_the_mean_or_a_stationary_draw():
-    from lyapunav.training.ddpg import episode_start_noise, ou_stationary_std
+    from lyapunav.training.noise import episode_start_noise, ou_stationary_std
 
     noise = OUNoise(jnp.full((20000,), 0.7), jnp.asarray(0.3))
     key = jax.random.key(1)
@@ -454,7 +455,7 @@ def test_episode_start_noise_is_the_mean_or_a_stationary_draw():
 
 def test_episodes_start_with_stationary_noise_when_asked():
     from lyapunav import Scenario
-    from lyapunav.training.ddpg import ou_stationary_std
+    from lyapunav.training.noise import ou_stationary_std
 
     preset = small_preset(**{"agent.noise.episode_start": "stationary"})
     trainer = DDPG(preset, Scenario.paper())

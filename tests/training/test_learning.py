@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import lyapunav
-from lyapunav.training import run as training
+from lyapunav.guided import runs
 
 SEEDS = 2
 THRESHOLD = 0.8
@@ -35,7 +35,7 @@ def goal_fraction(agent, scenario) -> float:
 
 @pytest.mark.slow
 def test_tuned_learns_to_reach_the_goal_on_an_open_field(open_field, tmp_path):
-    result = training.train(
+    result = runs.train(
         "tuned",
         open_field,
         out=tmp_path / "run",

@@ -1,4 +1,5 @@
-"""Training runs: folder layout, logs, agents, checkpoints, Ctrl-C and resume equivalence."""
+"""Training runs of the training layer (no hook, the scenario's starts): folder layout, logs,
+agents, checkpoints, Ctrl-C and resume equivalence."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import csv
 import json
 import os
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,10 +16,13 @@ import safetensors.numpy
 
 import lyapunav
 from lyapunav.errors import CheckpointError, PresetError
-from lyapunav.training import run as training
+from lyapunav.training import launch
+from lyapunav.training.checkpoints import checkpoint_folder
+from lyapunav.training.logs import PROGRESS_COLUMNS, RunWarning
 from lyapunav.training.presets import Preset
+from lyapunav.training.run import TrainingInterrupted
 
-#: Shared by every test here (and test_train_cli.py), so that the trainer compiles once.
+#: Shared by every test here (and tests/cli/test_train.py), so that the trainer compiles once.
 SMALL = {
     "agent.experience_buffer_length": 1000,
     "agent.mini_batch_size": 16,
@@ -32,7 +37,7 @@ def small(**extra) -> Preset:
 
 def run(out, **options):
     options = {"seeds": 2, "chunk_steps": 100, "checkpoint_every": 0, **options}
-    return training.train(small(), "paper", out=out, **options)
+    return launch.train(small(), "paper", out=out, **options)
 
 
 def weights(folder) -> dict[str, np.ndarray]:
@@ -55,7 +60,7 @@ def finished(tmp_path_factory):
 def test_run_folder_layout(finished):
     result, out = finished
     assert (out / "run.json").exists()
-    current = training.checkpoint_folder(out)
+    current = checkpoint_folder(out)
     assert current.parent == out / "checkpoint"
     assert {p.name for p in (out / "checkpoint").iterdir()} == {"current", current.name}
     assert {p.name for p in current.iterdir()} == {"state.json", "state.safetensors"}
@@ -74,7 +79,7 @@ def test_run_folder_layout(finished):
 def test_progress_csv_has_a_row_per_episode(finished):
     result, out = finished
     table = rows(out / "seed-0" / "progress.csv")
-    assert tuple(table[0]) == tuple(c for c in training.PROGRESS_COLUMNS if c != "wall_time")
+    assert tuple(table[0]) == tuple(c for c in PROGRESS_COLUMNS if c != "wall_time")
     body = table[1:]
     assert len(body) == result.agents[0].episodes
     assert [int(row[0]) for row in body] == list(range(1, len(body) + 1))
@@ -118,12 +123,12 @@ def test_interrupt_then_resume_ends_with_the_same_weights(tmp_path, finished):
         if len(chunks) == 3:  # the first report comes before any chunk
             os.kill(os.getpid(), signal.SIGINT)
 
-    with pytest.raises(training.TrainingInterrupted):
+    with pytest.raises(TrainingInterrupted):
         run(out, tensorboard=False, progress=interrupt_after_two_chunks)
-    state = json.loads((training.checkpoint_folder(out) / "state.json").read_text())
+    state = json.loads((checkpoint_folder(out) / "state.json").read_text())
     assert state["chunks"] == 2 and state["total_steps"] == [200, 200]
     assert lyapunav.load_agent(out / "seed-0" / "last").metadata["steps"] == 200
-    result = training.resume(out, tensorboard=False)
+    result = launch.resume(out, tensorboard=False)
     assert [agent.total_steps for agent in result.agents] == [400, 400]
     for seed in (0, 1):
         for kind in ("last", "best"):
@@ -138,7 +143,7 @@ def test_interrupt_then_resume_ends_with_the_same_weights(tmp_path, finished):
 
 def test_resume_with_a_higher_step_limit_continues(tmp_path):
     out = tmp_path / "short"
-    training.train(
+    launch.train(
         small(**{"training.max_total_steps": 200}),
         "paper",
         out=out,
@@ -146,7 +151,7 @@ def test_resume_with_a_higher_step_limit_continues(tmp_path):
         chunk_steps=100,
         tensorboard=False,
     )
-    result = training.resume(out, overrides={"training.max_total_steps": 300}, tensorboard=False)
+    result = launch.resume(out, overrides={"training.max_total_steps": 300}, tensorboard=False)
     assert [agent.total_steps for agent in result.agents] == [300, 300]
     config = json.loads((out / "run.json").read_text())
     assert config["preset"]["training"]["max_total_steps"] == 300
@@ -155,7 +160,7 @@ def test_resume_with_a_higher_step_limit_continues(tmp_path):
 def test_resume_refuses_to_change_the_algorithm(finished):
     _, out = finished
     with pytest.raises(PresetError, match="actor.learn_rate.*cannot change"):
-        training.resume(out, overrides={"actor.learn_rate": 0.5})
+        launch.resume(out, overrides={"actor.learn_rate": 0.5})
 
 
 def test_resume_of_a_damaged_checkpoint(tmp_path, finished):
@@ -164,19 +169,19 @@ def test_resume_of_a_damaged_checkpoint(tmp_path, finished):
     _, reference = finished
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    folder = training.checkpoint_folder(out)
+    folder = checkpoint_folder(out)
     tensors = folder / "state.safetensors"
     tensors.write_bytes(tensors.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="state.safetensors.*sha256"):
-        training.resume(out)
+        launch.resume(out)
     (folder / "state.json").unlink()
     with pytest.raises(CheckpointError, match="state.json.*missing"):
-        training.resume(out)
+        launch.resume(out)
     (out / "checkpoint" / "current").write_text("../elsewhere\n")
     with pytest.raises(CheckpointError, match="current: names no checkpoint folder"):
-        training.resume(out)
+        launch.resume(out)
     with pytest.raises(CheckpointError, match="run.json.*missing"):
-        training.resume(tmp_path / "nowhere")
+        launch.resume(tmp_path / "nowhere")
 
 
 def test_a_non_empty_out_folder_is_refused_before_anything_is_written(tmp_path):
@@ -209,7 +214,7 @@ def test_training_with_the_papers_learn_rate_warns(tmp_path):
     used.mkdir()
     (used / "notes.txt").write_text("mine")
     with pytest.warns(PresetWarning, match="printed in the paper"), pytest.raises(PresetError):
-        training.train("paper", "paper", out=used)
+        launch.train("paper", "paper", out=used)
 
 
 # -- faults: crashes, legacy layout, damaged logs, runs stopped before their first checkpoint --
@@ -230,7 +235,7 @@ class CrashAt:
         for name in self.OPERATIONS:
             monkeypatch.setattr(os, name, self._wrap(getattr(os, name)))
         for name in ("write_bytes", "write_text"):
-            monkeypatch.setattr(training.Path, name, self._wrap_write(getattr(training.Path, name)))
+            monkeypatch.setattr(Path, name, self._wrap_write(getattr(Path, name)))
 
     def _tick(self) -> bool:
         self.count += 1
@@ -257,7 +262,7 @@ class CrashAt:
 
 def loaded_chunks(out) -> int:
     """The chunks of the checkpoint a resume would load (checksum and shapes verified)."""
-    run = training._open_run(out, None)
+    run = launch.open_run(out, None)
     run.load_checkpoint()
     return run.chunks
 
@@ -280,7 +285,7 @@ def test_a_crash_at_any_instant_of_a_checkpoint_write_leaves_a_whole_checkpoint(
     outcomes = set()
     for k in range(1, 100):
         out = copy_run(reference, tmp_path / f"crash-{k}", "run.json", "checkpoint")
-        run = training._open_run(out, None)
+        run = launch.open_run(out, None)
         run.load_checkpoint()
         run.chunks = before + 1  # marks the new checkpoint
         with monkeypatch.context() as patch:
@@ -295,20 +300,20 @@ def test_a_crash_at_any_instant_of_a_checkpoint_write_leaves_a_whole_checkpoint(
         if not crash.crashed:  # k is past the last operation: every instant was tried
             break
     assert k > 10 and outcomes == {before, before + 1}
-    assert training.resume(out, tensorboard=False).agents[0].total_steps == 400
+    assert launch.resume(out, tensorboard=False).agents[0].total_steps == 400
 
 
 def test_a_checkpoint_of_the_one_folder_layout_resumes(tmp_path, finished):
     _, reference = finished
     out = copy_run(reference, tmp_path / "old", "run.json", "checkpoint", "seed-0", "seed-1")
-    folder = training.checkpoint_folder(out)
+    folder = checkpoint_folder(out)
     for name in ("state.json", "state.safetensors"):
         (folder / name).rename(out / "checkpoint" / name)
     folder.rmdir()
     (out / "checkpoint" / "current").unlink()
-    assert training.checkpoint_folder(out) == out / "checkpoint"
-    assert training.resume(out, tensorboard=False).agents[1].total_steps == 400
-    assert training.checkpoint_folder(out) != out / "checkpoint"  # the new layout, the old gone
+    assert checkpoint_folder(out) == out / "checkpoint"
+    assert launch.resume(out, tensorboard=False).agents[1].total_steps == 400
+    assert checkpoint_folder(out) != out / "checkpoint"  # the new layout, the old gone
     assert len(list((out / "checkpoint").iterdir())) == 2
 
 
@@ -323,16 +328,16 @@ def test_resume_repairs_a_damaged_progress_csv(tmp_path, finished, damage):
     path = out / "seed-0" / "progress.csv"
     lines = path.read_text().splitlines(keepends=True)
     path.write_text("".join([*lines[:3], damage, *lines[3:]]))
-    with pytest.warns(training.RunWarning, match=r"progress.csv: repaired: dropped line 4 "):
-        training.resume(out, tensorboard=False)
+    with pytest.warns(RunWarning, match=r"progress.csv: repaired: dropped line 4 "):
+        launch.resume(out, tensorboard=False)
     assert rows(path) == rows(reference / "seed-0" / "progress.csv")
 
 
 def test_resume_of_a_run_stopped_before_its_first_checkpoint_starts_it_afresh(tmp_path, finished):
     _, reference = finished
     out = copy_run(reference, tmp_path / "early", "run.json", "seed-0", "seed-1")
-    with pytest.warns(training.RunWarning, match="before its first checkpoint.*starts afresh"):
-        result = training.resume(out, tensorboard=False)
+    with pytest.warns(RunWarning, match="before its first checkpoint.*starts afresh"):
+        result = launch.resume(out, tensorboard=False)
     assert [agent.total_steps for agent in result.agents] == [400, 400]
     for seed in (0, 1):
         ours, theirs = (
@@ -349,8 +354,8 @@ def test_train_into_a_run_whose_setup_was_cut_short_starts_it_afresh(tmp_path, f
     _, reference = finished
     out = copy_run(reference, tmp_path / "setup", "checkpoint")  # killed before run.json
     with pytest.raises(CheckpointError, match="run.json: missing.*train into it again"):
-        training.resume(out)
-    with pytest.warns(training.RunWarning, match="starts afresh"):
+        launch.resume(out)
+    with pytest.warns(RunWarning, match="starts afresh"):
         result = run(out, tensorboard=False, checkpoint_every=1)
     assert [agent.total_steps for agent in result.agents] == [400, 400]
     assert (out / "run.json").exists() and len(list((out / "checkpoint").iterdir())) == 2
@@ -360,6 +365,6 @@ def test_train_into_a_run_whose_setup_was_cut_short_starts_it_afresh(tmp_path, f
 
 def test_a_population_beyond_the_memory_is_refused_with_the_estimate():
     preset = Preset.resolve("tuned")  # 1,000,000 transitions of 11 float32 per agent
-    training.check_memory(10, preset, memory=2**31)  # 0.4 GiB of buffers, 1.2 GiB held
+    launch.check_memory(10, preset, memory=2**31)  # 0.4 GiB of buffers, 1.2 GiB held
     with pytest.raises(PresetError, match=r"--seeds: 20 agents .* about 2\.5 GiB \(0\.8 GiB"):
-        training.check_memory(20, preset, memory=2**31)
+        launch.check_memory(20, preset, memory=2**31)

@@ -12,8 +12,8 @@ from rich.table import Table
 from lyapunav.cli.common import Display
 from lyapunav.guided.improve import checked_judging, improve
 from lyapunav.guided.tracking import TrackingSpec
-from lyapunav.training.ddpg import use_fast_cpu_settings
 from lyapunav.training.presets import parse_override
+from lyapunav.training.xla import use_fast_cpu_settings
 
 console = Console(stderr=True)
 

@@ -14,7 +14,7 @@ from lyapunav.cli.common import Display
 from lyapunav.cli.compare import comparison_table
 from lyapunav.report.build import read_study
 from lyapunav.reproduce import reproduce
-from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.training.xla import use_fast_cpu_settings
 
 console = Console(stderr=True)
 

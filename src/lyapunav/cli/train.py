@@ -13,11 +13,12 @@ from rich.table import Table
 
 from lyapunav.cli.common import Display, console
 from lyapunav.errors import PresetError, located
-from lyapunav.guided.tracking import TrackingSpec
-from lyapunav.training import run as training
-from lyapunav.training.ddpg import use_fast_cpu_settings
+from lyapunav.guided import runs
+from lyapunav.guided.tracking import TrackingSpec, best_stable
+from lyapunav.training.launch import RESUMABLE_FIELDS
 from lyapunav.training.presets import Preset, PresetWarning, parse_override
-from lyapunav.training.run import RESUMABLE_FIELDS
+from lyapunav.training.run import TrainingInterrupted
+from lyapunav.training.xla import use_fast_cpu_settings
 
 
 def _summary(result) -> Table:
@@ -33,7 +34,7 @@ def _summary(result) -> Table:
             f"{agent.total_steps:,}",
             f"{agent.average_return:.4g}",
             f"{best:.4g}" if math.isfinite(best) else "-",
-            _stability(agent.best_stable),
+            _stability(best_stable(agent)),
             agent.stop_reason,
         )
     return table
@@ -242,7 +243,7 @@ def train(
             if resume is not None:
                 if out is not None:
                     raise PresetError("--out: not with --resume (the run stays in its folder)")
-                result = training.resume(
+                result = runs.resume(
                     resume, overrides=overrides, tensorboard=tensorboard, progress=display
                 )
             else:
@@ -256,7 +257,7 @@ def train(
                     "progress": display,
                 }
                 if from_agent is not None:
-                    result = training.train_from(
+                    result = runs.train_from(
                         from_agent,
                         out=out or Path("runs") / f"{from_agent.name}-retrained-seed{seed}",
                         focus=focus,
@@ -266,13 +267,13 @@ def train(
                         **common,
                     )
                 else:
-                    result = training.train(
+                    result = runs.train(
                         resolved,
                         scenario,
                         out=out or Path("runs") / f"{resolved.name}-seed{seed}",
                         **common,
                     )
-    except training.TrainingInterrupted as interrupted:
+    except TrainingInterrupted as interrupted:
         console.print(
             f"lyapunav: interrupted ({interrupted.signal.name}); checkpoint written; continue "
             f"with: lyapunav train --resume {interrupted.run_dir}",

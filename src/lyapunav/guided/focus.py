@@ -1,10 +1,12 @@
 """Focused training starts: direct training to where an agent is not stable.
 
 The paper suggests using the zones where the Lyapunov function does not decrease (Eq. 19) to
-direct further training. A :class:`StartFocus` is data in the training state: the *focus starts*
-of an analysis, the counted grid starts that break Eq. 19 (the violation zones) and the feasible
-starts whose rollout collided, and the share of episodes that start from them. The other episodes
-start from the scenario's start distribution (:func:`lyapunav.env.navigation.sample_start`).
+direct further training. The focus is a start sampler of the trainer
+(:mod:`lyapunav.training.starts`, :func:`focus_sampler`): :func:`training_start` draws the start,
+and a :class:`StartFocus` is its state, data in the training state: the *focus starts* of an
+analysis, the counted grid starts that break Eq. 19 (the violation zones) and the feasible starts
+whose rollout collided, and the share of episodes that start from them. The other episodes start
+from the scenario's start distribution (:func:`lyapunav.env.navigation.sample_start`).
 
 **Decision (where in a focus cell).** A focused episode starts at a uniform point of the grid
 cell of a focus start (the square of one grid step centred on it), with the start heading the
@@ -32,6 +34,7 @@ from lyapunav.env.navigation import sample_start
 from lyapunav.errors import PresetError, located
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario import Scenario
+from lyapunav.training.starts import StartSampler
 
 DEFAULT_SHARE = 0.5
 
@@ -147,3 +150,9 @@ def training_start(scenario: Scenario, focus: StartFocus, key: jax.Array) -> jnp
     choose_key, point_key = jax.random.split(focus_key)
     focused = (focus.count > 0) & (jax.random.uniform(choose_key) < focus.share)
     return jnp.where(focused, focused_start(focus, point_key), sample_start(scenario, key))
+
+
+def focus_sampler(focus: StartFocus) -> StartSampler:
+    """The trainer's start sampler for ``focus``: :func:`training_start` with it as its state
+    (:func:`no_focus` of the capacity of a run's focus: the shapes of a checkpoint to restore)."""
+    return StartSampler(training_start, focus)

@@ -6,12 +6,12 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 1. analyzes the current agent on the judging grid (default the paper's, 0.1 m, n = 200);
 2. stops if it is stable and meets the navigation objectives (goal or exit from at least 90% of
    the feasible starts, :data:`lyapunav.analysis.compare.NAVIGATION_THRESHOLD`);
-3. otherwise retrains it (:func:`lyapunav.training.run.train_from`), a share of the episodes
-starting
-   in the violation zones and at the collision starts of that analysis, for ``steps`` agent
-   steps per seed, several seeds at once: half of them (``anchored_share``, rounded up) within a
-   trust region around the best-stable agent (``agent.anchor_weight``), the others freely; every
-   seed's stability is tracked every 5 episodes on the judging grid itself (:data:`TRACK_EVERY`);
+3. otherwise retrains it (:func:`lyapunav.guided.runs.train_from`), a share of the episodes
+   starting in the violation zones and at the collision starts of that analysis, for ``steps``
+   agent steps per seed, several seeds at once: half of them (``anchored_share``, rounded up)
+   within a trust region around the best-stable agent (``agent.anchor_weight``), the others
+   freely; every seed's stability is tracked every 5 episodes on the judging grid itself
+   (:data:`TRACK_EVERY`);
 4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
    best agent seen so far: the fewest violating starts, then the most goal-or-exit starts
    (the order of :mod:`lyapunav.guided.tracking`), the agent it started from included.
@@ -62,7 +62,7 @@ The result folder::
 
     <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
     <out>/round-<r>/training-anchored/   the retraining run within the trust region
-    <out>/round-<r>/training-free/       the retraining run without (lyapunav.training.run)
+    <out>/round-<r>/training-free/       the retraining run without (lyapunav.guided.runs)
     <out>/round-<r>/candidates/<seed-k-kind>/    the candidates' analyses
     <out>/best/agent.*              the best agent, with the history in its metadata
     <out>/best/analysis/            its analysis on the judging grid
@@ -84,10 +84,11 @@ from lyapunav.analysis.lyapunov import analyze, check_grid_workload, checked_gri
 from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
 from lyapunav.guided.focus import DEFAULT_SHARE, check_share, focus_mask
-from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
+from lyapunav.guided.runs import train_from
+from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec, best_stable
 from lyapunav.rollout import checked_horizon
 from lyapunav.scenario import Scenario
-from lyapunav.training import run as training
+from lyapunav.training.launch import check_memory, check_networks_fit
 from lyapunav.training.presets import Preset
 
 FORMAT = "lyapunav-improve"
@@ -227,8 +228,8 @@ def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str, seed
         raise PresetError(located(source, "preset", "has no training preset to retrain with"))
     preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
     preset = preset.with_overrides(overrides)
-    training.check_networks_fit(agent, preset, source)
-    training.check_memory(seeds, preset)
+    check_networks_fit(agent, preset, source)
+    check_memory(seeds, preset)
 
 
 def improve(
@@ -292,7 +293,7 @@ def improve(
         started = time.perf_counter()
         plan = retraining_runs(seed + round_number * seeds, seeds, anchor_weight, anchored_share)
         runs = [
-            training.train_from(
+            train_from(
                 best.agent,
                 out=folder / f"training-{kind}",
                 focus=best.analysis,
@@ -400,7 +401,8 @@ def _new_candidate(status: Any, kind: str) -> bool:
     """Whether a seed saved this kind of agent, other than the agent it started from (a
     best-stable agent at episode 0 is the start: no tracked snapshot beat it)."""
     if kind == "best-stable":
-        return status.best_stable is not None and status.best_stable.episode > 0
+        tracked = best_stable(status)
+        return tracked is not None and tracked.episode > 0
     return True
 
 

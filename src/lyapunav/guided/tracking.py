@@ -1,14 +1,15 @@
 """Stability tracking during training and the ``best-stable`` agent.
 
-Every ``every`` episodes the training program keeps a snapshot of the weights at an episode's end
-(:class:`lyapunav.training.ddpg.Tracking`): at the first episode end at least ``every`` episodes
-after the
-previous snapshot, once the host has analyzed that one (so a chunk holding many short episodes
-delays the next snapshot rather than skipping one), and not before the first gradient step (the
-weights are the start's until then). Between chunks the host runs the Lyapunov
-analysis of the snapshot on a coarse grid (default 0.5 m, n = 200; :func:`lyapunov.analyze`, the
-very function a separate analysis runs, on the weights where they lie, on the device) and logs
-what it found:
+The tracking is a between-chunks hook of the training run (:class:`StabilityTracking`,
+:mod:`lyapunav.training.hooks`). Every ``every`` episodes it has the training program keep a
+snapshot of the weights at an episode's end (:mod:`lyapunav.training.snapshots`): at the first
+episode end at least ``every`` episodes after the previous snapshot, once the host has analyzed
+that one (so a chunk holding many short episodes delays the next snapshot rather than skipping
+one), and not before the first gradient step (the weights are the start's until then). Between
+chunks it runs the Lyapunov analysis of the snapshot on a coarse grid (default 0.5 m, n = 200;
+:func:`lyapunov.analyze`, the very function a separate analysis runs, on the weights where they
+lie, on the device) and logs what it found, in progress.csv and as TensorBoard scalars
+(``stability/<name>``):
 
 - ``violating_share``: the counted starts that break Eq. 19, over the counted starts;
 - ``worst_delta_l``: the largest Delta_n L over the counted starts;
@@ -16,34 +17,50 @@ what it found:
   starts (SPEC.md, Lyapunov analysis).
 
 The ``best-stable`` agent is the tracked snapshot with the fewest violating starts, ties broken by
-the most starts that reach the goal or exit; an earlier snapshot wins a full tie. MATLAB returns
-only the last agent, and the paper shows why that is not enough: neither of its agents was both
-stable and navigating.
+the most starts that reach the goal or exit; an earlier snapshot wins a full tie; it is saved per
+seed as ``best-stable/`` and is the anchor of the trust region (``agent.anchor_weight``). MATLAB
+returns only the last agent, and the paper shows why that is not enough: neither of its agents was
+both stable and navigating. A run that continues an agent has that agent analyzed at episode 0,
+so that ``best-stable`` is never worse than it.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lyapunav.agent import save_agent
 from lyapunav.analysis.lyapunov import analyze
-from lyapunav.errors import PresetError, located
+from lyapunav.errors import CheckpointError, PresetError, located
 from lyapunav.policies import NonFiniteActionError
 from lyapunav.rollout import MAX_HORIZON
 from lyapunav.scenario import Scenario
-from lyapunav.training.ddpg import NO_SNAPSHOT, Tracking
+from lyapunav.training.ddpg import DDPG, TrainState
+from lyapunav.training.hooks import ChunkHook, LogEntry
+from lyapunav.training.population import member
+from lyapunav.training.run import AgentStatus
+from lyapunav.training.snapshots import (
+    NO_SNAPSHOT,
+    Snapshots,
+    request_snapshots,
+    snapshot_now,
+)
 
 DEFAULT_EVERY = 50
 DEFAULT_GRID_STEP = 0.5
 DEFAULT_HORIZON = 200
 #: The columns the tracking adds to progress.csv (empty on the rows of untracked episodes).
 COLUMNS = ("violating_share", "worst_delta_l", "goal_share", "exit_share", "collision_share")
+#: The agent the tracking saves per seed, next to the trainer's ``last`` and ``best``.
+BEST_STABLE = "best-stable"
 
 
 @dataclass(frozen=True)
@@ -127,6 +144,15 @@ class StabilityMetrics:
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), **self.values(), "navigating": self.navigating}
 
+    def log_entry(self) -> LogEntry:
+        """Its progress.csv cells and TensorBoard scalars (``stability/<column>``)."""
+        scalars = {
+            f"stability/{name}": float(value)
+            for name, value in self.values().items()
+            if value is not None
+        }
+        return LogEntry(self.episode, self.total_steps, tuple(self.cells()), scalars)
+
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> StabilityMetrics:
         fields = cls.__dataclass_fields__
@@ -168,11 +194,6 @@ class TrackedActor:
         self.scenario = scenario
 
 
-def member(tree: Any, index: int) -> Any:
-    """One member of a population's pytree (sliced on the device)."""
-    return jax.tree_util.tree_map(lambda leaf: leaf[index], tree)
-
-
 def analyze_snapshot(policy: Any, scenario: Scenario, spec: TrackingSpec) -> Any:
     """The tracking analysis: :func:`lyapunov.analyze` on the tracking grid."""
 
@@ -196,7 +217,7 @@ def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> Stability
 
 
 @jax.jit
-def _update(tracking: Tracking, done, violating, navigating, next_episode) -> Tracking:
+def _update(tracking: Snapshots, done, violating, navigating, next_episode) -> Snapshots:
     """Consume the analyzed snapshots (``done``) and keep the better ones as best-stable."""
     improved = done & better(
         violating, navigating, tracking.best_violating, tracking.best_navigating
@@ -218,8 +239,8 @@ def _update(tracking: Tracking, done, violating, navigating, next_episode) -> Tr
 
 
 def track(
-    tracking: Tracking, networks: Any, scenario: Scenario, spec: TrackingSpec
-) -> tuple[Tracking, dict[int, StabilityMetrics], set[int]]:
+    tracking: Snapshots, networks: Any, scenario: Scenario, spec: TrackingSpec
+) -> tuple[Snapshots, dict[int, StabilityMetrics], set[int]]:
     """Analyze the waiting snapshots of a population; returns the updated tracking state, the
     metrics per member index, and the members whose best-stable agent improved."""
     waiting = np.asarray(tracking.episode)
@@ -249,18 +270,82 @@ def track(
     return updated, metrics, improved
 
 
-def arm(tracking: Tracking, spec: TrackingSpec, episodes: np.ndarray) -> Tracking:
-    """Ask for the next snapshot ``spec.every`` episodes after ``episodes`` (off when disabled)."""
-    if not spec.enabled:
-        next_episode = np.full_like(np.asarray(episodes), NO_SNAPSHOT)
-    else:
-        next_episode = np.asarray(episodes) + spec.every
-    return tracking._replace(next_episode=jnp.asarray(next_episode, jnp.int32))
+class StabilityTracking(ChunkHook):
+    """The stability tracking as a between-chunks hook of a training run (the module docstring);
+    it keeps the metrics of each member's best-stable agent on the host."""
+
+    columns = COLUMNS
+
+    def __init__(self, spec: TrackingSpec | None = None):
+        self.spec = TrackingSpec() if spec is None else spec
+        self.best_stable: dict[int, StabilityMetrics] = {}
+
+    def settings(self) -> dict[str, Any]:
+        return {"tracking": self.spec.to_dict()}
+
+    def begin(self, state: TrainState, continues_agent: bool) -> TrainState:
+        """Ask for the first snapshots ``every`` episodes on (none when off); a continued agent
+        is itself a snapshot, analyzed before any training."""
+        episodes = np.asarray(state.record.episodes)
+        enabled = self.spec.enabled
+        next_episode = (
+            episodes + self.spec.every if enabled else np.full_like(episodes, NO_SNAPSHOT)
+        )
+        snapshots = request_snapshots(state.snapshots, next_episode)
+        if continues_agent and enabled:
+            snapshots = snapshot_now(snapshots, episodes, state.record.total_steps)
+        return state._replace(snapshots=snapshots)
+
+    def after_chunk(
+        self, state: TrainState, trainer: DDPG
+    ) -> tuple[TrainState, dict[int, LogEntry]]:
+        """Analyze the waiting snapshots (:func:`track`) and keep the better ones."""
+        if not self.spec.enabled:
+            return state, {}
+        snapshots, metrics, improved = track(
+            state.snapshots, trainer.networks, trainer.scenario, self.spec
+        )
+        for index in improved:
+            self.best_stable[index] = metrics[index]
+        entries = {index: found.log_entry() for index, found in metrics.items()}
+        return state._replace(snapshots=snapshots), entries
+
+    def checkpoint(self, seeds: Sequence[int]) -> dict[str, Any]:
+        best = {str(seeds[index]): metrics.to_dict() for index, metrics in self.best_stable.items()}
+        return {"best_stable": best}
+
+    def restore(self, document: Mapping[str, Any], seeds: Sequence[int], source: Path) -> None:
+        try:
+            self.best_stable = {
+                list(seeds).index(int(seed)): StabilityMetrics.from_dict(metrics)
+                for seed, metrics in document.get("best_stable", {}).items()
+            }
+        except (KeyError, TypeError, ValueError) as exc:
+            problem = f"invalid best_stable entry ({exc})"
+            raise CheckpointError(located(source, None, problem)) from None
+
+    def save_agents(
+        self, state: TrainState, index: int, folder: Path, metadata: dict[str, Any]
+    ) -> None:
+        """``best-stable/``: the kept snapshot, with the counters of its episode's end and its
+        metrics and the tracking's settings (``stability``)."""
+        if index not in self.best_stable:
+            return
+        actor = member(state.snapshots.best_actor, index)
+        critic = member(state.snapshots.best_critic, index)
+        tracked = self.best_stable[index]
+        kind = {
+            "kind": BEST_STABLE,
+            "episodes": tracked.episode,  # the weights are those of this episode's end
+            "steps": tracked.total_steps,
+            "stability": {**tracked.to_dict(), **self.spec.to_dict()},
+        }
+        save_agent(folder / BEST_STABLE, actor, critic, {**metadata, **kind})
+
+    def notes(self, index: int) -> dict[str, Any]:
+        return {"best_stable": self.best_stable.get(index)}
 
 
-def request_now(tracking: Tracking, episodes: np.ndarray, total_steps: np.ndarray) -> Tracking:
-    """A snapshot of the current weights (the start of a run that continues an agent)."""
-    return tracking._replace(
-        episode=jnp.asarray(episodes, jnp.int32),
-        total_steps=jnp.asarray(total_steps, jnp.int32),
-    )
+def best_stable(status: AgentStatus) -> StabilityMetrics | None:
+    """The tracked metrics of an agent's best-stable snapshot, if the tracking kept one."""
+    return status.notes.get("best_stable")
