@@ -17,8 +17,15 @@ from lyapunav.policies import SteerToTarget
 from lyapunav.training.launch import DEFAULT_CHUNK_STEPS
 from lyapunav.training.presets import Preset
 
-#: A small, fast training configuration for ``lyapunav train`` (the command-line form of
-#: test_train_run.SMALL, so that they share one compiled trainer).
+#: A small, fast training run's preset overrides, shared by the tests of training runs so that
+#: they share one compiled trainer.
+SMALL_RUN = {
+    "agent.experience_buffer_length": 1000,
+    "agent.mini_batch_size": 16,
+    "training.max_steps_per_episode": 60,
+    "training.max_total_steps": 400,
+}
+#: The same configuration for ``lyapunav train`` (with chunks of 100 steps, as those tests use).
 SMALL_TRAINING = [
     "--set",
     "agent.experience_buffer_length=1000",

@@ -15,6 +15,7 @@ import pytest
 import safetensors.numpy
 
 import lyapunav
+from helpers import SMALL_RUN
 from lyapunav.errors import CheckpointError, PresetError
 from lyapunav.training import launch
 from lyapunav.training.checkpoints import checkpoint_folder
@@ -22,13 +23,8 @@ from lyapunav.training.logs import PROGRESS_COLUMNS, RunWarning
 from lyapunav.training.presets import Preset
 from lyapunav.training.run import TrainingInterrupted
 
-#: Shared by every test here (and tests/cli/test_train.py), so that the trainer compiles once.
-SMALL = {
-    "agent.experience_buffer_length": 1000,
-    "agent.mini_batch_size": 16,
-    "training.max_steps_per_episode": 60,
-    "training.max_total_steps": 400,
-}
+#: Shared by every test here (and the other tests of runs), so that the trainer compiles once.
+SMALL = SMALL_RUN
 
 
 def small(**extra) -> Preset:

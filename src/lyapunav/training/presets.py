@@ -81,14 +81,14 @@ class AgentSpec(_Strict):
     reward_clip: NonNegative = 0.0
     #: Transitions collected before the first gradient step (MATLAB's NumWarmStartSteps); 0:
     #: learning starts once the buffer holds one mini-batch, as in the paper. Retraining a trained
-    #: agent from an empty buffer (lyapunav.training.run.train_from) wants more: the first gradient
-    #: steps otherwise fit the critic to a few hundred correlated transitions.
+    #: agent from an empty buffer (lyapunav.training.launch.train_from) wants more: the first
+    #: gradient steps otherwise fit the critic to a few hundred correlated transitions.
     warm_start_steps: Annotated[int, Field(ge=0)] = 0
     #: Weight w of a trust region on the actor: its loss gains w mean((pi(s) - pi_a(s))^2), pi_a
-    #: the best-stable snapshot so far (lyapunav.guided.tracking), or the agent a continued run
-    #: started
-    #: from while none is tracked. 0: off, as in the paper. Fine-tuning a good agent needs it:
-    #: without it the first gradient steps follow the critic's errors away from the agent.
+    #: the snapshot the host keeps (lyapunav.training.snapshots; the stability tracking keeps the
+    #: best-stable one), or the agent a continued run started from while none is kept. 0: off, as
+    #: in the paper. Fine-tuning a good agent needs it: without it the first gradient steps
+    #: follow the critic's errors away from the agent.
     anchor_weight: NonNegative = 0.0
 
     @model_validator(mode="after")
