@@ -1,2 +1,3 @@
 """From the analysis back to training, as the paper suggests: training starts focused on the
-violation zones, stability tracked during training, and ``improve`` rounds."""
+violation zones (``focus``), stability tracked during training (``tracking``), the training runs
+that use both (``runs``), and ``improve`` rounds."""

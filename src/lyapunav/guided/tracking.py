@@ -217,37 +217,37 @@ def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> Stability
 
 
 @jax.jit
-def _update(tracking: Snapshots, done, violating, navigating, next_episode) -> Snapshots:
+def _update(snapshots: Snapshots, done, violating, navigating, next_episode) -> Snapshots:
     """Consume the analyzed snapshots (``done``) and keep the better ones as best-stable."""
     improved = done & better(
-        violating, navigating, tracking.best_violating, tracking.best_navigating
+        violating, navigating, snapshots.best_violating, snapshots.best_navigating
     )
 
     def pick(new, old):
         shape = (-1,) + (1,) * (new.ndim - 1)
         return jnp.where(improved.reshape(shape), new, old)
 
-    return tracking._replace(
-        next_episode=jnp.where(done, next_episode, tracking.next_episode),
-        episode=jnp.where(done, -1, tracking.episode),
-        best_actor=jax.tree_util.tree_map(pick, tracking.actor, tracking.best_actor),
-        best_critic=jax.tree_util.tree_map(pick, tracking.critic, tracking.best_critic),
-        best_violating=jnp.where(improved, violating, tracking.best_violating),
-        best_navigating=jnp.where(improved, navigating, tracking.best_navigating),
-        best_episode=jnp.where(improved, tracking.episode, tracking.best_episode),
+    return snapshots._replace(
+        next_episode=jnp.where(done, next_episode, snapshots.next_episode),
+        episode=jnp.where(done, -1, snapshots.episode),
+        best_actor=jax.tree_util.tree_map(pick, snapshots.actor, snapshots.best_actor),
+        best_critic=jax.tree_util.tree_map(pick, snapshots.critic, snapshots.best_critic),
+        best_violating=jnp.where(improved, violating, snapshots.best_violating),
+        best_navigating=jnp.where(improved, navigating, snapshots.best_navigating),
+        best_episode=jnp.where(improved, snapshots.episode, snapshots.best_episode),
     )
 
 
 def track(
-    tracking: Snapshots, networks: Any, scenario: Scenario, spec: TrackingSpec
+    snapshots: Snapshots, networks: Any, scenario: Scenario, spec: TrackingSpec
 ) -> tuple[Snapshots, dict[int, StabilityMetrics], set[int]]:
-    """Analyze the waiting snapshots of a population; returns the updated tracking state, the
+    """Analyze the waiting snapshots of a population; returns the updated snapshots, the
     metrics per member index, and the members whose best-stable agent improved."""
-    waiting = np.asarray(tracking.episode)
+    waiting = np.asarray(snapshots.episode)
     members = [int(index) for index in np.flatnonzero(waiting >= 0)]
     if not members:
-        return tracking, {}, set()
-    steps = np.asarray(tracking.total_steps)
+        return snapshots, {}, set()
+    steps = np.asarray(snapshots.total_steps)
     size = waiting.shape[0]
     done = np.zeros(size, bool)
     violating = np.full(size, NO_SNAPSHOT, np.int32)
@@ -255,7 +255,7 @@ def track(
     metrics = {}
     for index in members:
         policy = TrackedActor(
-            networks, scenario, member(tracking.actor, index), member(tracking.critic, index)
+            networks, scenario, member(snapshots.actor, index), member(snapshots.critic, index)
         )
         found = _snapshot_metrics(policy, scenario, spec, waiting[index], steps[index])
         done[index] = True  # a skipped snapshot is consumed too, never better than any
@@ -263,9 +263,9 @@ def track(
             metrics[index] = found
             violating[index] = found.violating
             navigating[index] = found.navigating
-    before = np.asarray(tracking.best_episode)
+    before = np.asarray(snapshots.best_episode)
     next_episode = np.where(done, waiting + spec.every, NO_SNAPSHOT).astype(np.int32)
-    updated = _update(tracking, done, violating, navigating, next_episode)
+    updated = _update(snapshots, done, violating, navigating, next_episode)
     improved = {int(i) for i in np.flatnonzero(np.asarray(updated.best_episode) != before)}
     return updated, metrics, improved
 
