@@ -75,7 +75,7 @@ class ProgressLogs:
         self.run_dir, self.seeds, self.tensorboard = run_dir, seeds, tensorboard
         self.resume_steps, self.episodes = resume_steps, episodes
         self.columns = PROGRESS_COLUMNS + tuple(name for names in hook_columns for name in names)
-        self.slots = []  # where each hook's cells go in a row
+        self.slots: list[slice] = []  # where each hook's cells go in a row
         start = len(PROGRESS_COLUMNS)
         for names in hook_columns:
             self.slots.append(slice(start, start + len(names)))
