@@ -11,13 +11,21 @@ import safetensors.numpy
 
 from lyapunav import Scenario, load_agent
 from lyapunav.analysis.analyze import analyze
+from lyapunav.guided import runs
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.policies import SteerToTarget
-from lyapunav.training import run as training
+from lyapunav.training.launch import DEFAULT_CHUNK_STEPS
 from lyapunav.training.presets import Preset
 
-#: A small, fast training configuration for ``lyapunav train`` (the command-line form of
-#: test_train_run.SMALL, so that they share one compiled trainer).
+#: A small, fast training run's preset overrides, shared by the tests of training runs so that
+#: they share one compiled trainer.
+SMALL_RUN = {
+    "agent.experience_buffer_length": 1000,
+    "agent.mini_batch_size": 16,
+    "training.max_steps_per_episode": 60,
+    "training.max_total_steps": 400,
+}
+#: The same configuration for ``lyapunav train`` (with chunks of 100 steps, as those tests use).
 SMALL_TRAINING = [
     "--set",
     "agent.experience_buffer_length=1000",
@@ -76,7 +84,7 @@ SETTINGS = {
     "training.max_steps_per_episode": 60,
 }
 SEEDS = 2
-CHUNK = training.DEFAULT_CHUNK_STEPS
+CHUNK = DEFAULT_CHUNK_STEPS
 GRID_STEP = 0.5
 HORIZON = 60
 TRACKING = TrackingSpec(every=5, grid_step=GRID_STEP, horizon=HORIZON)
@@ -101,7 +109,7 @@ def undertrained(tmp_path_factory) -> tuple[Path, Path]:
     """
     if not _UNDERTRAINED:
         root = tmp_path_factory.mktemp("undertrained")
-        result = training.train(
+        result = runs.train(
             preset(1000),
             SMALL,
             out=root / "run",
