@@ -37,6 +37,8 @@ ScenarioOption = Annotated[
     ),
 ]
 
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
+
 
 def option_error(option: str, problem: str) -> AnalysisError:
     """A bad option value: one line, exit status 2 (like every user error)."""
@@ -71,8 +73,14 @@ class Display:
             console=console,
             disable=quiet,
         )
+        self.quiet = quiet
         self.total: int | None = None
         self.tasks: dict[int | str, int] = {}
+
+    def log(self, message: str) -> None:
+        """A line of a long job's story (a round judged, a stage done), unless quiet."""
+        if not self.quiet:
+            console.print(message)
 
     def __enter__(self) -> Display:
         self.progress.__enter__()
@@ -112,6 +120,7 @@ class Display:
 __all__ = [
     "AgentArgument",
     "Display",
+    "QuietOption",
     "ScenarioOption",
     "console",
     "option_error",

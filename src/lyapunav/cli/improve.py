@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.cli.common import Display
+from lyapunav.cli.common import Display, QuietOption
 from lyapunav.guided.improve import checked_judging, improve
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.training.presets import parse_override
@@ -61,7 +61,7 @@ def improve_command(
         list[str] | None,
         typer.Option("--set", help="Override a preset field of the retraining: --set k=v."),
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Analyze AGENT, retrain it where it is not stable or collides, keep the best; repeat.
 
@@ -75,7 +75,6 @@ def improve_command(
     # --grid-step and --horizon first, so that a bad one is not blamed on the tracking options
     # that default to them
     grid_step, horizon = checked_judging(grid_step, horizon)
-    log = (lambda message: None) if quiet else (lambda message: console.print(message))
     with Display(quiet) as display:
         result = improve(
             agent,
@@ -94,7 +93,7 @@ def improve_command(
                 track_every, grid_step if track_grid_step is None else track_grid_step, horizon
             ),
             progress=display,
-            log=log,
+            log=display.log,
         )
     Console().print(_table(result))
     best = result.best

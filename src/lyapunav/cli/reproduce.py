@@ -10,7 +10,7 @@ from rich.console import Console
 
 from lyapunav.analysis.compare import compare_analyses
 from lyapunav.analysis.result import load_analysis
-from lyapunav.cli.common import Display
+from lyapunav.cli.common import Display, QuietOption
 from lyapunav.cli.compare import comparison_table
 from lyapunav.report.study import read_study
 from lyapunav.reproduce import reproduce
@@ -48,14 +48,13 @@ def reproduce_command(
     ] = "last",
     grid_step: Annotated[float, typer.Option(help="Grid of the analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19.")] = 200,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Train two agents on the paper's map, simulate, analyze, compare and write the report."""
     chosen_seeds = _seeds(seeds)
 
     use_fast_cpu_settings()
 
-    log = (lambda message: None) if quiet else (lambda message: console.print(message))
     with Display(quiet) as display:
         result = reproduce(
             out,
@@ -66,7 +65,7 @@ def reproduce_command(
             horizon=horizon,
             agent=agent,
             progress=display,
-            log=log,
+            log=display.log,
         )
     entries, _ = read_study(result.folder)
     analyses = [load_analysis(result.folder / entry.analysis) for entry in entries]

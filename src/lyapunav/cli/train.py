@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.cli.common import Display, console
+from lyapunav.cli.common import Display, QuietOption, console
 from lyapunav.errors import PresetError, located
 from lyapunav.guided import runs
 from lyapunav.guided.tracking import TrackingSpec, best_stable
@@ -92,7 +92,8 @@ def _overrides(settings: list[str], limits: dict[str, float | None], resuming: b
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """Warnings during training (a repaired log, a run started afresh) as one line."""
+    """Warnings during training (a preset that will most likely not train, a repaired log, a run
+    started afresh) as one line."""
     console.print(f"[yellow]warning:[/yellow] {message}", soft_wrap=True)
 
 
@@ -197,7 +198,7 @@ def train(
     tensorboard: Annotated[
         bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard events.")
     ] = True,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Train DDPG agents as in the paper (Tables 1-4), one per seed, in one compiled program.
 
@@ -226,19 +227,13 @@ def train(
         raise PresetError("--focus: needs --from AGENT (the agent to retrain)")
     if from_agent is not None and resume is not None:
         raise PresetError("--from: not with --resume (a resumed run continues its own agents)")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PresetWarning)
-        if resume is None and (from_agent is None or preset is not None):
-            resolved = Preset.resolve(preset or "tuned").with_overrides(overrides)
-            resolved.warn()
-        else:
-            resolved = None
-    for warning in caught:
-        console.print(f"[yellow]warning:[/yellow] {warning.message}", soft_wrap=True)
+    resolved = None  # the preset, resolved once here; the API warns about it, once
+    if resume is None and (from_agent is None or preset is not None):
+        resolved = Preset.resolve(preset or "tuned").with_overrides(overrides)
     display = Display(quiet)
     try:
         with display, warnings.catch_warnings():
-            warnings.simplefilter("ignore", PresetWarning)  # printed above
+            warnings.simplefilter("always", PresetWarning)
             warnings.showwarning = _show_warning
             if resume is not None:
                 if out is not None:
