@@ -6,15 +6,38 @@ can be traced inside ``jax.jit``, ``jax.vmap`` and ``jax.lax.scan``. No other mo
 equations (DESIGN.md).
 
 State s = (x, y, theta) (Eq. 14); action a = U3 = theta_v, the steering direction in radians.
+
+**Exact classification of starts.** The compiled rollouts compute in float32, in which a start
+exactly at the collision distance of an obstacle point can read closer than it (0.49999982 m for
+(8.1, 6.2) and the block corner (8.5, 6.5)). Whether a *start* is in collision or outside the
+area is therefore decided on the host, in float64 from the values the caller gives (the grid's
+decimal values), by :func:`start_collided` and :func:`start_outside`; ``start_reward`` is Eq. 13
+there (SPEC.md, Lyapunov analysis: the classification is exact, whatever the float precision of
+the rollout). A value within :data:`EXACT_TOLERANCE` of the collision distance or of the area's
+edge is taken to lie exactly on it, which is feasible (the SPEC's inequalities are strict).
 """
 
 from __future__ import annotations
 
+import functools
+from types import ModuleType
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
+from scipy.spatial import cKDTree
 
 from lyapunav.scenario import TARGET_DISTANCE_FLOOR, Scenario
+
+#: The float32 nearest pi (just above it), the bound of the action space in float32: the angle
+#: that stands for pi, the end of (-pi, pi] that the action is wrapped into (Eq. 8).
+PI_FLOAT32 = np.float32(np.pi)
+#: Tolerance (m) of the exact classification of starts (module docstring): far below any real
+#: gap between a start's obstacle distance and the collision distance (grid values are decimals:
+#: on a 0.001 m grid the gap is at least 1e-6 m), far above float64 rounding at the map's
+#: coordinates (about 1e-15 m).
+EXACT_TOLERANCE = 1e-9
 
 
 def _xy(array: ArrayLike) -> jax.Array:
@@ -59,11 +82,17 @@ def distance_reward_terms(
     """The two terms of Eq. 13 from the distances of Eqs. 11-12 (``dist_obs`` is ignored, and may
     be None, on a map without obstacles). The reward increases with dist_obs and decreases with
     dist_target, so distance bounds give reward bounds (the horizon profile uses this)."""
-    dist_target = jnp.maximum(jnp.asarray(dist_target), TARGET_DISTANCE_FLOOR)
+    return _reward_terms(jnp, scenario, dist_target, dist_obs)
+
+
+def _reward_terms(xp: ModuleType, scenario: Scenario, dist_target, dist_obs):
+    """Eq. 13's terms with the array module ``xp``: jax.numpy in the rollouts, numpy (float64)
+    for the exact values of starts (:func:`start_reward`)."""
+    dist_target = xp.maximum(xp.asarray(dist_target), TARGET_DISTANCE_FLOOR)
     target_term = scenario.lambda_1 / dist_target**2
     if len(scenario.obstacles) == 0:
-        return target_term, jnp.zeros_like(target_term)
-    return target_term, scenario.lambda_2 * jnp.asarray(dist_obs) ** 2
+        return target_term, xp.zeros_like(target_term)
+    return target_term, scenario.lambda_2 * xp.asarray(dist_obs) ** 2
 
 
 def distance_reward(
@@ -85,20 +114,44 @@ def fd(scenario: Scenario, rel_pos: ArrayLike) -> jax.Array:
     return 1.0 / (1.0 + jnp.exp(-scenario.alpha_3 * jnp.asarray(rel_pos)))
 
 
+def wrapped_action(action: ArrayLike) -> jax.Array:
+    """The steering direction U3 wrapped into (-pi, pi] (SPEC.md, Decision), in float32.
+
+    An action inside (-pi, pi] is kept as it is, bit for bit; +pi, -pi and float32(pi), which is
+    slightly above pi (so that a saturated actor's pi * tanh(.) reaches it), all become
+    float32(pi): +pi and -pi are the same direction and give the same heading.
+    """
+    action = jnp.asarray(action, jnp.result_type(action, jnp.float32))
+    inside = (action > -PI_FLOAT32) & (action < PI_FLOAT32)
+    return jnp.where(inside, action, -wrap_angle(-action))
+
+
+def steering_direction(action: ArrayLike) -> jax.Array:
+    """atan2(Vy, Vx) of Eq. 8 for the action U3: U3 wrapped into (-pi, pi] (SPEC.md, Decisions:
+    atan2 keeps the quadrant; the action enters Eq. 8 wrapped, so that +pi and -pi give the
+    same heading). float32 atan2 would put the direction of float32(pi) at -pi (its sine is
+    -8.7e-8): that angle is taken as pi, so the heading never flips sign at the branch cut."""
+    wrapped = wrapped_action(action)
+    direction = jnp.arctan2(jnp.sin(wrapped), jnp.cos(wrapped))
+    return jnp.where(wrapped >= PI_FLOAT32, PI_FLOAT32, direction)
+
+
 def step(scenario: Scenario, state: ArrayLike, action: ArrayLike) -> jax.Array:
     """One agent decision and one Euler step of the vehicle (Eqs. 4-10).
 
-    state: (..., 3) = (x, y, theta); action: (...,) steering direction U3 in radians.
+    state: (..., 3) = (x, y, theta); action: (...,) steering direction U3 in radians, wrapped
+    into (-pi, pi] first (:func:`wrapped_action`).
     x' = x + V cos(U3) dt, y' = y + V sin(U3) dt (Eqs. 4-5);
     theta' = fd atan2(Vy, Vx) + (1 - fd) theta_target (Eqs. 8-10), with fd of Eq. 7 taken at
-    RelPos measured before the move (Eq. 6). atan2 keeps the quadrant (SPEC.md, Decision).
+    RelPos measured before the move (Eq. 6). atan2 keeps the quadrant (SPEC.md, Decision), and
+    the direction of U3 = pi is pi (:func:`steering_direction`).
     """
     state = jnp.asarray(state)
-    action = jnp.asarray(action)
+    action = wrapped_action(action)
     velocity_x = scenario.speed * jnp.cos(action) * scenario.dt
     velocity_y = scenario.speed * jnp.sin(action) * scenario.dt
     blend = fd(scenario, target_distance(scenario, state))
-    heading = blend * jnp.arctan2(velocity_y, velocity_x) + (1.0 - blend) * scenario.target[2]
+    heading = blend * steering_direction(action) + (1.0 - blend) * scenario.target[2]
     return jnp.stack(
         [state[..., 0] + velocity_x, state[..., 1] + velocity_y, heading], axis=-1
     ).astype(jnp.result_type(state, jnp.float32))
@@ -132,3 +185,61 @@ def outside(scenario: Scenario, xy: ArrayLike) -> jax.Array:
 def reached_goal(scenario: Scenario, xy: ArrayLike) -> jax.Array:
     """Within the goal radius of the target (outcome classification, SPEC.md)."""
     return target_distance(scenario, xy) <= scenario.goal_radius
+
+
+# -- the exact classification of starts, on the host in float64 (module docstring) -----------
+
+
+@functools.lru_cache(maxsize=16)
+def _obstacle_tree(scenario: Scenario) -> cKDTree:
+    return cKDTree(np.asarray(scenario.obstacles, np.float64))
+
+
+def _positions(xy: ArrayLike) -> np.ndarray:
+    return np.asarray(xy, np.float64)[..., :2]
+
+
+def start_obstacle_distance(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
+    """dist_obs of Eq. 11 at positions (..., 2) in float64 (the nearest obstacle point from a
+    k-d tree, fast on large maps); +inf without obstacles."""
+    xy = _positions(xy)
+    if len(scenario.obstacles) == 0:
+        return np.full(xy.shape[:-1], np.inf)
+    distance, _ = _obstacle_tree(scenario).query(xy.reshape(-1, 2))
+    return np.asarray(distance, np.float64).reshape(xy.shape[:-1])
+
+
+def start_collided(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
+    """Starts (..., 2) closer than the collision distance to an obstacle point (Sec. 2.2),
+    exactly: one within :data:`EXACT_TOLERANCE` of the collision distance is at it, so not in
+    collision (the 3-4-5 starts such as (8.1, 6.2) from (8.5, 6.5))."""
+    limit = scenario.collision_distance - EXACT_TOLERANCE
+    return start_obstacle_distance(scenario, xy) < limit
+
+
+def start_outside(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
+    """Starts (..., 2) outside the navigation area, exactly: one within
+    :data:`EXACT_TOLERANCE` of the area's edge is on it, so inside."""
+    xy = _positions(xy)
+    x_min, x_max, y_min, y_max = scenario.area
+    low_x, high_x = x_min - EXACT_TOLERANCE, x_max + EXACT_TOLERANCE
+    low_y, high_y = y_min - EXACT_TOLERANCE, y_max + EXACT_TOLERANCE
+    x, y = xy[..., 0], xy[..., 1]
+    return (x < low_x) | (x > high_x) | (y < low_y) | (y > high_y)
+
+
+def start_infeasible(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
+    """Starts (..., 2) in collision or outside the area, exactly (SPEC.md: "infeasible")."""
+    return start_collided(scenario, xy) | start_outside(scenario, xy)
+
+
+def start_reward(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
+    """Eq. 13 at positions (..., 2) in float64, from the exact distances: L = MaxReward -
+    reward(s_0) and the target peak (L <= 0) are decided on it (SPEC.md)."""
+    xy = _positions(xy)
+    target_x, target_y, _ = scenario.target
+    dist_target = np.hypot(xy[..., 0] - target_x, xy[..., 1] - target_y)
+    target_term, obstacle_term = _reward_terms(
+        np, scenario, dist_target, start_obstacle_distance(scenario, xy)
+    )
+    return np.asarray(target_term + obstacle_term, np.float64)

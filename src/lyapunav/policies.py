@@ -19,6 +19,7 @@ space of the environment.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -27,12 +28,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
+from lyapunav import dynamics
 from lyapunav.agent import load_agent
 from lyapunav.errors import AnalysisError
 from lyapunav.scenario import Scenario
 
 #: Bound of the steering direction U3 (the environment's action space).
 ACTION_BOUND = math.pi
+#: A policy's actor inside compiled code: ``actor_apply(actor_params, observation) -> action``.
+ActorApply = Callable[[Any, jax.Array], jax.Array]
 
 
 class NonFiniteActionError(AnalysisError):
@@ -273,6 +277,38 @@ def resolve_scenario(policy: Any, scenario: Scenario | str | None) -> Scenario:
     return scenario
 
 
+def raw_action(
+    actor_apply: ActorApply, actor_params: Any, scenario: Scenario, state: ArrayLike
+) -> jax.Array:
+    """a = pi(s) (Eq. 16) on the observation of s, as the policy returns it (float32)."""
+    return jnp.asarray(actor_apply(actor_params, dynamics.observe(scenario, state)), jnp.float32)
+
+
+def policy_action(
+    actor_apply: ActorApply, actor_params: Any, scenario: Scenario, state: ArrayLike
+) -> jax.Array:
+    """a = pi(s) (Eq. 16) on the observation of s, clipped to the action space [-pi, pi]."""
+    action = raw_action(actor_apply, actor_params, scenario, state)
+    return jnp.clip(action, -ACTION_BOUND, ACTION_BOUND)
+
+
+def check_finite_actions(starts: ArrayLike, nonfinite_step: ArrayLike) -> None:
+    """Refuse rollouts in which the policy returned NaN or inf: they have no outcome (a NaN
+    state never collides, leaves or arrives), so counting them as ``none`` or ``goal`` would be
+    wrong; without freezing, nor an s_n. The message names how many starts, the first step and
+    a start where it happened."""
+    bad = np.flatnonzero(np.asarray(nonfinite_step) >= 0)
+    if bad.size == 0:
+        return
+    first = bad[np.argmin(np.asarray(nonfinite_step)[bad])]
+    x, y, theta = (float(value) for value in np.asarray(starts)[first])
+    raise NonFiniteActionError(
+        f"the policy returned a non-finite action (NaN or inf) from {bad.size:,} of "
+        f"{len(nonfinite_step):,} starts, first at step {int(nonfinite_step[first])}, e.g. from "
+        f"(x, y, theta) = ({x:.6g}, {y:.6g}, {theta:.6g}); their rollouts have no outcome"
+    )
+
+
 #: Policies that the command line knows by name (instead of an agent path).
 BUILTIN_POLICIES = {"steer-to-target": SteerToTarget}
 
@@ -289,6 +325,7 @@ def load_policy(spec: str | Path, scenario: Scenario | None = None) -> CompiledP
 
 __all__ = [
     "ACTION_BOUND",
+    "ActorApply",
     "BUILTIN_POLICIES",
     "CompiledPolicy",
     "HostPolicy",
@@ -297,11 +334,14 @@ __all__ = [
     "Policy",
     "SteerToTarget",
     "check_actions",
+    "check_finite_actions",
     "check_scenario",
     "compiled",
     "describe",
     "has_critic",
     "is_compiled",
     "load_policy",
+    "policy_action",
+    "raw_action",
     "resolve_scenario",
 ]

@@ -1,40 +1,43 @@
 """Closed-loop rollouts from many starts at once: s(t+1) = f(s(t), pi(s(t))) (Eq. 18).
 
-One ``jax.lax.scan`` over the steps, every start in the same batch, every equation from
-:mod:`lyapunav.dynamics`. Each rollout is frozen where it terminates (SPEC.md, Decision: a rollout
-that collides or leaves the area before n steps stays at its final state), and gets a navigation
-outcome (SPEC.md): ``goal`` if it came within the goal radius of the target at a step before its
-rollout ended, else by how it ended, ``exit`` (left the area without collision), ``collision``, or
-``none`` (still running at the last step).
+One ``jax.lax.scan`` over the steps, every start in one batch, every equation from
+:mod:`lyapunav.dynamics`. A rollout terminates at its first collision or exit (Sec. 2.2); what it
+does then is the caller's convention (SPEC.md, Lyapunov analysis): ``freeze=True`` (``strict``)
+keeps it at its final state, so s_n is where it ended; ``freeze=False`` (``paper``, Figure 4
+literally) runs all n steps whatever happens. Either way the outcome (SPEC.md,
+:func:`outcome_codes`) is how the rollout, with termination, ended: ``collision`` or ``exit``
+even after passing the goal; else ``goal`` if it came within the goal radius at some step; else
+``none`` (running at step n). ``reached_goal`` records any pass within the goal radius.
 
-**Decision (goal).** The states that count for ``goal`` are the states the vehicle was in while
-running: s_0, ..., s_{k-1} for a rollout that terminated at step k, s_0, ..., s_n for one still
-running at step n. A state reached by the terminating step (a collision or an exit) does not count.
-A start already in collision or outside the area terminates at step 0 (``collision`` or ``exit``).
+**Decision (goal).** The states that count for ``reached_goal`` are those the vehicle was in
+while running: s_0..s_{k-1} for a rollout that terminated at step k, s_0..s_n for one running at
+step n; not the state reached by the terminating step, nor, without freezing, any after it.
 
-**Collision checks.** A check costs a minimum over every obstacle point (Eq. 11), per step and
-start: as much as the actor itself on the paper's map. The obstacle distance is 1-Lipschitz, so
-every ``_CHECK_BLOCK`` steps only the starts that could come within the collision distance during
-the next block are checked, exactly, at every step of it (``_Checks``). The terminations are the
-same as checking every start at every step (tested against
-:class:`~lyapunav.env.navigation.NavigationFunctional`).
+**Step 0.** A start in collision or outside the area terminates at step 0. That is decided
+exactly on the host (:func:`start_terminations`; SPEC.md: a start exactly at the collision
+distance is feasible, whatever the float precision of the rollout) and given to
+:func:`closed_loop`, so such a start runs even where float32 reads it a hair inside. From step 1
+on, the states reached are checked in float32, as the environment checks them: if the first
+step ends within the collision distance, the outcome is ``collision`` at step 1.
 
-**Horizon profile.** Given a :class:`Profile`, the same scan also follows the sign of
-Delta_j L = value(s_0) - value(s_j) (Eq. 19) at every step j = 1..n, per start, with running
-reductions only (no (n, N) array): the last step at which Delta_j L >= 0, and per step the number
-of tracked starts with Delta_j L < 0 and L > 0. With the reward as the value (Eq. 13), an exact
-reward needs the obstacle distance (Eq. 11) of every start at every step, which would cost more
-than the collision checks; instead, at the start of each block, the reward over the whole block is
-bounded from the last exact obstacle distance (1-Lipschitz, as above) and the exact target distance
-(the vehicle moves at most block_length * V dt): where the bounds decide the sign of Delta L for
-the whole block, no exact value is needed; the other starts join the starts due for collision
-checks, whose obstacle distances are computed exactly at every step of the block anyway. With the
-critic as the value, Q(s_j, pi(s_j)) is evaluated at every step with the action the step computes.
+**Collision checks.** A check is a minimum over every obstacle point (Eq. 11), per step and start:
+as costly as the actor on the paper's map. The obstacle distance is 1-Lipschitz, so every
+``_CHECK_BLOCK`` steps only the starts that could come within the collision distance during the
+next block are checked, exactly, at every step of it (``_Checks``): the same terminations as
+checking every start at every step (tested against the functional environment).
+
+**Horizon profile.** Given a :class:`Profile`, the scan also follows the sign of Delta_j L =
+value(s_0) - value(s_j) (Eq. 19) at every step j, per start, with running reductions only: the
+last step at which Delta_j L >= 0, and per step the tracked starts with Delta_j L < 0. With the
+reward as the value (Eq. 13), at the start of each block the reward over the block is bounded
+from the last exact obstacle distance (1-Lipschitz) and the exact target distance (the vehicle
+moves at most block_length * V dt); where the bounds do not decide the sign, the start joins the
+collision checks, whose obstacle distances are exact at every step. With the critic as the
+value, Q(s_j, pi(s_j)) is evaluated at every step with the action the step computes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -43,14 +46,15 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from lyapunav import dynamics
-from lyapunav.policies import ACTION_BOUND, NonFiniteActionError
+from lyapunav.policies import ACTION_BOUND, ActorApply, policy_action, raw_action
 from lyapunav.scenario import Scenario
 
-#: A policy's actor inside compiled code: ``actor_apply(actor_params, observation) -> action``.
-ActorApply = Callable[[Any, jax.Array], jax.Array]
 #: Navigation outcomes (SPEC.md), by code: the arrays store the index into this tuple.
 OUTCOMES = ("none", "goal", "exit", "collision")
 NONE, GOAL, EXIT, COLLISION = range(len(OUTCOMES))
+#: The name of the rule by which :func:`outcome_codes` gives the outcomes (module docstring):
+#: how the rollout ended, then whether it passed the goal.
+OUTCOME_RULE = "ended"
 
 #: Starts x obstacle points per compiled batch at most: the distances of Eq. 11 are held in
 #: memory (about 16 bytes a pair), so large maps run in smaller batches.
@@ -71,9 +75,10 @@ _BOUND_MARGIN = 1e-5
 class Profile(NamedTuple):
     """What the horizon profile of Eq. 19 needs per start (see the module docstring).
 
-    ``value_start``: value(s_0), float32 (the reward of Eq. 13, or the critic's value);
-    ``tracked``: the starts counted (feasible, L > 0 or undefined; padding left out);
-    ``critic``: None for the reward, else ``critic(state, action) -> (N,)``, Q(s, a) (Eq. 17).
+    ``value_start``: value(s_0) in float32, compared as value(s_j) > value(s_0) (the exact
+    reward given as the largest float32 at or below it keeps that comparison exact);
+    ``tracked``: the counted starts (padding left out); ``critic``: None for the reward, else
+    ``critic(state, action) -> (N,)``, Q(s, a) (Eq. 17).
     """
 
     value_start: jax.Array
@@ -84,11 +89,11 @@ class Profile(NamedTuple):
 class LoopSummary(NamedTuple):
     """What a closed-loop rollout leaves, per start (arrays with the starts' leading axis)."""
 
-    final_state: jax.Array  # (N, 3): s_n, or the state where the rollout terminated
+    final_state: jax.Array  # (N, 3): s_n (with freezing, the state where it terminated)
     end_step: jax.Array  # (N,) int32: step at which it terminated; n if still running
     termination: jax.Array  # (N,) int8: NONE (still running), EXIT or COLLISION
     reached_goal: jax.Array  # (N,) bool: within the goal radius while running
-    path: jax.Array | None  # (n, N, 3): s_1..s_n (frozen after termination), if recorded
+    path: jax.Array | None  # (n, N, 3): s_1..s_n (with freezing, frozen after it), if recorded
     goal_step: jax.Array | None = None  # (N,) int32: first j with s_j within the goal radius; -1
     # With a Profile: value(s_n), the last step j in 1..n at which Delta_j L >= 0 or L <= 0
     # (0 if none), and per step j = 1..n the tracked starts at which Eq. 19 holds.
@@ -119,6 +124,10 @@ class _Loop(NamedTuple):
     def running(self) -> jax.Array:
         return self.termination == NONE
 
+    def moving(self, freeze: bool) -> jax.Array:
+        """The starts the next step moves: the running ones with freezing, else every one."""
+        return self.running if freeze else jnp.ones_like(self.running)
+
     def permuted(self, source: jax.Array) -> _Loop:
         """Slot i takes what slot ``source[i]`` held."""
         return _Loop(
@@ -130,24 +139,8 @@ class _Loop(NamedTuple):
         return self.permuted(jnp.argsort(self.slot_start))
 
 
-def raw_action(
-    actor_apply: ActorApply, actor_params: Any, scenario: Scenario, state: ArrayLike
-) -> jax.Array:
-    """a = pi(s) (Eq. 16) on the observation of s, as the policy returns it (float32)."""
-    return jnp.asarray(actor_apply(actor_params, dynamics.observe(scenario, state)), jnp.float32)
-
-
-def policy_action(
-    actor_apply: ActorApply, actor_params: Any, scenario: Scenario, state: ArrayLike
-) -> jax.Array:
-    """a = pi(s) (Eq. 16) on the observation of s, clipped to the action space [-pi, pi]."""
-    action = raw_action(actor_apply, actor_params, scenario, state)
-    return jnp.clip(action, -ACTION_BOUND, ACTION_BOUND)
-
-
 def distance_batch(scenario: Scenario, wanted: int) -> int:
-    """The largest batch of starts, at most ``wanted``, whose obstacle distances fit in
-    :data:`DISTANCE_PAIRS`."""
+    """The largest batch, at most ``wanted``, whose obstacle distances fit DISTANCE_PAIRS."""
     return max(1, min(wanted, DISTANCE_PAIRS // max(1, len(scenario.obstacles))))
 
 
@@ -210,11 +203,25 @@ class _Checks:
         return distance < self.scenario.collision_distance
 
 
-def _start(scenario: Scenario, starts: jax.Array, steps: int, profile: Profile | None) -> _Loop:
-    """Starts already in collision or outside the area terminate at step 0."""
-    collision = dynamics.collided(scenario, starts)
-    outside = dynamics.outside(scenario, starts)
-    termination = jnp.where(collision, COLLISION, jnp.where(outside, EXIT, NONE))
+def start_terminations(scenario: Scenario, positions: ArrayLike) -> np.ndarray:
+    """The termination at step 0 of rollouts from ``positions`` (N, 2 or more), decided exactly
+    on the host in float64 (:func:`~lyapunav.dynamics.start_collided`,
+    :func:`~lyapunav.dynamics.start_outside`; module docstring): COLLISION, else EXIT, else
+    NONE (running), int8."""
+    collision = dynamics.start_collided(scenario, positions)
+    outside = dynamics.start_outside(scenario, positions)
+    return np.where(collision, COLLISION, np.where(outside, EXIT, NONE)).astype(np.int8)
+
+
+def _start(scenario: Scenario, starts, steps: int, profile, start_termination, freeze) -> _Loop:
+    """Starts in collision or outside the area terminate at step 0: as ``start_termination``
+    says (the exact classification), or, without it, as float32 reads the starts."""
+    if start_termination is None:
+        collision = dynamics.collided(scenario, starts)
+        outside = dynamics.outside(scenario, starts)
+        termination = jnp.where(collision, COLLISION, jnp.where(outside, EXIT, NONE))
+    else:
+        termination = jnp.asarray(start_termination)
     running = termination == NONE
     count = starts.shape[0]
     loop = _Loop(
@@ -231,7 +238,7 @@ def _start(scenario: Scenario, starts: jax.Array, steps: int, profile: Profile |
         return loop
     return loop._replace(
         value_start=jnp.asarray(profile.value_start, jnp.float32),
-        tracked=jnp.asarray(profile.tracked, bool) & running,
+        tracked=jnp.asarray(profile.tracked, bool) & (running if freeze else True),
         sign=jnp.full(count, _HOLDS, jnp.int8),
         last_break=jnp.zeros(count, jnp.int32),
     )
@@ -241,8 +248,8 @@ class _RewardProfile:
     """The sign of Delta_j L with the reward as the value (Eq. 13), from bounds where they
     decide and from the exact obstacle distances of the checked starts where they do not."""
 
-    def __init__(self, scenario: Scenario, steps: int):
-        self.scenario, self.steps = scenario, steps
+    def __init__(self, scenario: Scenario, steps: int, freeze: bool):
+        self.scenario, self.steps, self.freeze = scenario, steps, freeze
         self.reach = scenario.speed * scenario.dt
 
     def decide(self, loop: _Loop, block_length: int) -> tuple[_Loop, jax.Array]:
@@ -266,20 +273,21 @@ class _RewardProfile:
             _HOLDS,
             jnp.where(high < value_start - margin, _BREAKS, _UNDECIDED),
         ).astype(jnp.int8)
-        deciding = loop.tracked & loop.running
+        deciding = loop.tracked & loop.moving(self.freeze)
         sign = jnp.where(deciding, sign, loop.sign)
         return loop._replace(sign=sign), deciding & (sign == _UNDECIDED)
 
-    def front_step(self, loop: _Loop, size: int, was_running, stop, moved, checked_distance, step):
+    def front_step(self, loop: _Loop, size: int, was_moving, stop, moved, checked_distance, step):
         """One step j of the profile for the first ``size`` slots (the checked starts, the
         undecided among them): their signs at s_j, exact from the obstacle distances just
-        checked. The other slots' signs are constant over the block (:meth:`rest_of_block`)."""
+        checked. The other slots' signs are constant over the block (:meth:`rest_of_block`).
+        ``stop``: the starts that terminate at this step and stay there (with freezing)."""
         if size == 0:
             return loop, jnp.zeros((), jnp.int32)
         front = slice(0, size)
         dist_target = dynamics.target_distance(self.scenario, moved[front])
         values = dynamics.distance_reward(self.scenario, dist_target, checked_distance[front])
-        decided = ~was_running[front] | (loop.sign[front] != _UNDECIDED)
+        decided = ~was_moving[front] | (loop.sign[front] != _UNDECIDED)
         head = loop._replace(
             value_start=loop.value_start[front],
             tracked=loop.tracked[front],
@@ -307,9 +315,10 @@ def _profile_step(loop: _Loop, decided, stop, values, step_index, counts):
     """Fold the sign of Delta_j L at one step j into the running reductions.
 
     ``decided``: the starts whose sign the block's bounds decided (None: every sign from
-    ``values``); the others take it from their exact ``values``. A start that terminates keeps
-    its last sign from then on (it stays where it ended). Eq. 19 holds where value(s_j) >
-    value(s_0) (Delta_j L < 0; a NaN breaks it), L > 0 being part of ``tracked``.
+    ``values``); the others take it from their exact ``values``. A start that ``stop``s (it
+    terminates and, with freezing, stays where it ended) keeps its last sign from then on.
+    Eq. 19 holds where value(s_j) > value(s_0) (Delta_j L < 0; a NaN breaks it), L > 0 being
+    part of ``tracked``.
     """
     exact = jnp.where(values > loop.value_start, _HOLDS, _BREAKS).astype(jnp.int8)
     sign = exact if decided is None else jnp.where(decided, loop.sign, exact)
@@ -329,6 +338,9 @@ def closed_loop(
     steps: int,
     record: bool = False,
     profile: Profile | None = None,
+    *,
+    start_termination: ArrayLike | None = None,
+    freeze: bool = True,
 ) -> LoopSummary:
     """Run Eq. 18 for ``steps`` steps from starts (N, 3); pure and traceable (jit it around).
 
@@ -337,19 +349,26 @@ def closed_loop(
     states of every step (for :func:`~lyapunav.trajectories.simulate`); the grid analysis needs
     only the summary. ``goal_step`` is the first j at which s_j was within the goal radius while
     running (-1 if never). ``profile`` adds the horizon profile of Eq. 19 (module docstring).
+
+    ``start_termination``: (N,) the termination codes at step 0 from the exact classification
+    (:func:`start_terminations`); None: as float32 reads the starts (as the environment reads
+    the states it reaches). ``freeze``: a terminated rollout stays where it ended (``strict``);
+    False: it runs on to step n (``paper``, Figure 4 literally), its outcome still from its first
+    collision or exit. A static choice: one compiled program per convention.
     """
     starts = jnp.asarray(starts, jnp.float32)
     checks = _Checks(scenario, starts.shape[0])
     by_reward = profile is not None and profile.critic is None
-    bounds = _RewardProfile(scenario, steps) if by_reward else None
+    bounds = _RewardProfile(scenario, steps, freeze) if by_reward else None
 
     def advance(loop: _Loop, step_index, size: int):
         was_running = loop.running
+        was_moving = loop.moving(freeze)
         newly = was_running & (loop.goal_step < 0) & dynamics.reached_goal(scenario, loop.state)
         goal_step = jnp.where(newly, step_index - 1, loop.goal_step)
         raw = raw_action(actor_apply, actor_params, scenario, loop.state)
         action = jnp.clip(raw, -ACTION_BOUND, ACTION_BOUND)
-        first_bad = was_running & ~jnp.isfinite(raw) & (loop.nonfinite_step < 0)
+        first_bad = was_moving & ~jnp.isfinite(raw) & (loop.nonfinite_step < 0)
         critic_values = None
         if profile is not None and not by_reward:  # Q(s_{j-1}, pi(s_{j-1})) for step j - 1
             critic_values = jnp.asarray(profile.critic(loop.state, action), jnp.float32)
@@ -360,8 +379,9 @@ def closed_loop(
         termination = jnp.where(stop, jnp.where(hit, COLLISION, EXIT), loop.termination)
         holding = None
         if by_reward:  # Delta_j L at s_j = the moved state; step n is the caller's (value_end)
+            stays = stop if freeze else jnp.zeros_like(stop)
             front, holding = bounds.front_step(
-                loop, size, was_running, stop, moved, checked_distance, step_index
+                loop, size, was_moving, stays, moved, checked_distance, step_index
             )
             if size:
                 loop = loop._replace(
@@ -373,7 +393,7 @@ def closed_loop(
                 loop, None, stop, critic_values, step_index - 1, step_index > 1
             )
         loop = loop._replace(
-            state=jnp.where(was_running[:, None], moved, loop.state),
+            state=jnp.where(was_moving[:, None], moved, loop.state),
             checked_xy=checked_xy,
             checked_distance=checked_distance,
             goal_step=goal_step,
@@ -410,7 +430,8 @@ def closed_loop(
 
     step_indices = jnp.arange(1, steps + 1, dtype=jnp.int32)
     blocks, rest = divmod(steps, _CHECK_BLOCK)
-    loop, paths, holdings = _start(scenario, starts, steps, profile), [], []
+    loop = _start(scenario, starts, steps, profile, start_termination, freeze)
+    paths, holdings = [], []
     if blocks:
         loop, (path, holding) = jax.lax.scan(
             block, loop, step_indices[: blocks * _CHECK_BLOCK].reshape(blocks, _CHECK_BLOCK)
@@ -453,25 +474,13 @@ def _finish_profile(scenario, actor_apply, actor_params, profile, loop, holdings
     )
 
 
-def check_finite_actions(starts: ArrayLike, nonfinite_step: ArrayLike) -> None:
-    """Refuse rollouts in which the policy returned NaN or inf: they have no outcome (a NaN
-    state never collides, leaves or arrives), so counting them as ``none`` or ``goal`` would be
-    wrong. The message names how many starts, the first step and a start where it happened."""
-    bad = np.flatnonzero(np.asarray(nonfinite_step) >= 0)
-    if bad.size == 0:
-        return
-    first = bad[np.argmin(np.asarray(nonfinite_step)[bad])]
-    x, y, theta = (float(value) for value in np.asarray(starts)[first])
-    raise NonFiniteActionError(
-        f"the policy returned a non-finite action (NaN or inf) from {bad.size:,} of "
-        f"{len(nonfinite_step):,} starts, first at step {int(nonfinite_step[first])}, e.g. from "
-        f"(x, y, theta) = ({x:.6g}, {y:.6g}, {theta:.6g}); their rollouts have no outcome"
-    )
-
-
 def outcome_codes(termination: ArrayLike, reached_goal: ArrayLike) -> np.ndarray:
-    """The navigation outcome code per start: GOAL if reached, else how the rollout ended."""
-    return np.where(np.asarray(reached_goal), GOAL, np.asarray(termination)).astype(np.int8)
+    """The navigation outcome code per start (SPEC.md; :data:`OUTCOME_RULE`): COLLISION or EXIT
+    if the rollout ended so, even after passing the goal; else GOAL if it came within the goal
+    radius at some step; else NONE (still running at step n)."""
+    termination = np.asarray(termination)
+    passed = np.where(np.asarray(reached_goal, bool), GOAL, NONE)
+    return np.where(termination != NONE, termination, passed).astype(np.int8)
 
 
 __all__ = [
@@ -480,13 +489,11 @@ __all__ = [
     "GOAL",
     "NONE",
     "OUTCOMES",
-    "ActorApply",
+    "OUTCOME_RULE",
     "LoopSummary",
     "Profile",
-    "check_finite_actions",
     "closed_loop",
     "distance_batch",
     "outcome_codes",
-    "policy_action",
-    "raw_action",
+    "start_terminations",
 ]

@@ -2,9 +2,12 @@
 
 :func:`simulate` runs the closed loop of :mod:`lyapunav.rollout` (Eq. 18) with every state
 recorded and returns :class:`Trajectories`: the states s_0..s_n, frozen where a rollout terminated,
-and each start's outcome from the one enumeration, :data:`~lyapunav.rollout.OUTCOMES`. The checks of
-what a user gives a closed loop (starts, a number of steps, a horizon) are here too, once, for
-:func:`simulate` and for the analyses that take the same arguments.
+and each start's outcome from the one enumeration, :data:`~lyapunav.rollout.OUTCOMES`, by the
+analysis' rule (how the rollout ended; SPEC.md), with ``reached_goal`` apart. Whether a start is
+already in collision or outside the area is decided exactly from the values given
+(:func:`~lyapunav.rollout.start_terminations`), as the analysis decides it for its grid. The
+checks of what a user gives a closed loop (starts, a number of steps, a horizon) are here too,
+once, for :func:`simulate` and for the analyses that take the same arguments.
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ from jax.typing import ArrayLike
 
 from lyapunav import dynamics
 from lyapunav.errors import AnalysisError, option
-from lyapunav.policies import check_actions, compiled, resolve_scenario
-from lyapunav.rollout import OUTCOMES, check_finite_actions, closed_loop, outcome_codes
+from lyapunav.policies import check_actions, check_finite_actions, compiled, resolve_scenario
+from lyapunav.rollout import OUTCOMES, closed_loop, outcome_codes, start_terminations
 from lyapunav.scenario import Scenario
 from lyapunav.scenario_spec import FLOAT32_MAX
 
@@ -32,9 +35,18 @@ MAX_HORIZON = 100_000
 MAX_RECORDED_STATES = 50_000_000
 
 
-@functools.partial(jax.jit, static_argnames=("scenario", "actor_apply", "steps"))
-def _trajectories(actor_params, starts, *, scenario, actor_apply, steps):
-    return closed_loop(scenario, actor_apply, actor_params, starts, steps, record=True)
+@functools.partial(jax.jit, static_argnames=("scenario", "actor_apply", "steps", "freeze"))
+def _trajectories(actor_params, starts, start_termination, *, scenario, actor_apply, steps, freeze):
+    return closed_loop(
+        scenario,
+        actor_apply,
+        actor_params,
+        starts,
+        steps,
+        record=True,
+        start_termination=start_termination,
+        freeze=freeze,
+    )
 
 
 _reward = jax.jit(dynamics.reward, static_argnums=0)
@@ -45,8 +57,11 @@ class Trajectories:
     """Closed-loop trajectories from N starts (:func:`simulate`).
 
     ``states`` (N, steps+1, 3): s_0..s_n, frozen from ``end_step`` on when the rollout
-    terminated; ``outcome`` (N,) str, one of :data:`~lyapunav.rollout.OUTCOMES`; ``end_step``
-    (N,) int; ``goal_step`` (N,) int: the first step within the goal radius, -1 if never.
+    terminated (unless run without freezing); ``outcome`` (N,) str, one of
+    :data:`~lyapunav.rollout.OUTCOMES` (collision or exit if the rollout ended so, else goal if
+    it passed within the goal radius, else none); ``end_step`` (N,) int; ``reached_goal`` (N,)
+    bool: passed within the goal radius while running; ``goal_step`` (N,) int: the first step
+    within the goal radius, -1 if never.
     """
 
     scenario: Scenario
@@ -178,16 +193,24 @@ def trajectory_starts(scenario: Scenario, theta0: float = 0.0, per_axis: int = 4
 
 
 def simulate(
-    policy: Any, starts: ArrayLike, steps: int, scenario: Scenario | str | None = None
+    policy: Any,
+    starts: ArrayLike,
+    steps: int,
+    scenario: Scenario | str | None = None,
+    *,
+    freeze: bool = True,
 ) -> Trajectories:
     """Closed-loop trajectories of a policy from (N, 3) starts over ``steps`` steps (Eq. 18).
 
     ``policy``: an agent, a :class:`~lyapunav.policies.CompiledPolicy` or any object with
     ``act``; ``scenario``: a Scenario, ``"paper"``, a file, or None for the policy's own (an
-    agent's training scenario) or the paper's. Figures 9 and 14 draw such trajectories.
+    agent's training scenario) or the paper's. Figures 9 and 14 draw such trajectories. A start
+    exactly at the collision distance runs (module docstring). ``freeze``: a terminated rollout
+    stays where it ended (the ``strict`` conventions); False: it runs on to step n (``paper``,
+    Figure 4 literally), its outcome still from its first collision or exit.
     """
     steps = checked_horizon(steps, option("steps"))
-    starts = checked_starts(starts)
+    starts, given = checked_starts(starts), starts
     states = starts.shape[0] * (steps + 1)
     if states > MAX_RECORDED_STATES:
         raise AnalysisError(
@@ -197,12 +220,15 @@ def simulate(
     scenario = resolve_scenario(policy, scenario)
     runner = compiled(policy)
     check_actions(runner, scenario)
+    positions = np.atleast_2d(np.asarray(given, np.float64))
     summary = _trajectories(
         runner.actor_params,
         jnp.asarray(starts),
+        jnp.asarray(start_terminations(scenario, positions)),
         scenario=scenario,
         actor_apply=runner.actor_apply,
         steps=steps,
+        freeze=bool(freeze),
     )
     check_finite_actions(starts, summary.nonfinite_step)
     path = np.moveaxis(np.asarray(summary.path), 0, 1)

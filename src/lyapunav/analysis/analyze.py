@@ -6,9 +6,12 @@ s(t+1) = f(s(t), pi(s(t))) (Eq. 18) runs for n steps (:mod:`lyapunav.analysis.ev
     L = MaxReward - reward(s_0) > 0,    Delta_n L = reward(s_0) - reward(s_n) < 0    (Eq. 19).
 
 With ``value="critic"``, the value is the critic's, value(s) = Q(s, pi(s)), as in Figure 4's
-pseudocode: L = MaxReward - V(s_0), Delta_n L = V(s_0) - V(s_n). The starts are judged by
-:mod:`lyapunav.analysis.classify`; the result (:mod:`lyapunav.analysis.result`) holds the grids,
-the masks, the violation zones (:mod:`lyapunav.analysis.zones`), statistics and the verdict.
+pseudocode: L = MaxReward - V(s_0), Delta_n L = V(s_0) - V(s_n) (Figure 4's line 17 has the
+opposite sign; Eq. 19 is followed). The starts are judged by :mod:`lyapunav.analysis.classify`
+under the analysis' conventions (``strict`` or ``paper``, SPEC.md), their classes (infeasible,
+target peak) decided exactly from the grid's values (:mod:`lyapunav.analysis.evaluate`); the
+result (:mod:`lyapunav.analysis.result`) holds the grids, the masks, the violation zones
+(:mod:`lyapunav.analysis.zones`), statistics and the verdict.
 
 **Beyond the grid**, each on request and each its own section of the result and of
 analysis.json: the heading sweep (:mod:`lyapunav.analysis.headings`; the grids are then the worst
@@ -33,17 +36,23 @@ from typing import Any
 import numpy as np
 
 from lyapunav.analysis.certificate import Certificate, RandomStartCheck, random_feasible_starts
-from lyapunav.analysis.classify import classify, lyapunov_function, lyapunov_increment
+from lyapunav.analysis.classify import (
+    DEFAULT_CONVENTIONS,
+    Conventions,
+    classify,
+    lyapunov_function,
+    lyapunov_increment,
+)
 from lyapunav.analysis.evaluate import balanced_chunk, check_critic, evaluate_starts
 from lyapunav.analysis.falsify import counterexample_search
-from lyapunav.analysis.grid import grid_starts, start_grid
+from lyapunav.analysis.grid import grid_positions, grid_starts, start_grid
 from lyapunav.analysis.headings import HeadingSweep
 from lyapunav.analysis.horizon import HorizonProfile
 from lyapunav.analysis.options import DEFAULT_CHUNK, AnalysisOptions
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.zones import CONNECTIVITY
 from lyapunav.policies import check_actions, compiled, describe, resolve_scenario
-from lyapunav.rollout import outcome_codes
+from lyapunav.rollout import OUTCOME_RULE, outcome_codes
 from lyapunav.scenario import Scenario
 
 
@@ -56,6 +65,7 @@ def analyze(
     value: str = "reward",
     max_reward: float | None = None,
     *,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
     headings: int | Sequence[float] | None = None,
     horizon_profile: bool = False,
     random_starts: int | None = None,
@@ -73,7 +83,10 @@ def analyze(
     ``act``; ``scenario``: the map (default: the policy's own, else the paper's); ``grid_step``:
     the spacing of the starts in m; ``horizon``: n, the steps of the closed loop; ``theta0``:
     the start heading; ``value``: ``"reward"`` (Sec. 2.3) or ``"critic"`` (Figure 4's
-    Q(s, pi(s))); ``max_reward``: MaxReward (default the scenario's, 100). ``chunk_size``
+    Q(s, pi(s))); ``max_reward``: MaxReward (default the scenario's, 100); ``conventions``:
+    ``"strict"`` (a terminated rollout stays where it ended; infeasible starts apart) or
+    ``"paper"`` (Figure 4 literally: all n steps whatever happens; infeasible starts counted),
+    SPEC.md, :mod:`lyapunav.analysis.classify`. ``chunk_size``
     starts run per compiled call; ``progress`` shows a progress bar (default: when the grid
     takes more than one chunk). Bad arguments raise :class:`~lyapunav.errors.AnalysisError`.
 
@@ -101,6 +114,7 @@ def analyze(
         theta0=theta0,
         value=value,
         max_reward=max_reward,
+        conventions=conventions,
         chunk_size=chunk_size,
         progress=progress,
         headings=headings,
@@ -127,6 +141,7 @@ def run_analysis(policy: Any, scenario: Scenario, options: AnalysisOptions) -> L
     x, y = start_grid(scenario, options.grid_step)
     headings = options.start_headings
     starts = np.concatenate([grid_starts(x, y, heading) for heading in headings])
+    positions = np.tile(grid_positions(x, y), (len(headings), 1))
     out = evaluate_starts(
         runner,
         scenario,
@@ -137,6 +152,8 @@ def run_analysis(policy: Any, scenario: Scenario, options: AnalysisOptions) -> L
         options.progress,
         profile=options.horizon_profile,
         max_reward=options.max_reward,
+        positions=positions,
+        conventions=options.conventions,
     )
     shape = (len(headings), y.size, x.size)
     result = _grid_result(policy, scenario, options, x, y, out, shape)
@@ -159,6 +176,8 @@ def analysis_parameters(options: AnalysisOptions) -> dict[str, Any]:
         "theta0": options.theta0,
         "value": options.value,
         "max_reward": options.max_reward,
+        "conventions": options.conventions,
+        "outcome_rule": OUTCOME_RULE,
         "connectivity": CONNECTIVITY,
         "headings": None if options.headings is None else list(options.headings),
     }
@@ -182,6 +201,7 @@ def _grid_result(
         "outcome": outcome_codes(out["termination"], out["reached_goal"]).reshape(shape),
         "termination": out["termination"].reshape(shape),
         "goal_step": out["goal_step"].reshape(shape),
+        "reached": out["reached_goal"].reshape(shape),
     }
     infeasible = out["infeasible"].reshape(shape)[0]
     sweep = None
@@ -190,7 +210,13 @@ def _grid_result(
     else:
         theta = np.asarray(options.headings)
         peak = options.max_reward
-        sweep = HeadingSweep(theta=theta, infeasible=infeasible, max_reward=peak, **per_start)
+        sweep = HeadingSweep(
+            theta=theta,
+            infeasible=infeasible,
+            max_reward=peak,
+            conventions=options.conventions,
+            **per_start,
+        )
         grids = sweep.composite()
     return LyapunovAnalysis(
         scenario=scenario,
@@ -232,10 +258,11 @@ def random_start_check(
         options.critic,
         balanced_chunk(count, options.chunk_size),
         progress=False,
+        conventions=options.conventions,
     )
     lyapunov = lyapunov_function(options.max_reward, out["value_start"])
     increment = lyapunov_increment(out["value_start"], out["value_end"])
-    peak, _, violating = classify(out["infeasible"], lyapunov, increment)
+    peak, _, violating = classify(out["infeasible"], lyapunov, increment, options.conventions)
     certificate = Certificate.from_counts(
         int(violating.sum()),
         count,
@@ -253,11 +280,11 @@ def random_start_check(
 
 def _grid_violating_share(result: LyapunovAnalysis) -> float | None:
     """The violating share of the feasible grid starts, every (position, heading) of a sweep:
-    the grid's counterpart of the certificate's observed share."""
+    the grid's counterpart of the certificate's observed share (its starts are feasible)."""
     sweep = result.headings
     feasible = int((~result.infeasible).sum()) * (1 if sweep is None else sweep.count)
-    violating = int((result.violating if sweep is None else sweep.violating).sum())
-    return violating / feasible if feasible else None
+    violating = (result.violating if sweep is None else sweep.violating) & ~result.infeasible
+    return int(violating.sum()) / feasible if feasible else None
 
 
 __all__ = ["analysis_parameters", "analyze", "random_start_check", "run_analysis"]

@@ -6,8 +6,9 @@ violations among N starts, the one-sided Clopper-Pearson bound gives, at confide
 bound on the violating share p of the feasible area: P(p <= bound) >= c.
 
 **Decisions.** The feasible area is what the analysis calls feasible: not in collision and inside
-the area (checked in float32, as the rollout sees the start); it is sampled by rejection from the
-uniform distribution over the area's rectangle. A start in the target peak (L <= 0) is feasible
+the area, decided exactly at the drawn (float32) start as the analysis decides it
+(:func:`lyapunav.dynamics.start_infeasible`); it is sampled by rejection from the uniform
+distribution over the area's rectangle. A start in the target peak (L <= 0) is feasible
 and does not violate Eq. 19 (the peak is not counted in the verdict, Sec. 3.1), so the bound is on
 the share of the whole feasible area. Over headings, theta is uniform in [-pi, pi) and the bound
 is on the share of the feasible start space (x, y, theta).
@@ -15,18 +16,15 @@ is on the share of the feasible start space (x, y, theta).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import jax
 import numpy as np
 from scipy.stats import beta
 
 from lyapunav import dynamics
 from lyapunav.errors import AnalysisError
-from lyapunav.rollout import distance_batch
 from lyapunav.scenario import Scenario
 
 #: Rejection rounds before giving up on a scenario with (almost) no feasible area.
@@ -140,7 +138,7 @@ def random_feasible_starts(
         ).astype(np.float32)
         headings = rng.uniform(-math.pi, math.pi, draws) if theta is None else np.full(draws, theta)
         starts = np.concatenate([xy, headings[:, None].astype(np.float32)], axis=1)
-        free = _feasible(scenario, xy)
+        free = ~dynamics.start_infeasible(scenario, xy)
         kept.append(starts[free][:wanted])
         have += kept[-1].shape[0]
     if have < count:
@@ -149,20 +147,6 @@ def random_feasible_starts(
             "starts found outside the obstacles' collision distance"
         )
     return np.concatenate(kept)
-
-
-def _feasible(scenario: Scenario, xy: np.ndarray) -> np.ndarray:
-    """Not in collision and inside the area, in float32 as the rollout sees it; in batches, so
-    that the obstacle distances of a large draw stay within memory."""
-    block = distance_batch(scenario, len(xy))
-    return np.concatenate(
-        [~np.asarray(_infeasible(scenario, xy[i : i + block])) for i in range(0, len(xy), block)]
-    )
-
-
-@functools.partial(jax.jit, static_argnums=0)
-def _infeasible(scenario: Scenario, xy):
-    return dynamics.collided(scenario, xy) | dynamics.outside(scenario, xy)
 
 
 @dataclass(frozen=True, eq=False)

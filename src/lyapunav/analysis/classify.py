@@ -3,17 +3,53 @@
     L = MaxReward - value(s_0),    Delta_n L = value(s_0) - value(s_n),
     stable at a start when L > 0 and Delta_n L < 0 (a NaN breaks it).
 
-``value`` is reward(s) (Eq. 13, Sec. 2.3) or Q(s, pi(s)) (Figure 4). Values arrive in float32
-from the compiled rollout; the differences are taken in float64.
+``value`` is reward(s) (Eq. 13, Sec. 2.3) or Q(s, pi(s)) (Figure 4). value(s_n) arrives in float32
+from the compiled rollout; with the reward, value(s_0) is exact (float64 at the start's given
+values, :func:`lyapunav.dynamics.start_reward`), so that L and the target peak are decided on
+exact values (SPEC.md); the differences are taken in float64. Figure 4's line 17 writes the
+increment with the opposite sign, value(s_n) - value(s_0); Eq. 19 is followed (SPEC.md).
+
+**Conventions** (SPEC.md, Lyapunov analysis, Decisions), named in every result:
+
+- ``strict`` (the default): a rollout that terminates (collision or exit) before n steps stays at
+  its final state, so s_n is where it ended; infeasible starts are reported apart, not counted.
+- ``paper``: Figure 4 literally: the closed loop runs all n steps whatever happens, and the
+  infeasible starts are counted in the statistics and the verdict, as the paper's tables imply
+  (agent J's max L = 99.9826 = 100 - 5/288 is the L at (0, 0), an obstacle point).
+
+The target peak (L <= 0) is reported apart under both.
 """
 
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 from jax.typing import ArrayLike
+
+#: The conventions of an analysis (module docstring).
+Conventions = Literal["strict", "paper"]
+CONVENTIONS: tuple[str, ...] = get_args(Conventions)
+#: The conventions of the analyses that do not name theirs (files of format versions 1-2).
+DEFAULT_CONVENTIONS: Conventions = "strict"
+#: What each convention means, in the words results state it with.
+CONVENTION_MEANINGS = {
+    "strict": "a rollout that terminates before n steps stays at its final state; infeasible "
+    "starts are reported apart and not counted",
+    "paper": "Figure 4 literally: the closed loop runs all n steps whatever happens; infeasible "
+    "starts are counted in the statistics and the verdict",
+}
+
+
+def freezes(conventions: Conventions) -> bool:
+    """Whether a terminated rollout stays at its final state under ``conventions``."""
+    return conventions == "strict"
+
+
+def counts_infeasible(conventions: Conventions) -> bool:
+    """Whether the infeasible starts are counted in the verdict under ``conventions``."""
+    return conventions == "paper"
 
 
 def lyapunov_function(max_reward: float, value_start: ArrayLike) -> np.ndarray:
@@ -22,7 +58,8 @@ def lyapunov_function(max_reward: float, value_start: ArrayLike) -> np.ndarray:
 
 
 def lyapunov_increment(value_start: ArrayLike, value_end: ArrayLike) -> np.ndarray:
-    """Delta_n L = value(s_0) - value(s_n) (Eq. 19)."""
+    """Delta_n L = value(s_0) - value(s_n) (Eq. 19; Figure 4's line 17 has the opposite sign,
+    value(s_n) - value(s_0): Eq. 19 is followed, so Delta_n L < 0 is the decrease)."""
     return np.asarray(value_start, np.float64) - np.asarray(value_end, np.float64)
 
 
@@ -34,10 +71,11 @@ def decreases(lyapunov: ArrayLike, increment: ArrayLike) -> np.ndarray:
 class Eq19Masks(NamedTuple):
     """The three masks of Eq. 19 over a set of starts (boolean arrays of the starts' shape).
 
-    ``peak``: feasible starts with L <= 0, i.e. value(s_0) >= MaxReward: the target peak, left out
-    of the verdict (Sec. 3.1). ``counted``: feasible starts off the peak (L > 0, or L undefined),
-    the starts the verdict is about. ``violating``: counted starts where the decrease condition
-    fails, not (L > 0 and Delta_n L < 0): Delta_n L >= 0, or L or Delta_n L NaN.
+    ``peak``: starts with L <= 0, i.e. value(s_0) >= MaxReward: the target peak, left out of the
+    verdict (Sec. 3.1). ``counted``: the starts off the peak (L > 0, or L undefined) that the
+    verdict is about: the feasible ones (``strict``), or all (``paper``). ``violating``: counted
+    starts where the decrease condition fails, not (L > 0 and Delta_n L < 0): Delta_n L >= 0, or
+    L or Delta_n L NaN. Under ``strict`` the peak holds feasible starts only.
     """
 
     peak: np.ndarray
@@ -45,17 +83,25 @@ class Eq19Masks(NamedTuple):
     violating: np.ndarray
 
 
-def classify(infeasible: ArrayLike, lyapunov: ArrayLike, increment: ArrayLike) -> Eq19Masks:
-    """Eq. 19's masks from the infeasible starts, L and Delta_n L (all broadcast together).
+def classify(
+    infeasible: ArrayLike,
+    lyapunov: ArrayLike,
+    increment: ArrayLike,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
+) -> Eq19Masks:
+    """Eq. 19's masks from the infeasible starts, L and Delta_n L (all broadcast together),
+    under ``conventions`` (module docstring).
 
     The one place these masks are computed, so that the grid, the heading sweep, the random-start
     certificate and the counterexample search judge a start by the same rule. The peak test is
-    exact (no tolerance); a NaN L is not in the peak, so the start is counted and violating.
+    exact (no tolerance; L is exact with the reward as the value); a NaN L is not in the peak,
+    so the start is counted and violating.
     """
-    feasible = ~np.asarray(infeasible, bool)
+    infeasible = np.asarray(infeasible, bool)
+    eligible = np.ones_like(infeasible) if counts_infeasible(conventions) else ~infeasible
     lyapunov = np.asarray(lyapunov)
-    peak = feasible & (lyapunov <= 0)
-    counted = feasible & ~peak
+    peak = eligible & (lyapunov <= 0)
+    counted = eligible & ~peak
     violating = counted & ~decreases(lyapunov, increment)
     return Eq19Masks(peak, counted, violating)
 
@@ -64,9 +110,9 @@ class Eq19Starts:
     """Eq. 19 and its verdict over the starts of a result (the grid, or the grid at K headings).
 
     A result that holds ``value_start``, ``value_end`` (value(s_0), value(s_n)), ``infeasible``
-    (its shape, or the positions' shape that broadcasts over the headings) and ``max_reward``
-    gets L, Delta_n L, the masks of :func:`classify` and the verdict from here, so that every
-    result judges its starts by the same rule.
+    (its shape, or the positions' shape that broadcasts over the headings), ``max_reward`` and
+    ``conventions`` gets L, Delta_n L, the masks of :func:`classify` and the verdict from here,
+    so that every result judges its starts by the same rule.
     """
 
     @functools.cached_property
@@ -82,16 +128,17 @@ class Eq19Starts:
     @functools.cached_property
     def masks(self) -> Eq19Masks:
         """Eq. 19's masks (:func:`classify`)."""
-        return classify(self.infeasible, self.lyapunov, self.lyapunov_increment)
+        return classify(self.infeasible, self.lyapunov, self.lyapunov_increment, self.conventions)
 
     @property
     def peak(self) -> np.ndarray:
-        """Feasible starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
+        """Starts with L <= 0: the target peak, not counted (Sec. 3.1)."""
         return self.masks.peak
 
     @property
     def counted(self) -> np.ndarray:
-        """The starts that the verdict is about: feasible and off the peak (L > 0 or undefined)."""
+        """The starts that the verdict is about: off the peak (L > 0 or undefined), and feasible
+        under ``strict``."""
         return self.masks.counted
 
     @property

@@ -3,7 +3,15 @@ s_0 and s_n that the Lyapunov function and its increment are built from (Eq. 19)
 
 The grid analysis (:mod:`lyapunav.analysis.analyze`), the random-start certificate and the
 counterexample search (:mod:`lyapunav.analysis.search`) all evaluate their starts here, within
-the same limits (:func:`check_workload`).
+the same limits (:func:`check_workload`), under the same conventions
+(:mod:`lyapunav.analysis.classify`).
+
+**Exact start classes** (SPEC.md). Whether a start is infeasible (in collision or outside the
+area) and, with the reward as the value, value(s_0) = reward(s_0) (so L and the target peak) are
+computed on the host in float64 from the start's given values (the grid's decimal values:
+:func:`lyapunav.dynamics.start_infeasible`, :func:`lyapunav.dynamics.start_reward`), never
+from the float32 in which the rollouts run; the rollouts start from that classification
+(:func:`lyapunav.rollout.start_terminations`).
 """
 
 from __future__ import annotations
@@ -27,15 +35,21 @@ from rich.progress import (
 )
 
 from lyapunav import dynamics
+from lyapunav.analysis.classify import (
+    DEFAULT_CONVENTIONS,
+    Conventions,
+    counts_infeasible,
+    freezes,
+)
 from lyapunav.errors import AnalysisError
-from lyapunav.policies import CompiledPolicy, describe, has_critic
-from lyapunav.rollout import (
-    Profile,
+from lyapunav.policies import (
+    CompiledPolicy,
     check_finite_actions,
-    closed_loop,
-    distance_batch,
+    describe,
+    has_critic,
     policy_action,
 )
+from lyapunav.rollout import NONE, Profile, closed_loop, distance_batch, start_terminations
 from lyapunav.scenario import Scenario
 
 #: The most starts of one analysis, grid or random (about 50 bytes per start are kept): the
@@ -68,13 +82,16 @@ def state_value(
 
 
 @functools.partial(
-    jax.jit, static_argnames=("scenario", "actor_apply", "critic_apply", "horizon", "profile")
+    jax.jit,
+    static_argnames=("scenario", "actor_apply", "critic_apply", "horizon", "profile", "freeze"),
 )
 def _evaluate(
     actor_params,
     critic_params,
     starts,
-    valid=None,
+    start_termination,
+    exact_value=None,
+    tracked=None,
     peak_value=None,
     *,
     scenario,
@@ -82,19 +99,21 @@ def _evaluate(
     critic_apply,
     horizon,
     profile=False,
+    freeze=True,
 ):
     """One chunk of starts: the rollout summary and the values at s_0 and s_n.
 
-    ``profile``: also the horizon profile (:mod:`lyapunav.analysis.horizon`) over the counted
-    starts:
-    those marked ``valid`` (not padding), feasible, and with value(s_0) < ``peak_value`` (L > 0,
-    or undefined; ``peak_value`` is MaxReward as the smallest float32 at or above it).
+    ``start_termination``: the exact classification at step 0; ``exact_value``: with the reward
+    as the value, the exact reward(s_0) as the largest float32 at or below it, so that
+    value(s_j) > value(s_0) is the exact comparison. ``profile``: also the horizon profile
+    (:mod:`lyapunav.analysis.horizon`) over the counted starts, ``tracked`` (padding left out);
+    with the critic, its peak (value(s_0) >= ``peak_value``, MaxReward as the smallest float32 at
+    or above it) is left out here, on its float32 values. ``freeze``: the convention.
     """
     value = functools.partial(
         state_value, scenario, actor_apply, critic_apply, actor_params, critic_params
     )
-    value_start = value(starts)
-    infeasible = dynamics.collided(scenario, starts) | dynamics.outside(scenario, starts)
+    value_start = value(starts) if exact_value is None else exact_value
     request = None
     if profile:
         critic = None
@@ -103,9 +122,18 @@ def _evaluate(
             def critic(state, action):
                 return critic_apply(critic_params, dynamics.observe(scenario, state), action)
 
-        tracked = valid & ~infeasible & ~(value_start >= peak_value)
+            tracked = tracked & ~(value_start >= peak_value)
         request = Profile(value_start, tracked, critic)
-    summary = closed_loop(scenario, actor_apply, actor_params, starts, horizon, profile=request)
+    summary = closed_loop(
+        scenario,
+        actor_apply,
+        actor_params,
+        starts,
+        horizon,
+        profile=request,
+        start_termination=start_termination,
+        freeze=freeze,
+    )
     out = {
         "value_start": value_start,
         "value_end": summary.value_end if profile else value(summary.final_state),
@@ -114,13 +142,20 @@ def _evaluate(
         "termination": summary.termination,
         "reached_goal": summary.reached_goal,
         "goal_step": summary.goal_step,
-        "infeasible": infeasible,
         "nonfinite_step": summary.nonfinite_step,
     }
     if profile:
         out["last_break"] = summary.last_break
         out["holding"] = summary.holding
     return out
+
+
+def float32_below(values: ArrayLike) -> np.ndarray:
+    """The largest float32 at or below each float64 value: for a float32 v, v > value exactly
+    when v > float32_below(value) (no float32 lies strictly between the two)."""
+    values = np.asarray(values, np.float64)
+    rounded = values.astype(np.float32)
+    return np.where(rounded > values, np.nextafter(rounded, np.float32(-np.inf)), rounded)
 
 
 def peak_value(max_reward: float) -> np.float32:
@@ -162,41 +197,50 @@ def evaluate_starts(
     *,
     profile: bool = False,
     max_reward: float | None = None,
+    positions: ArrayLike | None = None,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
 ) -> dict[str, np.ndarray]:
     """Run :func:`_evaluate` over the starts chunk by chunk (the last chunk padded), so that the
-    memory is bounded by the chunk, not the grid; one compiled program serves every chunk. On a
-    large map the chunk is smaller (:func:`~lyapunav.rollout.distance_batch`).
+    memory is bounded by the chunk, not the grid; one compiled program serves every chunk (and
+    convention). On a large map the chunk is smaller (:func:`~lyapunav.rollout.distance_batch`).
 
-    ``profile``: also the horizon profile over the counted starts (L > 0 for ``max_reward``):
-    ``last_break`` per start and ``holding`` (horizon,), summed over the chunks.
+    ``positions``: the starts' exact (x, y), float64 (N, 2), which the start classes are decided
+    on (module docstring); None: the float32 starts' own values. The result's ``infeasible`` is
+    that classification and, with the reward, ``value_start`` the exact reward(s_0), float64.
+    ``profile``: also the horizon profile over the counted starts (L > 0 for ``max_reward``,
+    infeasible starts counted under ``paper``): ``last_break`` per start and ``holding``
+    (horizon,), summed over the chunks.
     """
     total = starts.shape[0]
     size = min(distance_batch(scenario, chunk), total)
+    positions = np.asarray(starts[:, :2] if positions is None else positions, np.float64)
+    peak = scenario.max_reward if max_reward is None else max_reward
+    per_start = _start_classes(scenario, positions, critic, profile, peak, conventions)
     pieces: dict[str, list[np.ndarray]] = {}
     kwargs = {
         "scenario": scenario,
         "actor_apply": runner.actor_apply,
         "critic_apply": runner.critic_apply if critic else None,
         "horizon": horizon,
+        "profile": profile,
+        "freeze": freezes(conventions),
     }
-    extra: tuple = ()
-    if profile:
-        kwargs["profile"] = True
-        peak = jnp.asarray(peak_value(scenario.max_reward if max_reward is None else max_reward))
+    critic_peak = jnp.asarray(peak_value(peak)) if profile and critic else None
     holding = np.zeros(horizon, np.int64)
     critic_params = runner.critic_params if critic else ()
     show = total > size if progress is None else progress
     with _progress(total, show) as bar:
         task = bar.add_task("analysis", total=total)
         for begin in range(0, total, size):
-            piece = starts[begin : begin + size]
-            filled = piece.shape[0]
-            if filled < size:
-                piece = np.concatenate([piece, np.repeat(piece[:1], size - filled, axis=0)])
-            if profile:
-                extra = (jnp.arange(size) < filled, peak)
+            filled = min(size, total - begin)
+            chunk_inputs = [
+                None if array is None else jnp.asarray(_padded(array[begin : begin + size], size))
+                for array in (starts, *per_start.values())
+            ]
+            if profile:  # the padding is not tracked
+                chunk_inputs[-1] = chunk_inputs[-1] & (jnp.arange(size) < filled)
             out = _evaluate(
-                runner.actor_params, critic_params, jnp.asarray(piece), *extra, **kwargs
+                runner.actor_params, critic_params, *chunk_inputs, critic_peak, **kwargs
             )
             if profile:
                 holding += np.asarray(out.pop("holding"), np.int64)
@@ -205,9 +249,46 @@ def evaluate_starts(
             bar.advance(task, filled)
     result = {name: np.concatenate(parts) for name, parts in pieces.items()}
     check_finite_actions(starts, result.pop("nonfinite_step"))
+    result["infeasible"] = per_start["start_termination"] != NONE
+    if not critic:
+        result["value_start"] = dynamics.start_reward(scenario, positions)
     if profile:
         result["holding"] = holding
     return result
+
+
+def _start_classes(
+    scenario: Scenario,
+    positions: np.ndarray,
+    critic: bool,
+    profile: bool,
+    max_reward: float,
+    conventions: Conventions,
+) -> dict[str, np.ndarray | None]:
+    """The per-start inputs of :func:`_evaluate` decided on the host, exactly (module
+    docstring): the termination at step 0, the exact reward(s_0) as a float32 at or below it
+    (None with the critic), and, with a profile, the starts it tracks (counted under the
+    conventions; with the reward, off the exact peak)."""
+    termination = start_terminations(scenario, positions)
+    exact = None if critic else dynamics.start_reward(scenario, positions)
+    tracked = None
+    if profile:
+        tracked = np.ones(termination.shape, bool)
+        if not counts_infeasible(conventions):
+            tracked &= termination == NONE
+        if exact is not None:
+            tracked &= ~(exact >= max_reward)
+    return {
+        "start_termination": termination,
+        "exact_value": None if exact is None else float32_below(exact),
+        "tracked": tracked,
+    }
+
+
+def _padded(array: np.ndarray, size: int) -> np.ndarray:
+    """The chunk filled to ``size`` with copies of its first start."""
+    missing = size - array.shape[0]
+    return array if missing <= 0 else np.concatenate([array, np.repeat(array[:1], missing, 0)])
 
 
 def check_critic(runner: CompiledPolicy, scenario: Scenario) -> None:
@@ -260,6 +341,7 @@ __all__ = [
     "check_critic",
     "check_workload",
     "evaluate_starts",
+    "float32_below",
     "peak_value",
     "state_value",
 ]

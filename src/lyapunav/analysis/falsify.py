@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from lyapunav.analysis.classify import DEFAULT_CONVENTIONS, Conventions
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.search import (
     Counterexample,
@@ -31,8 +32,8 @@ def counterexample_search(
 ) -> Falsification:
     """The search with ``options`` that met the scenario
     (:meth:`~lyapunav.analysis.options.AnalysisOptions.for_search`): its budget, horizon, start
-    heading (:attr:`~lyapunav.analysis.options.AnalysisOptions.search_theta`), MaxReward, seed
-    and value."""
+    heading (:attr:`~lyapunav.analysis.options.AnalysisOptions.search_theta`), MaxReward, seed,
+    value and conventions."""
     return search(
         policy,
         scenario,
@@ -45,6 +46,7 @@ def counterexample_search(
         analysis=analysis,
         separation=separation,
         limit=limit,
+        conventions=options.conventions,
     )
 
 
@@ -61,6 +63,7 @@ def falsify(
     limit: int = 20,
     value: str = "reward",
     *,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
     options: AnalysisOptions | None = None,
 ) -> Falsification:
     """Search the start space for counterexamples to Eq. 19 (L > 0 and Delta_n L >= 0).
@@ -69,7 +72,8 @@ def falsify(
     some unspent); ``theta``: fix the start heading (default: search it too, in [-pi, pi]);
     ``analysis``: a grid analysis whose worst cells seed the search; ``separation``: the smallest
     distance (m) between two reported counterexamples; ``value``: ``"reward"`` (Sec. 2.3) or
-    ``"critic"`` (Figure 4), as in :func:`lyapunav.analyze`. ``options``: the options instead
+    ``"critic"`` (Figure 4), and ``conventions``, ``"strict"`` or ``"paper"``, as in
+    :func:`lyapunav.analyze`. ``options``: the options instead
     of the keywords, with the budget as ``counterexamples`` and the heading as ``theta0`` and
     ``search_headings``. Bad options raise :class:`~lyapunav.analysis.options.OptionError`.
     """
@@ -82,6 +86,7 @@ def falsify(
             max_reward=max_reward,
             seed=seed,
             value=value,
+            conventions=conventions,
         )
     scenario = resolve_scenario(policy, scenario)
     return counterexample_search(

@@ -41,11 +41,19 @@ def start_grid(scenario: Scenario, grid_step: float) -> tuple[np.ndarray, np.nda
     return grid_axis(x_min, x_max, grid_step), grid_axis(y_min, y_max, grid_step)
 
 
+def grid_positions(x: ArrayLike, y: ArrayLike) -> np.ndarray:
+    """The (len(y) * len(x), 2) positions (x, y) in row-major ``[iy, ix]`` order, float64: the
+    grid's own values, on which the start classes are decided exactly (SPEC.md)."""
+    grid_x, grid_y = np.meshgrid(np.asarray(x, np.float64), np.asarray(y, np.float64))
+    return np.stack([grid_x.ravel(), grid_y.ravel()], axis=-1)
+
+
 def grid_starts(x: ArrayLike, y: ArrayLike, theta0: float) -> np.ndarray:
-    """The (len(y) * len(x), 3) starts (x, y, theta0) in row-major ``[iy, ix]`` order."""
-    grid_x, grid_y = np.meshgrid(np.asarray(x), np.asarray(y))
-    theta = np.full(grid_x.size, theta0)
-    return np.stack([grid_x.ravel(), grid_y.ravel(), theta], axis=-1).astype(np.float32)
+    """The (len(y) * len(x), 3) starts (x, y, theta0) in row-major ``[iy, ix]`` order, float32
+    (as the rollouts run them)."""
+    positions = grid_positions(x, y)
+    theta = np.full((positions.shape[0], 1), theta0)
+    return np.concatenate([positions, theta], axis=-1).astype(np.float32)
 
 
 def grid_size(scenario: Scenario, grid_step: float, headings: int = 1) -> str:
@@ -92,6 +100,7 @@ __all__ = [
     "check_step_fits",
     "grid_axis",
     "grid_count",
+    "grid_positions",
     "grid_size",
     "grid_starts",
     "start_grid",

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from lyapunav.analysis.classify import Eq19Starts
+from lyapunav.analysis.classify import DEFAULT_CONVENTIONS, Conventions, Eq19Starts
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario_spec import FLOAT32_MAX
@@ -42,6 +42,7 @@ SWEEP_ARRAYS = (
     "outcome",
     "termination",
     "goal_step",
+    "reached",
 )
 #: The largest number of headings of a sweep.
 MAX_HEADINGS = 360
@@ -108,7 +109,8 @@ class HeadingSweep(Eq19Starts):
 
     Arrays are (K, ny, nx), indexed ``[k, iy, ix]`` for heading ``theta[k]``; ``infeasible``
     (ny, nx) depends on the position only. L, Delta_n L, the masks (K, ny, nx) and the verdict
-    over all (position, heading) starts come from :class:`~lyapunav.analysis.classify.Eq19Starts`.
+    over all (position, heading) starts come from :class:`~lyapunav.analysis.classify.Eq19Starts`,
+    under the analysis' ``conventions``.
     """
 
     theta: np.ndarray  # (K,)
@@ -119,8 +121,10 @@ class HeadingSweep(Eq19Starts):
     outcome: np.ndarray
     termination: np.ndarray
     goal_step: np.ndarray
+    reached: np.ndarray  # bool: passed within the goal radius while running
     infeasible: np.ndarray  # (ny, nx)
     max_reward: float
+    conventions: Conventions = DEFAULT_CONVENTIONS
 
     @property
     def count(self) -> int:
@@ -166,6 +170,10 @@ class HeadingSweep(Eq19Starts):
         feasible = np.broadcast_to(~self.infeasible, self.outcome.shape)
         counts = np.bincount(self.outcome[feasible].astype(np.int64), minlength=len(OUTCOMES))
         return {name: int(counts[code]) for code, name in enumerate(OUTCOMES)}
+
+    def reached_count(self) -> int:
+        """Feasible (position, heading) starts that passed within the goal radius."""
+        return int((self.reached & ~self.infeasible).sum())
 
     def per_heading(self, x: np.ndarray, y: np.ndarray) -> list[dict[str, Any]]:
         """One summary per heading: counts, verdict, the largest Delta_n L and where."""
@@ -217,6 +225,7 @@ class HeadingSweep(Eq19Starts):
             ],
             "per_heading": self.per_heading(x, y),
             "outcomes": self.outcomes(),
+            "reached": self.reached_count(),
         }
 
     def arrays(self) -> dict[str, np.ndarray]:

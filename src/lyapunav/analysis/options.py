@@ -2,7 +2,8 @@
 edge).
 
 :class:`AnalysisOptions` holds every option of an analysis: the grid of Sec. 2.3 (step, horizon
-n, start heading, the value L is built from, MaxReward), the work per compiled call, and the
+n, start heading, the value L is built from, MaxReward), the conventions (``strict`` or
+``paper``, :mod:`lyapunav.analysis.classify`), the work per compiled call, and the
 sections beyond the grid (the heading sweep, the horizon profile, the random-start certificate,
 the counterexample search). The API (:func:`lyapunav.analyze`'s keywords,
 :func:`lyapunav.analysis.falsify.falsify`, :func:`lyapunav.analysis.compare.compare`) and the
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
+from lyapunav.analysis.classify import CONVENTIONS, DEFAULT_CONVENTIONS, Conventions
 from lyapunav.analysis.evaluate import check_workload
 from lyapunav.analysis.grid import check_grid_workload, check_step_fits
 from lyapunav.analysis.headings import checked_headings
@@ -152,6 +154,9 @@ class AnalysisOptions(BaseModel):
     """What L is built from: ``reward`` (Sec. 2.3) or ``critic``, Q(s, pi(s)) (Figure 4)."""
     max_reward: float | None = None
     """MaxReward of Eq. 19; None: the scenario's (100 on the paper's map)."""
+    conventions: Conventions = DEFAULT_CONVENTIONS
+    """``strict``: a terminated rollout stays where it ended, infeasible starts are not counted;
+    ``paper``: Figure 4 literally, all n steps whatever happens, infeasible starts counted."""
     chunk_size: int = DEFAULT_CHUNK
     """Starts per compiled call; larger grids run chunk by chunk."""
     progress: bool | None = None
@@ -202,6 +207,14 @@ class AnalysisOptions(BaseModel):
         if value not in VALUES:
             problem = f"must be one of {', '.join(VALUES)}, got {value!r}"
             raise AnalysisError(f"{option('value')} {problem}")
+        return value
+
+    @field_validator("conventions", mode="plain")
+    @classmethod
+    def _conventions(cls, value: Any) -> str:
+        if value not in CONVENTIONS:
+            problem = f"must be one of {', '.join(CONVENTIONS)}, got {value!r}"
+            raise AnalysisError(f"{option('conventions')} {problem}")
         return value
 
     @field_validator("max_reward", mode="plain")

@@ -6,14 +6,19 @@ masks and the verdict (:class:`~lyapunav.analysis.classify.Eq19Starts`), the vio
 (:mod:`lyapunav.analysis.zones`) and the statistics. Saving and loading are
 :mod:`lyapunav.analysis.store`'s.
 
-**Decisions** (SPEC.md, Lyapunov analysis). A rollout that terminates stays where it ended, so
-s_n is its final state. Starts already in collision or outside the area are *infeasible*; starts
-with L <= 0 (the target peak, reward(s_0) >= MaxReward) are the *peak*; both are reported apart
-and not counted. The verdict is *stable* when every counted start has L > 0 and Delta_n L < 0
-(and there is at least one counted start).
+**Decisions** (SPEC.md, Lyapunov analysis). The analysis' conventions (``parameters
+["conventions"]``, :mod:`lyapunav.analysis.classify`): under ``strict`` a rollout that terminates
+stays where it ended, so s_n is its final state, and the starts already in collision or outside
+the area (*infeasible*, decided exactly) are reported apart and not counted; under ``paper`` the
+closed loop runs all n steps and the infeasible starts are counted. Starts with L <= 0 (the
+target peak, reward(s_0) >= MaxReward) are reported apart and not counted. The verdict is
+*stable* when every counted start has L > 0 and Delta_n L < 0 (and some start is counted).
 
-Each start also gets ``goal_step``, the first step j at which s_j was within the goal radius while
-running (-1: never), from which the comparison takes its mean steps to goal.
+Each start has a navigation outcome (``outcome``, how its rollout ended, by the rule
+``parameters["outcome_rule"]`` names: :data:`~lyapunav.rollout.OUTCOME_RULE`, or that of older
+files, :data:`~lyapunav.analysis.store.LEGACY_OUTCOME_RULE`), ``reached`` (it passed within the
+goal radius while running) and ``goal_step``, the first step j at which s_j was within the goal
+radius while running (-1: never), from which the comparison takes its mean steps to goal.
 """
 
 from __future__ import annotations
@@ -27,13 +32,14 @@ import numpy as np
 
 from lyapunav.analysis import store
 from lyapunav.analysis.certificate import RandomStartCheck
-from lyapunav.analysis.classify import Eq19Starts
+from lyapunav.analysis.classify import DEFAULT_CONVENTIONS, Eq19Starts
 from lyapunav.analysis.headings import SWEEP_ARRAYS, HeadingSweep
 from lyapunav.analysis.horizon import HorizonProfile
 from lyapunav.analysis.search import Falsification
+from lyapunav.analysis.store import LEGACY_OUTCOME_RULE
 from lyapunav.analysis.zones import Zone, cell_area, outcome_counts, violation_zones
 from lyapunav.errors import AnalysisError
-from lyapunav.rollout import OUTCOMES
+from lyapunav.rollout import GOAL, OUTCOMES
 from lyapunav.scenario import Scenario
 
 
@@ -73,6 +79,7 @@ class LyapunovAnalysis(Eq19Starts):
     infeasible: np.ndarray
     elapsed_s: float = 0.0
     goal_step: np.ndarray | None = None  # first step within the goal radius, -1: never
+    reached: np.ndarray | None = None  # bool: passed within the goal radius while running
     # Beyond the grid (each None when not asked for): the heading sweep (the grids above are then
     # the worst case over the headings), the horizon profile, the random-start certificate and
     # the counterexample search.
@@ -86,6 +93,25 @@ class LyapunovAnalysis(Eq19Starts):
     def max_reward(self) -> float:
         """MaxReward of Eq. 19 (the scenario's unless the analysis was given another)."""
         return float(self.parameters["max_reward"])
+
+    @property
+    def conventions(self) -> str:
+        """The conventions of the analysis, ``strict`` or ``paper`` (SPEC.md)."""
+        return str(self.parameters.get("conventions", DEFAULT_CONVENTIONS))
+
+    @property
+    def outcome_rule(self) -> str:
+        """The rule the outcomes were given by (a key of
+        :data:`~lyapunav.analysis.store.OUTCOME_RULES`)."""
+        return str(self.parameters.get("outcome_rule", LEGACY_OUTCOME_RULE))
+
+    @property
+    def reached_goal(self) -> np.ndarray | None:
+        """(ny, nx) bool: the starts that passed within the goal radius while running (with a
+        sweep, at the worst heading); from the outcomes where the analysis predates it."""
+        if self.reached is not None:
+            return self.reached
+        return self.outcome == GOAL if self.outcome_rule == LEGACY_OUTCOME_RULE else None
 
     @property
     def outcome_names(self) -> np.ndarray:
@@ -137,6 +163,14 @@ class LyapunovAnalysis(Eq19Starts):
             infeasible=self.infeasible,
         )
 
+    def reached_count(self) -> int | None:
+        """Feasible starts that passed within the goal radius (every heading of a sweep); None
+        where the analysis does not know."""
+        if self.headings is not None:
+            return self.headings.reached_count()
+        reached = self.reached_goal
+        return None if reached is None else int((reached & ~self.infeasible).sum())
+
     def mean_steps_to_goal(self) -> float | None:
         """Mean first step within the goal radius over the feasible starts whose outcome is
         goal (every heading of a sweep); None without such starts or without ``goal_step``."""
@@ -157,6 +191,8 @@ class LyapunovAnalysis(Eq19Starts):
         counted_count = int(counted.sum())
         violating = int(self.violating.sum())
         feasible = int((~self.infeasible).sum())
+        reached = self.reached_count()
+        positions = feasible * (1 if self.headings is None else self.headings.count)
         return {
             "starts": int(self.infeasible.size),
             "infeasible": int(self.infeasible.sum()),
@@ -176,7 +212,13 @@ class LyapunovAnalysis(Eq19Starts):
             },
             "outcomes": outcome_counts(self.outcome[counted]),
             "outcomes_all_feasible": outcome_counts(self.outcome[~self.infeasible]),
-            "violating_share_of_feasible": violating / feasible if feasible else None,
+            "violating_share_of_feasible": int((self.violating & ~self.infeasible).sum()) / feasible
+            if feasible
+            else None,
+            "reached": reached,
+            "reached_share_of_feasible": reached / positions
+            if reached is not None and positions
+            else None,
             "mean_steps_to_goal": self.mean_steps_to_goal(),
         }
 
@@ -206,8 +248,10 @@ def load_analysis(folder: str | Path) -> LyapunovAnalysis:
     The grids are read with ``allow_pickle=False``; shapes, types and the consistency of the two
     files (the sha256 of analysis.npz recorded in analysis.json, the verdict and counts
     recomputed from the grids) are checked (:func:`~lyapunav.analysis.store.read_analysis`).
-    Files of format version 1 (before the sections beyond the grid and ``goal_step``) and files
-    without the sha256 load too.
+    Files of format version 1 (before the sections beyond the grid and ``goal_step``) and 2
+    (before ``reached`` and the conventions) load too, and say that they use the strict
+    conventions and the old outcome rule (:data:`~lyapunav.analysis.store.LEGACY_OUTCOME_RULE`);
+    so do files without the sha256.
     """
     return LyapunovAnalysis.load(folder)
 

@@ -12,9 +12,11 @@ The search, all of it batched through the compiled closed loop of :mod:`lyapunav
    the worst cells of a grid analysis, if given, and the best random starts. The runs advance in
    lock-step, and each generation of all runs is one batched evaluation.
 
-Infeasible starts (in collision or outside the area) and starts in the target peak (L <= 0) are
-not counterexamples; the optimizer sees them as far below any feasible value. A start at which
-Delta_n L is undefined (a NaN of the critic) breaks Eq. 19 and is the worst counterexample.
+Starts in the target peak (L <= 0) are not counterexamples, nor, under the ``strict``
+conventions, infeasible starts (in collision or outside the area, decided exactly); the optimizer
+sees them as far below any counted value. Under ``paper`` the rollouts run all n steps and the
+infeasible starts are counted (:mod:`lyapunav.analysis.classify`). A start at which Delta_n L is
+undefined (a NaN of the critic) breaks Eq. 19 and is the worst counterexample.
 """
 
 from __future__ import annotations
@@ -28,7 +30,13 @@ import cma
 import numpy as np
 
 from lyapunav import dynamics
-from lyapunav.analysis.classify import classify, lyapunov_function, lyapunov_increment
+from lyapunav.analysis.classify import (
+    Conventions,
+    classify,
+    freezes,
+    lyapunov_function,
+    lyapunov_increment,
+)
 from lyapunav.analysis.evaluate import check_critic, evaluate_starts
 from lyapunav.policies import check_actions, compiled
 from lyapunav.rollout import OUTCOMES, outcome_codes
@@ -187,6 +195,7 @@ class _Evaluator:
         self.runner, self.scenario, self.horizon = runner, scenario, horizon
         self.max_reward, self.batch, self.evaluated = max_reward, batch, 0
         self.critic = False
+        self.conventions: Conventions = "strict"
 
     def __call__(self, starts: np.ndarray) -> dict[str, np.ndarray]:
         starts = np.asarray(starts, np.float32)
@@ -198,11 +207,12 @@ class _Evaluator:
             self.critic,
             self.batch,
             progress=False,
+            conventions=self.conventions,
         )
         self.evaluated += starts.shape[0]
         lyapunov = lyapunov_function(self.max_reward, out["value_start"])
         increment = lyapunov_increment(out["value_start"], out["value_end"])
-        masks = classify(out["infeasible"], lyapunov, increment)
+        masks = classify(out["infeasible"], lyapunov, increment, self.conventions)
         undefined = np.isnan(increment) | np.isnan(lyapunov)
         objective = np.where(undefined, _UNDEFINED, increment)
         return {
@@ -312,6 +322,7 @@ def search(
     analysis: GridAnalysis | None = None,
     separation: float = 0.1,
     limit: int = 20,
+    conventions: Conventions = "strict",
 ) -> Falsification:
     """Search the start space for counterexamples to Eq. 19 (L > 0 and Delta_n L >= 0).
 
@@ -322,7 +333,8 @@ def search(
     some unspent); ``theta``: the fixed start heading, None: search it too, in [-pi, pi];
     ``analysis``: a grid analysis whose worst cells seed the search; ``separation``: the
     smallest distance (m) between two reported counterexamples; ``value``: ``"reward"``
-    (Sec. 2.3) or ``"critic"`` (Figure 4).
+    (Sec. 2.3) or ``"critic"`` (Figure 4); ``conventions``: ``"strict"`` or ``"paper"``
+    (:mod:`lyapunav.analysis.classify`), for the rollouts and the counterexamples' trajectories.
     """
     runner = compiled(policy)
     check_actions(runner, scenario)
@@ -332,6 +344,7 @@ def search(
     low, high = _bounds(scenario, theta)
     evaluate = _Evaluator(runner, scenario, horizon, max_reward, batch=POPULATION * RUNS)
     evaluate.critic = value == "critic"
+    evaluate.conventions = conventions
     random_count = min(budget - POPULATION, max(POPULATION * RUNS, int(budget * RANDOM_SHARE)))
     pool = [evaluate(rng.uniform(low, high, size=(random_count, 3)))]
     seeds = [] if analysis is None else list(_seeds_from_grid(analysis, RUNS // 2))
@@ -353,7 +366,10 @@ def search(
         for i in picked
     ]
     best = int(np.argmax(merged["objective"]))
-    trajectories = simulate(policy, merged["starts"][picked], horizon, scenario) if picked else None
+    trajectories = None
+    if picked:
+        starts = merged["starts"][picked]
+        trajectories = simulate(policy, starts, horizon, scenario, freeze=freezes(conventions))
     return Falsification(
         counterexamples=counterexamples,
         evaluated=evaluate.evaluated,
@@ -368,6 +384,7 @@ def search(
             "max_reward": max_reward,
             "seed": seed,
             "value": value,
+            "conventions": conventions,
             "optimizer": "random starts + CMA-ES (pycma)",
             "seeded_from_grid": analysis is not None,
         },

@@ -6,6 +6,11 @@ Both are written atomically, the grids first; analysis.json records the sha256 o
 so that a pair of files that do not belong together is refused on loading. Loading never
 unpickles (``allow_pickle=False``) and checks shapes, types and the consistency of the files;
 any problem raises :class:`~lyapunav.errors.AnalysisError`, one line naming the file and the key.
+
+Files of format versions 1 and 2 predate the conventions, the ``reached`` grid and the outcome
+rule of :data:`~lyapunav.rollout.OUTCOME_RULE`: they load with the strict conventions (the only
+ones then) and the old rule (:data:`LEGACY_OUTCOME_RULE`) named in their parameters, ``reached``
+read off their outcomes (under the old rule, ``goal`` is exactly a pass within the goal radius).
 """
 
 from __future__ import annotations
@@ -20,22 +25,34 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from lyapunav.analysis.certificate import Certificate, RandomStartCheck
+from lyapunav.analysis.classify import CONVENTION_MEANINGS, CONVENTIONS, DEFAULT_CONVENTIONS
 from lyapunav.analysis.headings import SWEEP_ARRAYS, HeadingSweep
 from lyapunav.analysis.horizon import HorizonProfile
 from lyapunav.analysis.search import Falsification
 from lyapunav.analysis.zones import Zone
 from lyapunav.errors import AnalysisError, LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, read_document, read_marker, to_json
-from lyapunav.rollout import OUTCOMES
+from lyapunav.rollout import GOAL, OUTCOME_RULE, OUTCOMES
 from lyapunav.scenario import Scenario
 from lyapunav.trajectories import Trajectories
 from lyapunav.version import __version__
 
 FORMAT = "lyapunav-analysis"
 #: Version 2 added ``goal_step`` and the sections beyond the grid (headings, horizon_profile,
-#: certificate, counterexamples); version 1 files still load.
-FORMAT_VERSION = 2
-SUPPORTED_VERSIONS = (1, 2)
+#: certificate, counterexamples); version 3 the conventions, the outcome rule and ``reached``.
+#: Files of versions 1 and 2 still load (module docstring).
+FORMAT_VERSION = 3
+SUPPORTED_VERSIONS = (1, 2, 3)
+#: The outcome rule of the files of format versions 1-2: ``goal`` if the rollout came within the
+#: goal radius before it ended, even if it then collided or left; else how it ended.
+LEGACY_OUTCOME_RULE = "goal-first"
+#: What each outcome rule means, in the words results state it with.
+OUTCOME_RULES = {
+    OUTCOME_RULE: "collision or exit if the rollout ended so, even after passing the goal; else "
+    "goal if it came within the goal radius; else none",
+    LEGACY_OUTCOME_RULE: "goal if it came within the goal radius before it ended, even if it then "
+    "collided or left the area; else how it ended (analysis files of format versions 1-2)",
+}
 #: Key of analysis.json holding the sha256 of analysis.npz. An optional key of version 2 (older
 #: readers ignore it): files written before it load, checked by their statistics alone.
 GRIDS_SHA256 = "grids_sha256"
@@ -58,6 +75,8 @@ _GRID_DTYPES = {
     "termination": "i",
     "infeasible": "b",
 }
+#: The per-heading arrays of a heading sweep (``heading_<name>``), by the kind of their dtype.
+_SWEEP_DTYPES = {**_GRID_DTYPES, "goal_step": "i", "reached": "b"}
 
 
 class Saved(Protocol):
@@ -78,6 +97,7 @@ class Saved(Protocol):
     infeasible: np.ndarray
     elapsed_s: float
     goal_step: np.ndarray | None
+    reached: np.ndarray | None
     headings: HeadingSweep | None
     profile: HorizonProfile | None
     certificate: RandomStartCheck | None
@@ -108,6 +128,15 @@ class Saved(Protocol):
     def max_reward(self) -> float: ...
 
     @property
+    def conventions(self) -> str: ...
+
+    @property
+    def outcome_rule(self) -> str: ...
+
+    @property
+    def reached_goal(self) -> np.ndarray | None: ...
+
+    @property
     def statistics(self) -> dict[str, Any]: ...
 
     @property
@@ -128,6 +157,8 @@ def analysis_arrays(result: Saved) -> dict[str, np.ndarray]:
     arrays = {name: getattr(result, name) for name in _WRITTEN_GRIDS}
     if result.goal_step is not None:
         arrays["goal_step"] = result.goal_step
+    if result.reached_goal is not None:
+        arrays["reached"] = result.reached_goal
     for section in (result.headings, result.profile, result.certificate):
         if section is not None:
             arrays.update(section.arrays())
@@ -152,6 +183,14 @@ def analysis_document(result: Saved) -> dict[str, Any]:
         "format_version": FORMAT_VERSION,
         "equation": "L = MaxReward - value(s0) > 0, Delta_n L = value(s0) - value(s_n) < 0",
         "parameters": result.parameters,
+        "conventions": {
+            "name": result.conventions,
+            "meaning": CONVENTION_MEANINGS[result.conventions],
+        },
+        "outcome_rule": {
+            "name": result.outcome_rule,
+            "meaning": OUTCOME_RULES[result.outcome_rule],
+        },
         "grid": {"nx": int(result.x.size), "ny": int(result.y.size), "indexing": "[iy, ix]"},
         "verdict": result.verdict,
         "stable": result.stable,
@@ -214,12 +253,12 @@ def read_analysis(folder: str | Path, build: type[Analysis]) -> Analysis:
         scenario = Scenario.from_dict(document["scenario"], source=f"{json_path}: scenario")
     except (LyapunavError, TypeError) as exc:
         raise AnalysisError(located(json_path, "scenario", f"invalid ({exc})")) from None
-    parameters = _require(document, json_path, "parameters", dict)
-    _require(parameters, json_path, "max_reward", float | int, "parameters.")
+    parameters = _parameters(document, json_path)
     shape = (arrays["y"].size, arrays["x"].size)
     goal_step = arrays.get("goal_step")
     if goal_step is not None:
         _check_array(grids_path, "goal_step", goal_step, shape, "i")
+    reached = _reached(document, arrays, grids_path, shape)
     result = build(
         scenario=scenario,
         parameters=parameters,
@@ -235,10 +274,39 @@ def read_analysis(folder: str | Path, build: type[Analysis]) -> Analysis:
         infeasible=arrays["infeasible"],
         elapsed_s=float(document.get("elapsed_s") or 0.0),
         goal_step=goal_step,
+        reached=reached,
     )
     _check_consistent(result, document, json_path)
     sections = _load_sections(result, document, arrays, json_path, grids_path)
     return dataclasses.replace(result, **sections) if sections else result
+
+
+def _legacy(document: dict[str, Any]) -> bool:
+    """Whether the file predates the conventions and the outcome rule (versions 1-2)."""
+    return document["format_version"] < 3
+
+
+def _parameters(document: dict[str, Any], json_path: Path) -> dict[str, Any]:
+    """The parameters of the file; those of versions 1-2 with the strict conventions and the
+    old outcome rule named (module docstring)."""
+    parameters = _require(document, json_path, "parameters", dict)
+    _require(parameters, json_path, "max_reward", float | int, "parameters.")
+    if _legacy(document):
+        legacy = {"conventions": DEFAULT_CONVENTIONS, "outcome_rule": LEGACY_OUTCOME_RULE}
+        return {**parameters, **legacy}
+    for key, known in (("conventions", CONVENTIONS), ("outcome_rule", tuple(OUTCOME_RULES))):
+        if parameters.get(key) not in known:
+            problem = f"must be one of {', '.join(known)}, got {parameters.get(key)!r}"
+            raise AnalysisError(located(json_path, f"parameters.{key}", problem))
+    return parameters
+
+
+def _reached(document: dict, arrays: dict, grids_path: Path, shape: tuple) -> np.ndarray:
+    """The ``reached`` grid; for versions 1-2 the starts whose outcome is goal (old rule)."""
+    if _legacy(document):
+        return arrays["outcome"] == GOAL
+    _check_array(grids_path, "reached", arrays.get("reached"), shape, "b")
+    return arrays["reached"]
 
 
 def _check_array(path: Path, name: str, array: Any, shape: tuple, kind: str) -> None:
@@ -280,12 +348,19 @@ def _load_sweep(
     swept = (theta.size, *result.infeasible.shape)
     values = {}
     for name in SWEEP_ARRAYS:
-        kind = _GRID_DTYPES.get(name, "i")
+        if name == "reached" and _legacy(document):
+            values[name] = values["outcome"] == GOAL
+            continue
+        kind = _SWEEP_DTYPES[name]
         expected = (*swept, 3) if name == "final_state" else swept
         _check_array(grids_path, f"heading_{name}", arrays.get(f"heading_{name}"), expected, kind)
         values[name] = arrays[f"heading_{name}"]
     sweep = HeadingSweep(
-        theta=theta, infeasible=result.infeasible, max_reward=result.max_reward, **values
+        theta=theta,
+        infeasible=result.infeasible,
+        max_reward=result.max_reward,
+        conventions=result.conventions,
+        **values,
     )
     if not np.array_equal(sweep.composite()["value_end"], result.value_end, equal_nan=True):
         problem = "the grids are not the worst case of the heading sweep"
@@ -414,7 +489,8 @@ def _read_grids(grids_path: Path, digest: str | None) -> dict[str, np.ndarray]:
 
 def _check_consistent(result: Saved, document: dict, json_path: Path) -> None:
     statistics = document["statistics"]
-    for key in ("starts", "counted", "violating", "peak", "infeasible"):
+    keys = ("starts", "counted", "violating", "peak", "infeasible")
+    for key in keys if _legacy(document) else (*keys, "reached"):
         if statistics.get(key) != result.statistics[key]:
             problem = (
                 f"{statistics.get(key)!r} does not match the grids of {GRIDS_NAME} "
@@ -430,6 +506,8 @@ __all__ = [
     "FORMAT_VERSION",
     "GRIDS_NAME",
     "JSON_NAME",
+    "LEGACY_OUTCOME_RULE",
+    "OUTCOME_RULES",
     "SUPPORTED_VERSIONS",
     "analysis_arrays",
     "analysis_document",
