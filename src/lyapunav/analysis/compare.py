@@ -3,7 +3,9 @@
 Each agent's :class:`~lyapunav.analysis.result.LyapunovAnalysis` gives one row of the comparison
 (:mod:`lyapunav.analysis.rows`): the verdict of Eq. 19, where the Lyapunov function fails to
 decrease (count, area, zones, the worst start), the extremes the paper quotes (max L, min
-Delta L), and the navigation outcome of every feasible start. The conclusion
+Delta L), and the navigation outcome of every feasible start, with the share that passed within
+the goal radius. The analyses must share their parameters, conventions (``strict`` or ``paper``,
+:mod:`lyapunav.analysis.classify`) and outcome rule, which the table states. The conclusion
 (:mod:`lyapunav.analysis.conclusion`) says in words which agent is stable, which meets the
 navigation objectives, and which zones need more training, as Sec. 3.3 does for agents K and J.
 
@@ -39,6 +41,7 @@ from lyapunav.analysis.store import JSON_NAME
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, to_json
 from lyapunav.policies import load_policy
+from lyapunav.rollout import OUTCOME_RULE
 from lyapunav.scenario import Scenario
 
 FORMAT = "lyapunav-comparison"
@@ -102,7 +105,8 @@ class Comparison:
 def compare_analyses(
     analyses: Sequence[LyapunovAnalysis], names: Sequence[str] | None = None
 ) -> Comparison:
-    """Compare analyses made on the same scenario, grid and horizon."""
+    """Compare analyses made on the same scenario, grid, horizon and conventions (a mismatch
+    raises :class:`~lyapunav.errors.LyapunavError` naming it)."""
     if not analyses:
         raise LyapunavError("compare needs at least one agent or analysis")
     names = list(names) if names is not None else [f"agent {i + 1}" for i in range(len(analyses))]
@@ -112,6 +116,8 @@ def compare_analyses(
         _check_comparable(reference, names[0], result, name)
     keys = ("grid_step", "horizon", "theta0", "value", "max_reward")
     parameters = {key: reference.parameters[key] for key in keys}
+    parameters["conventions"] = reference.conventions
+    parameters["outcome_rule"] = reference.outcome_rule
     if reference.parameters.get("headings") is not None:
         parameters["headings"] = reference.parameters["headings"]
     return Comparison(
@@ -142,8 +148,17 @@ def _check_comparable(a: LyapunovAnalysis, a_name: str, b: LyapunovAnalysis, b_n
     for key in ("grid_step", "horizon", "theta0", "value", "max_reward", "headings"):
         if a.parameters.get(key) != b.parameters.get(key):
             raise LyapunavError(
-                f"{b_name}: parameter '{key}' is {b.parameters[key]!r} but {a_name} has "
-                f"{a.parameters[key]!r}: compare analyses made with the same parameters"
+                f"{b_name}: parameter '{key}' is {b.parameters.get(key)!r} but {a_name} has "
+                f"{a.parameters.get(key)!r}: compare analyses made with the same parameters"
+            )
+    for key, why in (
+        ("conventions", "analyze them under the same conventions"),
+        ("outcome_rule", "analyze them again with this version"),
+    ):
+        if getattr(a, key) != getattr(b, key):
+            raise LyapunavError(
+                f"{b_name}: its {key.replace('_', ' ')} is {getattr(b, key)!r} but {a_name}'s is "
+                f"{getattr(a, key)!r}: their verdicts and outcomes do not compare; {why}"
             )
     if a.scenario.to_dict() != b.scenario.to_dict():
         raise LyapunavError(
@@ -188,7 +203,7 @@ def compare(
     """Compare agents or analyses (objects or folders); agents are analyzed first.
 
     ``scenario`` and the options go to :func:`lyapunav.analyze`: ``analyze_options`` as
-    keywords (grid_step, horizon, theta0, value, ...) or ``options``, an
+    keywords (grid_step, horizon, theta0, value, conventions, ...) or ``options``, an
     :class:`~lyapunav.analysis.options.AnalysisOptions`, checked once for all the agents.
     Returns the :class:`Comparison` and the analyses, in the order given.
     """
@@ -218,6 +233,7 @@ def _unique(names: list[str]) -> list[str]:
 
 TABLE_COLUMNS = [
     ("verdict", lambda r: r.verdict),
+    ("conventions", lambda r: r.conventions),
     ("counted starts", lambda r: f"{r.counted:,}"),
     ("Delta L < 0", lambda r: as_percent(r.decreasing_share)),
     ("violating starts", lambda r: f"{r.violations:,}"),
@@ -231,6 +247,7 @@ TABLE_COLUMNS = [
     ("exit", lambda r: as_percent(r.outcomes["exit"])),
     ("collision", lambda r: as_percent(r.outcomes["collision"])),
     ("none (still running)", lambda r: as_percent(r.outcomes["none"])),
+    ("passed the goal radius", lambda r: as_percent(r.reached)),
     ("mean steps to goal", lambda r: as_number(r.mean_steps_to_goal, 1)),
 ]
 
@@ -267,6 +284,7 @@ def _found(row: AgentRow) -> str:
 
 #: Rows beyond the grid: (label, cell, whether the row has the section).
 BEYOND_COLUMNS = [
+    ("outcome rule", lambda r: r.outcome_rule, lambda r: r.outcome_rule != OUTCOME_RULE),
     ("violating share (certificate)", _bound, lambda r: r.certificate_bound is not None),
     (
         "start headings",

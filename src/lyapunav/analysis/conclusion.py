@@ -1,6 +1,7 @@
 """The comparison in words, in the spirit of Sec. 3.3 for agents K and J: which agent is stable,
 which meets the navigation objectives, and which zones need more training (the largest, named by
-where they lie in the area).
+where they lie in the area). The verdicts are under the analyses' conventions, which the words
+name (``strict`` or ``paper``, :mod:`lyapunav.analysis.classify`).
 """
 
 from __future__ import annotations
@@ -41,8 +42,9 @@ def _stability_sentence(row: AgentRow, area: tuple[float, float, float, float]) 
     if row.stable:
         return (
             f"{row.name} is stable: the Lyapunov function decreases within n = {row.horizon} "
-            f"steps from every one of its {row.counted:,} counted starts{headings} (max L = "
-            f"{as_number(row.max_lyapunov)}, min Delta L = {as_number(row.min_increment)})."
+            f"steps from every one of its {row.counted:,} counted starts{headings} under the "
+            f"{row.conventions} conventions (max L = {as_number(row.max_lyapunov)}, min Delta L = "
+            f"{as_number(row.min_increment)})."
         )
     zones = sorted(row.zone_list, key=lambda zone: -zone.cells)[:ZONES_IN_WORDS]
     places = "; ".join(
@@ -52,7 +54,8 @@ def _stability_sentence(row: AgentRow, area: tuple[float, float, float, float]) 
     )
     share = 1 - (row.decreasing_share or 0.0)
     return (
-        f"{row.name} is not stable: Delta L >= 0 from {row.violations:,} of its "
+        f"{row.name} is not stable under the {row.conventions} conventions: Delta L >= 0 from "
+        f"{row.violations:,} of its "
         f"{row.counted:,} counted starts ({as_percent(share)}, {row.violating_area_m2:.2f} m² in "
         f"{row.zones} zone{'s' if row.zones != 1 else ''}); the worst, Delta L = "
         f"{as_number(row.worst_increment)} at {as_point(row.worst_at)}. The zones that need more "
@@ -66,12 +69,16 @@ def _more(count: int) -> str:
 
 def _navigation_sentence(row: AgentRow) -> str:
     verdict = "meets" if row.navigates else "does not meet"
+    passed = ""
+    if row.reached is not None:
+        passed = f" (it passes within the goal radius from {as_percent(row.reached)})"
     return (
         f"{row.name} reaches the goal from {as_percent(row.outcomes['goal'])} of the feasible "
         f"starts, exits from {as_percent(row.outcomes['exit'])}, collides from "
         f"{as_percent(row.outcomes['collision'])} and is still running after n = {row.horizon} "
-        f"steps from {as_percent(row.outcomes['none'])}: it {verdict} the navigation objectives "
-        f"(goal or exit without collision from at least {as_percent(NAVIGATION_THRESHOLD)})."
+        f"steps from {as_percent(row.outcomes['none'])}{passed}: it {verdict} the navigation "
+        f"objectives (goal or exit, without a collision, as the outcome of at least "
+        f"{as_percent(NAVIGATION_THRESHOLD)} of the feasible starts)."
     )
 
 

@@ -1,10 +1,12 @@
 """One agent's row of the comparison (Sec. 3.3): its values, from its analysis, and how they read.
 
 **Decision (navigation objectives).** The paper's objectives are to avoid the obstacles and to
-reach the target or leave the area (Sec. 2.2). An agent *meets the navigation objectives* when it
-reaches the goal or exits without collision from at least ``NAVIGATION_THRESHOLD`` (90%) of the
-feasible starts. With a heading sweep, the navigation shares and the mean steps to goal are over
-every (position, heading) start.
+reach the target or leave the area (Sec. 2.2). An agent *meets the navigation objectives* when
+``goal`` or ``exit`` is the outcome of at least ``NAVIGATION_THRESHOLD`` (90%) of the feasible
+starts (SPEC.md); the outcomes say how each rollout ended, so a start that passes the goal and
+then collides counts as a collision. With a heading sweep, the navigation shares, the share that
+passed within the goal radius (``reached``) and the mean steps to goal are over every (position,
+heading) start.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from typing import Any
 
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.zones import Zone
-from lyapunav.rollout import OUTCOMES
+from lyapunav.rollout import OUTCOME_RULE, OUTCOMES
 
-#: Share of feasible starts that must reach the goal or exit without collision.
+#: Share of feasible starts whose outcome must be goal or exit (the navigation objectives).
 NAVIGATION_THRESHOLD = 0.9
 
 
@@ -41,6 +43,9 @@ class AgentRow:
     outcomes: dict[str, float]  # share of the feasible starts, per outcome
     mean_steps_to_goal: float | None
     horizon: int
+    conventions: str = "strict"
+    outcome_rule: str = OUTCOME_RULE
+    reached: float | None = None  # share of the feasible starts that passed the goal radius
     zone_list: list[Zone] = field(default_factory=list, repr=False)
     # beyond the grid (None where the analysis lacks the section)
     certificate_bound: float | None = None
@@ -63,7 +68,7 @@ class AgentRow:
 
     @property
     def navigation_share(self) -> float:
-        """Share of feasible starts that reach the goal or exit without collision."""
+        """Share of feasible starts whose outcome is goal or exit (how the rollout ended)."""
         return self.outcomes.get("goal", 0.0) + self.outcomes.get("exit", 0.0)
 
     @property
@@ -92,6 +97,7 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
     if headings is not None:
         feasible_outcomes = headings.outcomes()
     feasible = int(sum(feasible_outcomes.values()))
+    reached = result.reached_count()
     zones = result.zones
     worst = zones[0] if zones else None
     return AgentRow(
@@ -113,6 +119,9 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
         },
         mean_steps_to_goal=result.mean_steps_to_goal(),
         horizon=int(result.parameters["horizon"]),
+        conventions=result.conventions,
+        outcome_rule=result.outcome_rule,
+        reached=reached / feasible if reached is not None and feasible else None,
         zone_list=list(zones),
         **_beyond(result),
     )

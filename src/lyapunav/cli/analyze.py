@@ -11,11 +11,12 @@ from rich.console import Console
 from rich.table import Table
 
 from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.classify import CONVENTION_MEANINGS, freezes
 from lyapunav.analysis.headings import parse_headings
 from lyapunav.analysis.options import AnalysisOptions, OptionError
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.search import Falsification
-from lyapunav.analysis.store import is_analysis_folder
+from lyapunav.analysis.store import OUTCOME_RULES, is_analysis_folder
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
 from lyapunav.errors import AnalysisError
 from lyapunav.files import check_output_folder, replaced_folder
@@ -29,6 +30,15 @@ from lyapunav.plots import (
 from lyapunav.trajectories import Trajectories, checked_steps, simulate, trajectory_starts
 
 console = Console()
+
+ConventionsOption = Annotated[
+    str,
+    typer.Option(
+        "--conventions",
+        help="strict (a terminated rollout stays where it ended; infeasible starts apart) or "
+        "paper (Figure 4 literally: all n steps whatever happens; infeasible starts counted).",
+    ),
+]
 
 StartOption = Annotated[
     list[str] | None,
@@ -88,10 +98,13 @@ def summary_table(result: LyapunovAnalysis) -> Table:
         f"n = {parameters['horizon']} steps, {parameters['value']}, "
         f"MaxReward = {parameters['max_reward']:g}",
     )
+    table.add_row("conventions", f"{result.conventions}: {CONVENTION_MEANINGS[result.conventions]}")
+    table.add_row("outcome rule", f"{result.outcome_rule}: {OUTCOME_RULES[result.outcome_rule]}")
+    counted_infeasible = " (counted)" if result.conventions == "paper" else ""
     table.add_row(
         "starts",
         f"{statistics['counted']} counted, {statistics['peak']} in the target peak (L <= 0), "
-        f"{statistics['infeasible']} infeasible",
+        f"{statistics['infeasible']} infeasible{counted_infeasible}",
     )
     fraction = statistics["violating_fraction"]
     table.add_row(
@@ -106,6 +119,13 @@ def summary_table(result: LyapunovAnalysis) -> Table:
     table.add_row("min Delta L", _value(statistics["lyapunov_increment"]["min"]))
     outcomes = statistics["outcomes"]
     table.add_row("outcomes (counted)", ", ".join(f"{k} {v}" for k, v in outcomes.items()))
+    if statistics.get("reached") is not None:
+        share = statistics["reached_share_of_feasible"]
+        table.add_row(
+            "passed the goal radius",
+            f"{statistics['reached']}"
+            + (f" ({100 * share:.2f}% of feasible)" if share is not None else ""),
+        )
     if statistics.get("mean_steps_to_goal") is not None:
         table.add_row("mean steps to goal", f"{statistics['mean_steps_to_goal']:.1f}")
     for label, text in beyond_rows(result):
@@ -228,6 +248,7 @@ def analyze_command(
     max_reward: Annotated[
         float | None, typer.Option(help="MaxReward of Eq. 19 (default: the scenario's).")
     ] = None,
+    conventions: ConventionsOption = "strict",
     start: Annotated[
         list[str] | None,
         typer.Option(
@@ -285,6 +306,7 @@ def analyze_command(
         theta0=theta0,
         value=value,
         max_reward=max_reward,
+        conventions=conventions,
         chunk_size=chunk_size,
         progress=True,
         horizon_profile=horizon_profile,
@@ -298,6 +320,7 @@ def analyze_command(
         starts or trajectory_starts(result.scenario, options.theta0),
         options.horizon,
         result.scenario,
+        freeze=freezes(options.conventions),
     )
     with replaced_folder(out, is_analysis_folder, AnalysisError, OUT_PROBLEM) as folder:
         result.save(folder)
@@ -393,6 +416,10 @@ ANALYZE_HELP = (
     "Writes OUT/analysis.json, OUT/analysis.npz and the figures (Figures 8-19 and the outcome "
     "map) and prints the verdict: stable when every counted start has L > 0 and Delta L < 0. "
     "OUT must be new, empty or an earlier analysis, which is then replaced whole.\n\n"
+    "--conventions strict (the default) keeps a rollout that collides or leaves the area where "
+    "it ended and leaves the infeasible starts out of the verdict; --conventions paper follows "
+    "Figure 4 literally (all n steps whatever happens, infeasible starts counted), as the "
+    "paper's tables imply.\n\n"
     "Beyond the grid: --headings sweeps the start heading (one compiled run; the verdict is then "
     "over all headings), --horizon-profile gives Eq. 19 at every n up to the horizon, "
     "--random-starts N gives a Clopper-Pearson bound on the violating share of the feasible "

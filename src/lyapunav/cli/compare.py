@@ -12,6 +12,7 @@ from rich.table import Table
 from lyapunav.analysis.compare import Comparison, checked_names, compare
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.result import LyapunovAnalysis
+from lyapunav.cli.analyze import ConventionsOption
 from lyapunav.errors import LyapunavError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import save_figure
@@ -24,8 +25,10 @@ console = Console()
 
 
 def comparison_table(comparison: Comparison) -> Table:
-    """The comparison as a rich table: one column per agent."""
-    table = Table(title=f"Comparison on scenario '{comparison.scenario_name}'")
+    """The comparison as a rich table: one column per agent, under the conventions it names."""
+    conventions = comparison.parameters.get("conventions", "strict")
+    title = f"Comparison on scenario '{comparison.scenario_name}' ({conventions} conventions)"
+    table = Table(title=title)
     table.add_column("quantity", style="bold")
     for row in comparison.rows:
         table.add_column(row.name, justify="right")
@@ -106,15 +109,23 @@ def compare_command(
     horizon: Annotated[int, typer.Option(help="n of Eq. 19 for the agents analyzed.")] = 200,
     theta0: Annotated[float, typer.Option(help="Start heading, rad.")] = 0.0,
     value: Annotated[str, typer.Option(help="reward or critic.")] = "reward",
+    conventions: ConventionsOption = "strict",
     report: Annotated[
         bool, typer.Option("--report/--no-report", help="Also write report.html and report.md.")
     ] = False,
 ) -> None:
-    """Compare agents on stability (Eq. 19) and on the navigation objectives (Sec. 3.3)."""
+    """Compare agents on stability (Eq. 19) and on the navigation objectives (Sec. 3.3), under
+    one set of conventions (agents are analyzed under --conventions; a mix is refused)."""
 
     if name is not None:
         checked_names(name, len(items), "--name")
-    options = AnalysisOptions(grid_step=grid_step, horizon=horizon, theta0=theta0, value=value)
+    options = AnalysisOptions(
+        grid_step=grid_step,
+        horizon=horizon,
+        theta0=theta0,
+        value=value,
+        conventions=conventions,
+    )
     if out is not None:
         check_output_folder(out, _earlier_comparison, LyapunavError, OUT_PROBLEM)
     chosen = Scenario.resolve(scenario) if scenario is not None else None

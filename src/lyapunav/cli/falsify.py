@@ -11,7 +11,7 @@ from rich.console import Console
 
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.falsify import falsify
-from lyapunav.cli.analyze import analysis_options, counterexample_table
+from lyapunav.cli.analyze import ConventionsOption, analysis_options, counterexample_table
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
 from lyapunav.files import atomic_write, to_json
 from lyapunav.plots import save_figure
@@ -40,6 +40,7 @@ def falsify_command(
     value: Annotated[
         str, typer.Option(help="reward (Sec. 2.3) or critic (Q(s, pi(s)), Figure 4).")
     ] = "reward",
+    conventions: ConventionsOption = "strict",
     seed: Annotated[int, typer.Option(help="Seed of the random search.")] = 0,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Folder for falsify.json and figures.")
@@ -58,6 +59,7 @@ def falsify_command(
         theta0=0.0 if theta0 is None else theta0,
         search_headings=theta0 is None,
         value=value,
+        conventions=conventions,
         seed=seed,
         counterexamples=budget,
         **grid,
