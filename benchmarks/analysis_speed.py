@@ -31,10 +31,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from lyapunav import Scenario, analyze, dynamics
-from lyapunav.analysis.evaluate import _evaluate
-from lyapunav.analysis.grid import grid_starts, start_grid
+from lyapunav.analysis.evaluate import _evaluate, float32_below
+from lyapunav.analysis.grid import grid_positions, grid_starts, start_grid
 from lyapunav.env.navigation import NavigationEnv
 from lyapunav.policies import MLPPolicy
+from lyapunav.rollout import start_terminations
 
 HORIZON = 200
 
@@ -132,13 +133,22 @@ def main() -> None:
     x, y = start_grid(scenario, 0.1)
     starts = grid_starts(x, y, 0.0)
     device_starts = jnp.asarray(starts)
+    positions = grid_positions(x, y)
+    start_termination = jnp.asarray(start_terminations(scenario, positions))
+    exact_value = jnp.asarray(float32_below(dynamics.start_reward(scenario, positions)))
     bare = bare_rollout(scenario, policy.actor_apply)
     kwargs = {"scenario": scenario, "actor_apply": policy.actor_apply, "critic_apply": None}
 
     functions = {
         "bare actor + motion": lambda: bare(policy.actor_params, device_starts),
         "analysis, compiled part": lambda: _evaluate(
-            policy.actor_params, (), device_starts, **kwargs, horizon=HORIZON
+            policy.actor_params,
+            (),
+            device_starts,
+            start_termination,
+            exact_value,
+            **kwargs,
+            horizon=HORIZON,
         ),
         "analyze(), end to end": lambda: analyze(policy, scenario, 0.1, HORIZON).statistics,
     }

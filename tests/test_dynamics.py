@@ -129,3 +129,91 @@ def test_no_obstacles_means_no_obstacle_term(open_field):
     assert float(obstacle_term[0]) == 0.0
     assert float(target_term[0]) == pytest.approx(5 / 242, rel=1e-6)
     assert not bool(dynamics.collided(open_field, np.array([0.0, 0.0])))
+
+
+# -- the action wrapped before Eq. 8 (SPEC.md, Decision) --------------------------------------
+
+PI32 = np.float32(np.pi)
+
+
+def test_a_saturated_actor_at_plus_and_minus_pi_gives_one_heading():
+    # the actor's pi * tanh(.) saturates at float32(pi), slightly above pi: its sine is -8.7e-8,
+    # and float32 atan2 alone would put the direction at -pi
+    saturated = np.float32(PI32 * np.tanh(np.float32(30.0)))
+    assert saturated == PI32 and float(saturated) > math.pi
+    state = np.array([6.0, 6.0, 0.4], np.float32)
+    plus = np.asarray(dynamics.step(PAPER, state, saturated))
+    minus = np.asarray(dynamics.step(PAPER, state, -saturated))
+    np.testing.assert_array_equal(plus, minus)
+    fd = 1 / (1 + math.exp(-0.1 * math.hypot(6, 6)))
+    assert plus[2] == pytest.approx(fd * math.pi, rel=1e-6)  # +pi, not -pi
+    # the heading observed next does not flip sign between nearly equal saturated actions
+    below = np.asarray(dynamics.step(PAPER, state, np.nextafter(PI32, np.float32(0))))
+    assert below[2] > 0 and plus[2] > 0 and plus[2] >= below[2]
+    observed = np.asarray(dynamics.observe(PAPER, np.stack([plus, minus, below])))[:, 2]
+    assert (observed > 0).all()
+
+
+def test_the_wrapped_action_keeps_every_action_inside_bit_for_bit():
+    inside = np.random.default_rng(3).uniform(-math.pi, math.pi, 1000).astype(np.float32)
+    inside = inside[(inside > -PI32) & (inside < PI32)]
+    np.testing.assert_array_equal(np.asarray(dynamics.wrapped_action(inside)), inside)
+    ends = np.asarray(dynamics.wrapped_action(np.array([PI32, -PI32], np.float32)))
+    np.testing.assert_array_equal(ends, [PI32, PI32])
+    # outside [-pi, pi]: the same direction, within (-pi, pi]
+    outside = np.array([4.0, -4.0, 10.0, 3 * math.pi], np.float32)
+    wrapped = np.asarray(dynamics.wrapped_action(outside), np.float64)
+    assert ((wrapped > -math.pi) & (wrapped <= math.pi + 1e-6)).all()
+    np.testing.assert_allclose(np.cos(wrapped), np.cos(outside.astype(np.float64)), atol=1e-5)
+    np.testing.assert_allclose(np.sin(wrapped), np.sin(outside.astype(np.float64)), atol=1e-5)
+
+
+# -- the exact classification of starts (SPEC.md) ---------------------------------------------
+
+#: The 3-4-5 starts around the block centred at (9, 7) (points 8.5..9.5 x 6.5..7.5): 0.5 m
+#: exactly from a corner point, (0.3, 0.4) or (0.4, 0.3) away from it, outwards.
+CORNER_STARTS = [
+    (corner_x + sx * dx, corner_y + sy * dy)
+    for corner_x, sx in ((8.5, -1), (9.5, 1))
+    for corner_y, sy in ((6.5, -1), (7.5, 1))
+    for dx, dy in ((0.3, 0.4), (0.4, 0.3))
+]
+
+
+def test_starts_exactly_at_the_collision_distance_are_not_in_collision():
+    starts = np.round(np.array(CORNER_STARTS), 10)
+    assert (8.1, 6.2) in [tuple(start) for start in starts.tolist()]
+    assert not dynamics.start_collided(PAPER, starts).any()
+    np.testing.assert_allclose(dynamics.start_obstacle_distance(PAPER, starts), 0.5, atol=1e-12)
+    # float32 reads (8.1, 6.2) a hair inside (0.49999982 m): why the start classes are exact
+    assert bool(dynamics.collided(PAPER, np.array([8.1, 6.2])))
+    # a start 0.1 m closer is in collision; one at 0.5 m + 1e-6 is not
+    closer = np.array([[8.1, 6.3], [8.2, 6.2], [8.5 - 0.4, 6.5 - 0.3 + 1e-6]])
+    assert dynamics.start_collided(PAPER, closer).tolist() == [True, True, True]
+    assert not dynamics.start_collided(PAPER, np.array([[8.5 - 0.4 - 1e-6, 6.2]])).any()
+
+
+def test_starts_exactly_on_the_area_edge_are_inside():
+    # 0.1 * 3 * 140 / 3 and 0.1 added 140 times: float64 lands a hair off the edge 14
+    beyond_edge, short_of_edge = 0.1 * 3 * 140 / 3, sum([0.1] * 140)
+    assert beyond_edge > 14.0 > short_of_edge
+    edge = np.array([[14.0, 12.0], [beyond_edge, 12.0], [12.0, 14.0], [13.0, 0.0], [0.0, 7.0]])
+    assert not dynamics.start_outside(PAPER, edge).any()
+    beyond = np.array([[14.0 + 1e-6, 12.0], [12.0, -1e-6], [-0.05, 7.0], [13.0, 14.1]])
+    assert dynamics.start_outside(PAPER, beyond).all()
+    # on the edge but on an obstacle point: in collision, so infeasible
+    assert dynamics.start_infeasible(PAPER, np.array([[0.0, 0.0], [14.0, 12.0]])).tolist() == [
+        True,
+        False,
+    ]
+
+
+def test_the_exact_reward_of_starts():
+    # (0, 0): an obstacle point, 288 m^2 from the target: 5 / 288 exactly (L = 100 - 5/288)
+    xy = np.array([[0.0, 0.0], [12.0, 11.0], [7.0, 7.0]])
+    np.testing.assert_allclose(
+        dynamics.start_reward(PAPER, xy), [5 / 288, 5.75, 0.4375], rtol=1e-14, atol=0
+    )
+    np.testing.assert_allclose(
+        dynamics.start_reward(PAPER, xy), np.asarray(dynamics.reward(PAPER, xy)), rtol=1e-6
+    )

@@ -13,7 +13,15 @@ from helpers import paper_data
 from lyapunav import Scenario, dynamics, simulate
 from lyapunav.env.navigation import NavigationFunctional
 from lyapunav.policies import MLPPolicy, SteerToTarget
-from lyapunav.rollout import COLLISION, EXIT, NONE, closed_loop
+from lyapunav.rollout import (
+    COLLISION,
+    EXIT,
+    GOAL,
+    NONE,
+    closed_loop,
+    outcome_codes,
+    start_terminations,
+)
 
 
 class Constant:
@@ -80,9 +88,69 @@ def test_goal_counts_only_states_before_the_rollout_ended():
     through = simulate(Constant(-math.pi / 4), [13.95, 7.55, 0.0], 5, field)
     assert through.outcome.tolist() == ["exit"] and through.end_step.tolist() == [1]
     assert float(dynamics.target_distance(field, through.final_states[0])) < field.goal_radius
-    # A state inside the radius while still running counts, whatever ends the rollout after.
+    # A state inside the radius while still running is a pass (reached_goal); the outcome is how
+    # the rollout ended, the exit (SPEC.md).
     inside = simulate(Constant(0.0), [13.3, 7.0, 0.0], 20, field)
-    assert inside.outcome.tolist() == ["goal"] and inside.termination.tolist() == [EXIT]
+    assert inside.outcome.tolist() == ["exit"] and inside.termination.tolist() == [EXIT]
+    assert inside.reached_goal.tolist() == [True] and 0 <= inside.goal_step[0] < inside.end_step[0]
+
+
+def _post_behind_the_target() -> Scenario:
+    """An open field with one obstacle point 1.2 m beyond the target (12, 12), along y = 12."""
+    data = paper_data()
+    data["obstacles"] = {"points": [[13.2, 12.0]], "segment": [], "rectangle": []}
+    return Scenario.from_dict(data, source="post")
+
+
+def test_a_start_that_passes_the_goal_and_then_collides_is_a_collision():
+    field = _post_behind_the_target()
+    # heading 0 from (11, 12): within the goal radius from x = 11.5 (step 5), into the post's
+    # collision distance after x = 12.7 (step 18 at the latest)
+    through = simulate(Constant(0.0), [11.0, 12.0, 0.0], 40, field)
+    assert through.outcome.tolist() == ["collision"]
+    assert through.termination.tolist() == [COLLISION] and through.reached_goal.tolist() == [True]
+    assert through.goal_step[0] in (5, 6) and through.end_step[0] in (17, 18)
+    distance = np.asarray(dynamics.target_distance(field, through.states[0, :, :2]))
+    assert distance[through.goal_step[0]] <= field.goal_radius
+    # the same without freezing: the outcome is still the first collision
+    running_on = simulate(Constant(0.0), [11.0, 12.0, 0.0], 40, field, freeze=False)
+    assert running_on.outcome.tolist() == ["collision"]
+    assert running_on.end_step.tolist() == through.end_step.tolist()
+    assert running_on.reached_goal.tolist() == [True]
+
+
+def test_the_outcome_rule():
+    termination = np.array([NONE, NONE, EXIT, EXIT, COLLISION, COLLISION])
+    reached = np.array([False, True, False, True, False, True])
+    codes = outcome_codes(termination, reached)
+    assert codes.tolist() == [NONE, GOAL, EXIT, EXIT, COLLISION, COLLISION]
+
+
+def test_without_freezing_the_closed_loop_runs_all_n_steps(open_field, paper):
+    leaving = simulate(Constant(0.0), [[13.05, 12.0, 0.0]], 30, open_field, freeze=False)
+    assert leaving.outcome.tolist() == ["exit"] and leaving.end_step.tolist() == [10]
+    np.testing.assert_allclose(leaving.states[0, :, 0], 13.05 + 0.1 * np.arange(31), atol=1e-4)
+    # an infeasible start ends at step 0 (its outcome) and still moves all n steps
+    stuck = simulate(Constant(0.0), [[0.0, 0.0, 0.0]], 10, paper, freeze=False)
+    assert stuck.outcome.tolist() == ["collision"] and stuck.end_step.tolist() == [0]
+    np.testing.assert_allclose(stuck.final_states[0, :2], [1.0, 0.0], atol=1e-5)
+    frozen = simulate(Constant(0.0), [[0.0, 0.0, 0.0]], 10, paper)
+    np.testing.assert_array_equal(frozen.final_states[0, :2], [0.0, 0.0])
+
+
+def test_a_start_exactly_at_the_collision_distance_runs(paper):
+    """(8.1, 6.2) is 0.5 m from the block corner (8.5, 6.5): feasible (SPEC.md), though float32
+    reads it 0.49999982 m away. It runs from step 0, and steering at the target takes it into
+    the block at its first step: its outcome is a collision at step 1."""
+    start = np.array([[8.1, 6.2, 0.0]])
+    assert start_terminations(paper, start).tolist() == [NONE]
+    result = simulate(SteerToTarget(paper), start, 20, paper)
+    assert result.outcome.tolist() == ["collision"] and result.end_step.tolist() == [1]
+    assert float(dynamics.obstacle_distance(paper, result.final_states[0])) < 0.5
+    # without the exact classification, float32 would end it at step 0
+    policy = SteerToTarget(paper)
+    summary = closed_loop(paper, policy.actor_apply, policy.actor_params, start, 20)
+    assert np.asarray(summary.end_step).tolist() == [0]
 
 
 def _reference(scenario, policy, starts, steps):

@@ -15,7 +15,7 @@ from lyapunav.analysis.horizon import NEVER, NOT_COUNTED
 from lyapunav.analysis.store import GRIDS_NAME, JSON_NAME
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import MLPPolicy, SteerToTarget
-from lyapunav.rollout import EXIT
+from lyapunav.rollout import EXIT, GOAL
 
 
 def _bearing(target, observation):
@@ -326,7 +326,7 @@ def test_sections_round_trip(everything, tmp_path):
     assert loaded.headings.worst_heading == everything.headings.worst_heading
     assert loaded.mean_steps_to_goal() == pytest.approx(everything.mean_steps_to_goal())
     document = json.loads((folder / JSON_NAME).read_text())
-    assert document["format_version"] == 2
+    assert document["format_version"] == 3
     for section in ("headings", "horizon_profile", "certificate", "counterexamples"):
         assert isinstance(document[section], dict), section
     assert document["horizon_profile"]["share"][-1] == pytest.approx(everything.profile.share[-1])
@@ -348,6 +348,12 @@ def test_a_version_1_analysis_still_loads(everything, tmp_path):
     loaded = load_analysis(folder)
     assert loaded.goal_step is None and loaded.profile is None and loaded.headings is None
     assert loaded.verdict == plain.verdict and loaded.mean_steps_to_goal() is None
+    # it predates the conventions and the outcome rule: it says it uses the strict ones and the
+    # old rule, and its passes within the goal radius are its goal outcomes
+    assert loaded.parameters["conventions"] == "strict" == loaded.conventions
+    assert loaded.parameters["outcome_rule"] == "goal-first" == loaded.outcome_rule
+    np.testing.assert_array_equal(loaded.reached_goal, loaded.outcome == GOAL)
+    assert loaded.summary()["outcome_rule"]["name"] == "goal-first"
 
 
 def _damage_npz(folder, change):
@@ -382,9 +388,9 @@ def test_damaged_sections_give_clear_errors(everything, tmp_path, damage, match)
 def test_a_future_version_is_refused_clearly(tmp_path):
     folder = analyze(SteerToTarget(), grid_step=2.0, horizon=20).save(tmp_path / "result")
     document = json.loads((folder / JSON_NAME).read_text())
-    document["format_version"] = 3
+    document["format_version"] = 4
     (folder / JSON_NAME).write_text(json.dumps(document))
-    with pytest.raises(AnalysisError, match="unsupported version 3 .*reads versions 1, 2"):
+    with pytest.raises(AnalysisError, match="unsupported version 4 .*reads versions 1, 2, 3"):
         load_analysis(folder)
 
 

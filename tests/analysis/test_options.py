@@ -35,6 +35,7 @@ def test_the_keywords_of_analyze_default_to_the_options_defaults():
         ({"theta0": 1e39}, r"^theta0 \(--theta0\) must be finite in float32"),
         ({"value": "q"}, r"^value \(--value\) must be one of reward, critic"),
         ({"max_reward": 0.0}, r"^max_reward \(--max-reward\) must be > 0"),
+        ({"conventions": "matlab"}, r"^conventions \(--conventions\) must be one of strict, paper"),
         ({"chunk_size": 0}, r"^chunk_size \(--chunk-size\) must be a positive whole number"),
         ({"headings": 0}, r"^headings: K must be a positive whole number"),
         ({"headings": [1.0, 1.0]}, r"^headings: 1 is listed twice"),

@@ -11,7 +11,8 @@ area) and, with the reward as the value, value(s_0) = reward(s_0) (so L and the 
 computed on the host in float64 from the start's given values (the grid's decimal values:
 :func:`lyapunav.dynamics.start_infeasible`, :func:`lyapunav.dynamics.start_reward`), never
 from the float32 in which the rollouts run; the rollouts start from that classification
-(:func:`lyapunav.rollout.start_terminations`).
+(:func:`lyapunav.rollout.start_terminations`). A reward within :data:`PEAK_TOLERANCE` of MaxReward
+is MaxReward (L = 0: in the peak, SPEC.md's L <= 0).
 """
 
 from __future__ import annotations
@@ -62,6 +63,9 @@ MAX_START_STEPS = 1e10
 #: the bound with every start checked at every step (3.1e11 for the 0.01 m grid at 8 headings
 #: on the paper's map, whose 121 points are few).
 MAX_DISTANCE_WORK = 2e12
+#: Relative tolerance of the exact peak test (module docstring): far below any real gap between
+#: the rewards of decimal starts and MaxReward, far above float64's error (about 1e-15).
+PEAK_TOLERANCE = 1e-10
 
 
 def state_value(
@@ -215,7 +219,8 @@ def evaluate_starts(
     size = min(distance_batch(scenario, chunk), total)
     positions = np.asarray(starts[:, :2] if positions is None else positions, np.float64)
     peak = scenario.max_reward if max_reward is None else max_reward
-    per_start = _start_classes(scenario, positions, critic, profile, peak, conventions)
+    exact = None if critic else exact_start_values(scenario, positions, peak)
+    per_start = _start_classes(scenario, positions, exact, profile, peak, conventions)
     pieces: dict[str, list[np.ndarray]] = {}
     kwargs = {
         "scenario": scenario,
@@ -250,27 +255,35 @@ def evaluate_starts(
     result = {name: np.concatenate(parts) for name, parts in pieces.items()}
     check_finite_actions(starts, result.pop("nonfinite_step"))
     result["infeasible"] = per_start["start_termination"] != NONE
-    if not critic:
-        result["value_start"] = dynamics.start_reward(scenario, positions)
+    if exact is not None:
+        result["value_start"] = exact
     if profile:
         result["holding"] = holding
     return result
 
 
+def exact_start_values(scenario: Scenario, positions: ArrayLike, max_reward: float) -> np.ndarray:
+    """reward(s_0) (Eq. 13) of starts at ``positions`` (N, 2), exact in float64
+    (:func:`lyapunav.dynamics.start_reward`), MaxReward where within :data:`PEAK_TOLERANCE` of
+    it: the value L and the target peak are decided on (module docstring)."""
+    reward = dynamics.start_reward(scenario, positions)
+    at_peak = np.abs(reward - max_reward) <= PEAK_TOLERANCE * abs(max_reward)
+    return np.where(at_peak, np.float64(max_reward), reward)
+
+
 def _start_classes(
     scenario: Scenario,
     positions: np.ndarray,
-    critic: bool,
+    exact: np.ndarray | None,
     profile: bool,
     max_reward: float,
     conventions: Conventions,
 ) -> dict[str, np.ndarray | None]:
     """The per-start inputs of :func:`_evaluate` decided on the host, exactly (module
-    docstring): the termination at step 0, the exact reward(s_0) as a float32 at or below it
-    (None with the critic), and, with a profile, the starts it tracks (counted under the
-    conventions; with the reward, off the exact peak)."""
+    docstring): the termination at step 0, the exact reward(s_0) (``exact``, None with the
+    critic) as a float32 at or below it, and, with a profile, the starts it tracks (counted
+    under the conventions; with the reward, off the exact peak)."""
     termination = start_terminations(scenario, positions)
-    exact = None if critic else dynamics.start_reward(scenario, positions)
     tracked = None
     if profile:
         tracked = np.ones(termination.shape, bool)
@@ -340,7 +353,9 @@ __all__ = [
     "balanced_chunk",
     "check_critic",
     "check_workload",
+    "PEAK_TOLERANCE",
     "evaluate_starts",
+    "exact_start_values",
     "float32_below",
     "peak_value",
     "state_value",

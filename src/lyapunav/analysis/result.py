@@ -164,10 +164,8 @@ class LyapunovAnalysis(Eq19Starts):
         )
 
     def reached_count(self) -> int | None:
-        """Feasible starts that passed within the goal radius (every heading of a sweep); None
-        where the analysis does not know."""
-        if self.headings is not None:
-            return self.headings.reached_count()
+        """Feasible starts of the grids that passed within the goal radius (with a sweep, at
+        each position's worst heading, as the outcomes); None where the analysis does not know."""
         reached = self.reached_goal
         return None if reached is None else int((reached & ~self.infeasible).sum())
 
@@ -192,7 +190,6 @@ class LyapunovAnalysis(Eq19Starts):
         violating = int(self.violating.sum())
         feasible = int((~self.infeasible).sum())
         reached = self.reached_count()
-        positions = feasible * (1 if self.headings is None else self.headings.count)
         return {
             "starts": int(self.infeasible.size),
             "infeasible": int(self.infeasible.sum()),
@@ -216,8 +213,8 @@ class LyapunovAnalysis(Eq19Starts):
             if feasible
             else None,
             "reached": reached,
-            "reached_share_of_feasible": reached / positions
-            if reached is not None and positions
+            "reached_share_of_feasible": reached / feasible
+            if reached is not None and feasible
             else None,
             "mean_steps_to_goal": self.mean_steps_to_goal(),
         }

@@ -92,12 +92,11 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
     statistics = result.statistics
     counted = int(statistics["counted"])
     decreasing = int((result.counted & (result.lyapunov_increment < 0)).sum())
-    feasible_outcomes = statistics["outcomes_all_feasible"]
+    feasible_outcomes, reached = statistics["outcomes_all_feasible"], result.reached_count()
     headings = getattr(result, "headings", None)
     if headings is not None:
-        feasible_outcomes = headings.outcomes()
+        feasible_outcomes, reached = headings.outcomes(), headings.reached_count()
     feasible = int(sum(feasible_outcomes.values()))
-    reached = result.reached_count()
     zones = result.zones
     worst = zones[0] if zones else None
     return AgentRow(
