@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from helpers import BrokenInBand
-from lyapunav import simulate
+from helpers import SMALL, BrokenInBand
+from lyapunav import analyze, simulate
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import MLPPolicy, NonFiniteActionError, SteerToTarget
 from lyapunav.trajectories import trajectory_starts
@@ -110,3 +110,19 @@ def test_simulate_through_act_refuses_nan_actions(paper):
 def test_simulate_refuses_what_it_cannot_hold_up_front(paper, steps, starts, problem):
     with pytest.raises(AnalysisError, match=problem):
         simulate(SteerToTarget(paper), starts, steps, paper)
+
+
+def test_simulate_reports_the_outcomes_of_the_analysis():
+    """From the grid's own starts, simulate gives each start the outcome, end step and pass
+    within the goal radius that the analysis gives it: the same exact start classes (the 3-4-5
+    starts 0.5 m from the point (3, 3) run) and the same rule (how the rollout ended)."""
+    policy = SteerToTarget(SMALL)
+    result = analyze(policy, SMALL, grid_step=0.1, horizon=80)
+    grid_x, grid_y = np.meshgrid(result.x, result.y)
+    starts = np.stack([grid_x, grid_y, np.zeros_like(grid_x)], axis=-1).reshape(-1, 3)
+    paths = simulate(policy, starts, 80, SMALL)
+    np.testing.assert_array_equal(paths.outcome, result.outcome_names.ravel())
+    np.testing.assert_array_equal(paths.end_step, result.end_step.ravel())
+    np.testing.assert_array_equal(paths.reached_goal, result.reached_goal.ravel())
+    assert not result.infeasible[int(round(2.6 / 0.1)), int(round(2.7 / 0.1))]  # (2.7, 2.6)
+    assert {"goal", "collision"} <= set(paths.outcome.tolist())

@@ -36,3 +36,27 @@ def test_classify_broadcasts_the_positions_over_headings():
     np.testing.assert_array_equal(peak, [[[False, True]], [[False, False]]])
     np.testing.assert_array_equal(counted, [[[False, False]], [[False, True]]])
     np.testing.assert_array_equal(violating, np.zeros((2, 1, 2), bool))
+
+
+def test_the_papers_conventions_count_the_infeasible_starts():
+    # an infeasible start with Delta L > 0, one with Delta L < 0, an infeasible one in the peak
+    infeasible = np.array([True, True, True, False])
+    lyapunov = np.array([5.0, 5.0, -1.0, 5.0])
+    increment = np.array([1.0, -1.0, -1.0, -1.0])
+
+    strict = classify(infeasible, lyapunov, increment, "strict")
+    paper = classify(infeasible, lyapunov, increment, "paper")
+
+    np.testing.assert_array_equal(strict.counted, [False, False, False, True])
+    np.testing.assert_array_equal(strict.peak, [False, False, False, False])
+    np.testing.assert_array_equal(strict.violating, [False, False, False, False])
+    np.testing.assert_array_equal(paper.counted, [True, True, False, True])
+    np.testing.assert_array_equal(paper.peak, [False, False, True, False])
+    np.testing.assert_array_equal(paper.violating, [True, False, False, False])
+    assert classify(infeasible, lyapunov, increment).counted.tolist() == strict.counted.tolist()
+
+
+def test_the_increment_follows_eq_19_not_figure_4_line_17():
+    # value(s_0) = 10 < value(s_n) = 30: Eq. 19's Delta L = -20 (decreasing L); Figure 4's line
+    # 17 would give +20
+    assert lyapunov_increment(np.array([10.0]), np.array([30.0])).tolist() == [-20.0]

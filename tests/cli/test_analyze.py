@@ -201,3 +201,34 @@ def test_analyze_writes_into_an_empty_folder(tmp_path, capsys):
     out.mkdir()
     assert main(_steer(str(out))) == 0
     assert load_analysis(out).x.size == 8
+
+
+def test_analyze_under_the_papers_conventions_states_them(tmp_path, capsys):
+    out = tmp_path / "paper"
+    assert main(_steer(str(out), "--conventions", "paper")) == 0
+    printed = " ".join(capsys.readouterr().out.split())
+    assert "conventions" in printed and "paper: Figure 4 literally" in printed
+    assert "infeasible (counted)" in printed and "passed the goal radius" in printed
+    document = json.loads((out / "analysis.json").read_text())
+    assert document["parameters"]["conventions"] == "paper"
+    assert document["conventions"]["name"] == "paper" and document["outcome_rule"]["name"]
+    result = load_analysis(out)
+    assert result.conventions == "paper" and result.counted[result.infeasible].all()
+
+
+def test_analyze_refuses_unknown_conventions(tmp_path, capsys):
+    error = _fails(_steer(str(tmp_path / "x"), "--conventions", "matlab"), capsys)
+    assert "--conventions" in error and "strict, paper" in error and len(error.splitlines()) == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_compare_under_both_conventions(tmp_path, capsys):
+    argv = ["compare", "steer-to-target", "--grid-step", "2", "--horizon", "20"]
+    assert main([*argv, "--conventions", "paper"]) == 0
+    printed = " ".join(capsys.readouterr().out.split())  # the words, whatever rich wraps
+    assert "(paper conventions)" in printed and "under the paper conventions" in printed
+    strict = tmp_path / "strict"
+    assert main(_steer(str(strict))) == 0
+    capsys.readouterr()
+    error = _fails([*argv, "--conventions", "paper", str(strict)], capsys)
+    assert "conventions" in error and "'strict'" in error and "'paper'" in error
