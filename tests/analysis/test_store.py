@@ -6,12 +6,16 @@ import json
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from lyapunav import analyze, load_analysis
+from lyapunav.analysis.compare import compare_analyses
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.store import GRIDS_NAME, JSON_NAME
-from lyapunav.errors import AnalysisError
+from lyapunav.cli.analyze import summary_table
+from lyapunav.errors import AnalysisError, LyapunavError
 from lyapunav.policies import SteerToTarget
+from lyapunav.rollout import GOAL
 
 
 def test_save_and_load_round_trip(paper_coarse, tmp_path):
@@ -112,3 +116,42 @@ def test_shape_mismatch_in_the_grids_is_reported(paper_coarse, tmp_path):
     _old_grids(folder, **grids)
     with pytest.raises(AnalysisError, match="lyapunov.*shape"):
         load_analysis(folder)
+
+
+def _as_version_2(folder) -> None:
+    """Rewrite a saved analysis as format version 2 wrote it: no conventions, no outcome rule,
+    no ``reached`` (and no sha256, since the grids change)."""
+    path = folder / JSON_NAME
+    document = json.loads(path.read_text())
+    document["format_version"] = 2
+    for key in ("conventions", "outcome_rule", "grids_sha256"):
+        document.pop(key)
+    for key in ("conventions", "outcome_rule"):
+        document["parameters"].pop(key)
+    for key in ("reached", "reached_share_of_feasible"):
+        document["statistics"].pop(key)
+    path.write_text(json.dumps(document))
+    grids = dict(np.load(folder / GRIDS_NAME))
+    grids.pop("reached"), grids.pop("heading_reached")
+    np.savez(folder / GRIDS_NAME, **grids)
+
+
+def test_a_version_2_analysis_loads_and_says_it_uses_the_old_rule(tmp_path):
+    swept = analyze(SteerToTarget(), grid_step=2.0, horizon=20, headings=2)
+    folder = swept.save(tmp_path / "old")
+    _as_version_2(folder)
+    loaded = load_analysis(folder)
+    assert loaded.parameters["conventions"] == "strict" and loaded.conventions == "strict"
+    assert loaded.parameters["outcome_rule"] == "goal-first" == loaded.outcome_rule
+    np.testing.assert_array_equal(loaded.reached_goal, loaded.outcome == GOAL)
+    np.testing.assert_array_equal(loaded.headings.reached, loaded.headings.outcome == GOAL)
+    assert loaded.statistics["counted"] == swept.statistics["counted"]
+    assert loaded.summary()["outcome_rule"]["name"] == "goal-first"
+    console = Console(width=200, record=True)
+    console.print(summary_table(loaded))
+    assert "goal-first: goal if it came within the goal radius" in console.export_text()
+    with pytest.raises(LyapunavError, match="outcome rule is 'ended' but old's is 'goal-first'"):
+        compare_analyses([loaded, swept], ["old", "new"])
+    # saved again, it is a version 3 file that keeps saying so
+    again = load_analysis(loaded.save(tmp_path / "again"))
+    assert again.outcome_rule == "goal-first" and again.conventions == "strict"
