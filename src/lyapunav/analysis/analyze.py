@@ -6,12 +6,12 @@ s(t+1) = f(s(t), pi(s(t))) (Eq. 18) runs for n steps (:mod:`lyapunav.analysis.ev
     L = MaxReward - reward(s_0) > 0,    Delta_n L = reward(s_0) - reward(s_n) < 0    (Eq. 19).
 
 With ``value="critic"``, the value is the critic's, value(s) = Q(s, pi(s)), as in Figure 4's
-pseudocode: L = MaxReward - V(s_0), Delta_n L = V(s_0) - V(s_n) (Figure 4's line 17 has the
-opposite sign; Eq. 19 is followed). The starts are judged by :mod:`lyapunav.analysis.classify`
-under the analysis' conventions (``strict`` or ``paper``, SPEC.md), their classes (infeasible,
-target peak) decided exactly from the grid's values (:mod:`lyapunav.analysis.evaluate`); the
-result (:mod:`lyapunav.analysis.result`) holds the grids, the masks, the violation zones
-(:mod:`lyapunav.analysis.zones`), statistics and the verdict.
+pseudocode: L = MaxReward - V(s_0), Delta_n L = V(s_0) - V(s_n) (Figure 4's line 17 has the opposite
+sign; Eq. 19 is followed). The starts are judged by :mod:`lyapunav.analysis.classify` under the
+analysis' conventions (``strict`` or ``paper``, :mod:`lyapunav.analysis.conventions`), their classes
+(infeasible, target peak) decided exactly from the grid's values
+(:mod:`lyapunav.analysis.evaluate`); the result (:mod:`lyapunav.analysis.result`) holds the grids,
+the masks, the violation zones (:mod:`lyapunav.analysis.zones`), statistics and the verdict.
 
 **Beyond the grid**, each on request and each its own section of the result and of
 analysis.json: the heading sweep (:mod:`lyapunav.analysis.headings`; the grids are then the worst
@@ -36,13 +36,8 @@ from typing import Any
 import numpy as np
 
 from lyapunav.analysis.certificate import Certificate, RandomStartCheck, random_feasible_starts
-from lyapunav.analysis.classify import (
-    DEFAULT_CONVENTIONS,
-    Conventions,
-    classify,
-    lyapunov_function,
-    lyapunov_increment,
-)
+from lyapunav.analysis.classify import classify, lyapunov_function, lyapunov_increment
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
 from lyapunav.analysis.evaluate import balanced_chunk, check_critic, evaluate_starts
 from lyapunav.analysis.falsify import counterexample_search
 from lyapunav.analysis.grid import grid_positions, grid_starts, start_grid
@@ -86,7 +81,7 @@ def analyze(
     Q(s, pi(s))); ``max_reward``: MaxReward (default the scenario's, 100); ``conventions``:
     ``"strict"`` (a terminated rollout stays where it ended; infeasible starts apart) or
     ``"paper"`` (Figure 4 literally: all n steps whatever happens; infeasible starts counted),
-    SPEC.md, :mod:`lyapunav.analysis.classify`. ``chunk_size``
+    SPEC.md, :mod:`lyapunav.analysis.conventions`. ``chunk_size``
     starts run per compiled call; ``progress`` shows a progress bar (default: when the grid
     takes more than one chunk). Bad arguments raise :class:`~lyapunav.errors.AnalysisError`.
 

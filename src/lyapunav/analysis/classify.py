@@ -9,47 +9,20 @@ values, :func:`lyapunav.dynamics.start_reward`), so that L and the target peak a
 exact values (SPEC.md); the differences are taken in float64. Figure 4's line 17 writes the
 increment with the opposite sign, value(s_n) - value(s_0); Eq. 19 is followed (SPEC.md).
 
-**Conventions** (SPEC.md, Lyapunov analysis, Decisions), named in every result:
-
-- ``strict`` (the default): a rollout that terminates (collision or exit) before n steps stays at
-  its final state, so s_n is where it ended; infeasible starts are reported apart, not counted.
-- ``paper``: Figure 4 literally: the closed loop runs all n steps whatever happens, and the
-  infeasible starts are counted in the statistics and the verdict, as the paper's tables imply
-  (agent J's max L = 99.9826 = 100 - 5/288 is the L at (0, 0), an obstacle point).
-
-The target peak (L <= 0) is reported apart under both.
+The masks follow the analysis' conventions (``strict`` or ``paper``,
+:mod:`lyapunav.analysis.conventions`): under ``paper`` the infeasible starts are counted too. The
+target peak (L <= 0) is reported apart under both.
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Literal, NamedTuple, get_args
+from typing import NamedTuple
 
 import numpy as np
 from jax.typing import ArrayLike
 
-#: The conventions of an analysis (module docstring).
-Conventions = Literal["strict", "paper"]
-CONVENTIONS: tuple[str, ...] = get_args(Conventions)
-#: The conventions of the analyses that do not name theirs (files of format versions 1-2).
-DEFAULT_CONVENTIONS: Conventions = "strict"
-#: What each convention means, in the words results state it with.
-CONVENTION_MEANINGS = {
-    "strict": "a rollout that terminates before n steps stays at its final state; infeasible "
-    "starts are reported apart and not counted",
-    "paper": "Figure 4 literally: the closed loop runs all n steps whatever happens; infeasible "
-    "starts are counted in the statistics and the verdict",
-}
-
-
-def freezes(conventions: Conventions) -> bool:
-    """Whether a terminated rollout stays at its final state under ``conventions``."""
-    return conventions == "strict"
-
-
-def counts_infeasible(conventions: Conventions) -> bool:
-    """Whether the infeasible starts are counted in the verdict under ``conventions``."""
-    return conventions == "paper"
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions, counts_infeasible
 
 
 def lyapunov_function(max_reward: float, value_start: ArrayLike) -> np.ndarray:

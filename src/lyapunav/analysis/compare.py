@@ -5,7 +5,7 @@ Each agent's :class:`~lyapunav.analysis.result.LyapunovAnalysis` gives one row o
 decrease (count, area, zones, the worst start), the extremes the paper quotes (max L, min
 Delta L), and the navigation outcome of every feasible start, with the share that passed within
 the goal radius. The analyses must share their parameters, conventions (``strict`` or ``paper``,
-:mod:`lyapunav.analysis.classify`) and outcome rule, which the table states. The conclusion
+:mod:`lyapunav.analysis.conventions`) and outcome rule, which the table states. The conclusion
 (:mod:`lyapunav.analysis.conclusion`) says in words which agent is stable, which meets the
 navigation objectives, and which zones need more training, as Sec. 3.3 does for agents K and J.
 

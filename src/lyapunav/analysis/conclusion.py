@@ -1,7 +1,7 @@
 """The comparison in words, in the spirit of Sec. 3.3 for agents K and J: which agent is stable,
 which meets the navigation objectives, and which zones need more training (the largest, named by
 where they lie in the area). The verdicts are under the analyses' conventions, which the words
-name (``strict`` or ``paper``, :mod:`lyapunav.analysis.classify`).
+name (``strict`` or ``paper``, :mod:`lyapunav.analysis.conventions`).
 """
 
 from __future__ import annotations

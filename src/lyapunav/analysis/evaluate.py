@@ -4,7 +4,7 @@ s_0 and s_n that the Lyapunov function and its increment are built from (Eq. 19)
 The grid analysis (:mod:`lyapunav.analysis.analyze`), the random-start certificate and the
 counterexample search (:mod:`lyapunav.analysis.search`) all evaluate their starts here, within
 the same limits (:func:`check_workload`), under the same conventions
-(:mod:`lyapunav.analysis.classify`).
+(:mod:`lyapunav.analysis.conventions`).
 
 **Exact start classes** (SPEC.md). Whether a start is infeasible (in collision or outside the
 area) and, with the reward as the value, value(s_0) = reward(s_0) (so L and the target peak) are
@@ -36,7 +36,7 @@ from rich.progress import (
 )
 
 from lyapunav import dynamics
-from lyapunav.analysis.classify import (
+from lyapunav.analysis.conventions import (
     DEFAULT_CONVENTIONS,
     Conventions,
     counts_infeasible,

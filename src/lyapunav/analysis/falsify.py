@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lyapunav.analysis.classify import DEFAULT_CONVENTIONS, Conventions
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.search import (
     Counterexample,

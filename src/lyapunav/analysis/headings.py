@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from lyapunav.analysis.classify import DEFAULT_CONVENTIONS, Conventions, Eq19Starts
+from lyapunav.analysis.classify import Eq19Starts
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import OUTCOMES
 from lyapunav.scenario_spec import FLOAT32_MAX

@@ -3,7 +3,7 @@ edge).
 
 :class:`AnalysisOptions` holds every option of an analysis: the grid of Sec. 2.3 (step, horizon
 n, start heading, the value L is built from, MaxReward), the conventions (``strict`` or
-``paper``, :mod:`lyapunav.analysis.classify`), the work per compiled call, and the
+``paper``, :mod:`lyapunav.analysis.conventions`), the work per compiled call, and the
 sections beyond the grid (the heading sweep, the horizon profile, the random-start certificate,
 the counterexample search). The API (:func:`lyapunav.analyze`'s keywords,
 :func:`lyapunav.analysis.falsify.falsify`, :func:`lyapunav.analysis.compare.compare`) and the
@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
-from lyapunav.analysis.classify import CONVENTIONS, DEFAULT_CONVENTIONS, Conventions
+from lyapunav.analysis.conventions import CONVENTIONS, DEFAULT_CONVENTIONS, Conventions
 from lyapunav.analysis.evaluate import check_workload
 from lyapunav.analysis.grid import check_grid_workload, check_step_fits
 from lyapunav.analysis.headings import checked_headings

@@ -7,7 +7,7 @@ masks and the verdict (:class:`~lyapunav.analysis.classify.Eq19Starts`), the vio
 :mod:`lyapunav.analysis.store`'s.
 
 **Decisions** (SPEC.md, Lyapunov analysis). The analysis' conventions (``parameters
-["conventions"]``, :mod:`lyapunav.analysis.classify`): under ``strict`` a rollout that terminates
+["conventions"]``, :mod:`lyapunav.analysis.conventions`): under ``strict`` a rollout that terminates
 stays where it ended, so s_n is its final state, and the starts already in collision or outside
 the area (*infeasible*, decided exactly) are reported apart and not counted; under ``paper`` the
 closed loop runs all n steps and the infeasible starts are counted. Starts with L <= 0 (the
@@ -16,8 +16,8 @@ target peak, reward(s_0) >= MaxReward) are reported apart and not counted. The v
 
 Each start has a navigation outcome (``outcome``, how its rollout ended, by the rule
 ``parameters["outcome_rule"]`` names: :data:`~lyapunav.rollout.OUTCOME_RULE`, or that of older
-files, :data:`~lyapunav.analysis.store.LEGACY_OUTCOME_RULE`), ``reached`` (it passed within the
-goal radius while running) and ``goal_step``, the first step j at which s_j was within the goal
+files, :data:`~lyapunav.analysis.conventions.LEGACY_OUTCOME_RULE`), ``reached`` (it passed within
+the goal radius while running) and ``goal_step``, the first step j at which s_j was within the goal
 radius while running (-1: never), from which the comparison takes its mean steps to goal.
 """
 
@@ -32,11 +32,11 @@ import numpy as np
 
 from lyapunav.analysis import store
 from lyapunav.analysis.certificate import RandomStartCheck
-from lyapunav.analysis.classify import DEFAULT_CONVENTIONS, Eq19Starts
+from lyapunav.analysis.classify import Eq19Starts
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, LEGACY_OUTCOME_RULE
 from lyapunav.analysis.headings import SWEEP_ARRAYS, HeadingSweep
 from lyapunav.analysis.horizon import HorizonProfile
 from lyapunav.analysis.search import Falsification
-from lyapunav.analysis.store import LEGACY_OUTCOME_RULE
 from lyapunav.analysis.zones import Zone, cell_area, outcome_counts, violation_zones
 from lyapunav.errors import AnalysisError
 from lyapunav.rollout import GOAL, OUTCOMES
@@ -102,7 +102,7 @@ class LyapunovAnalysis(Eq19Starts):
     @property
     def outcome_rule(self) -> str:
         """The rule the outcomes were given by (a key of
-        :data:`~lyapunav.analysis.store.OUTCOME_RULES`)."""
+        :data:`~lyapunav.analysis.conventions.OUTCOME_RULES`)."""
         return str(self.parameters.get("outcome_rule", LEGACY_OUTCOME_RULE))
 
     @property
@@ -245,10 +245,10 @@ def load_analysis(folder: str | Path) -> LyapunovAnalysis:
     The grids are read with ``allow_pickle=False``; shapes, types and the consistency of the two
     files (the sha256 of analysis.npz recorded in analysis.json, the verdict and counts
     recomputed from the grids) are checked (:func:`~lyapunav.analysis.store.read_analysis`).
-    Files of format version 1 (before the sections beyond the grid and ``goal_step``) and 2
+    Files of format versions 1 (before the sections beyond the grid and ``goal_step``) and 2
     (before ``reached`` and the conventions) load too, and say that they use the strict
-    conventions and the old outcome rule (:data:`~lyapunav.analysis.store.LEGACY_OUTCOME_RULE`);
-    so do files without the sha256.
+    conventions and the old outcome rule
+    (:data:`~lyapunav.analysis.conventions.LEGACY_OUTCOME_RULE`); so do files without the sha256.
     """
     return LyapunovAnalysis.load(folder)
 

@@ -15,7 +15,7 @@ The search, all of it batched through the compiled closed loop of :mod:`lyapunav
 Starts in the target peak (L <= 0) are not counterexamples, nor, under the ``strict``
 conventions, infeasible starts (in collision or outside the area, decided exactly); the optimizer
 sees them as far below any counted value. Under ``paper`` the rollouts run all n steps and the
-infeasible starts are counted (:mod:`lyapunav.analysis.classify`). A start at which Delta_n L is
+infeasible starts are counted (:mod:`lyapunav.analysis.conventions`). A start at which Delta_n L is
 undefined (a NaN of the critic) breaks Eq. 19 and is the worst counterexample.
 """
 
@@ -30,13 +30,8 @@ import cma
 import numpy as np
 
 from lyapunav import dynamics
-from lyapunav.analysis.classify import (
-    Conventions,
-    classify,
-    freezes,
-    lyapunov_function,
-    lyapunov_increment,
-)
+from lyapunav.analysis.classify import classify, lyapunov_function, lyapunov_increment
+from lyapunav.analysis.conventions import Conventions, freezes
 from lyapunav.analysis.evaluate import check_critic, evaluate_starts
 from lyapunav.policies import check_actions, compiled
 from lyapunav.rollout import OUTCOMES, outcome_codes
@@ -334,7 +329,7 @@ def search(
     ``analysis``: a grid analysis whose worst cells seed the search; ``separation``: the
     smallest distance (m) between two reported counterexamples; ``value``: ``"reward"``
     (Sec. 2.3) or ``"critic"`` (Figure 4); ``conventions``: ``"strict"`` or ``"paper"``
-    (:mod:`lyapunav.analysis.classify`), for the rollouts and the counterexamples' trajectories.
+    (:mod:`lyapunav.analysis.conventions`), for the rollouts and the counterexamples' trajectories.
     """
     runner = compiled(policy)
     check_actions(runner, scenario)

@@ -6,11 +6,8 @@ Both are written atomically, the grids first; analysis.json records the sha256 o
 so that a pair of files that do not belong together is refused on loading. Loading never
 unpickles (``allow_pickle=False``) and checks shapes, types and the consistency of the files;
 any problem raises :class:`~lyapunav.errors.AnalysisError`, one line naming the file and the key.
-
-Files of format versions 1 and 2 predate the conventions, the ``reached`` grid and the outcome
-rule of :data:`~lyapunav.rollout.OUTCOME_RULE`: they load with the strict conventions (the only
-ones then) and the old rule (:data:`LEGACY_OUTCOME_RULE`) named in their parameters, ``reached``
-read off their outcomes (under the old rule, ``goal`` is exactly a pass within the goal radius).
+Files of format versions 1-2 load with the conventions and outcome rule they used named (the
+strict ones, the old rule: :mod:`lyapunav.analysis.conventions`), ``reached`` their goal outcomes.
 """
 
 from __future__ import annotations
@@ -24,15 +21,15 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from lyapunav.analysis import conventions as rules
 from lyapunav.analysis.certificate import Certificate, RandomStartCheck
-from lyapunav.analysis.classify import CONVENTION_MEANINGS, CONVENTIONS, DEFAULT_CONVENTIONS
 from lyapunav.analysis.headings import SWEEP_ARRAYS, HeadingSweep
 from lyapunav.analysis.horizon import HorizonProfile
 from lyapunav.analysis.search import Falsification
 from lyapunav.analysis.zones import Zone
 from lyapunav.errors import AnalysisError, LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, read_document, read_marker, to_json
-from lyapunav.rollout import GOAL, OUTCOME_RULE, OUTCOMES
+from lyapunav.rollout import GOAL, OUTCOMES
 from lyapunav.scenario import Scenario
 from lyapunav.trajectories import Trajectories
 from lyapunav.version import __version__
@@ -43,16 +40,6 @@ FORMAT = "lyapunav-analysis"
 #: Files of versions 1 and 2 still load (module docstring).
 FORMAT_VERSION = 3
 SUPPORTED_VERSIONS = (1, 2, 3)
-#: The outcome rule of the files of format versions 1-2: ``goal`` if the rollout came within the
-#: goal radius before it ended, even if it then collided or left; else how it ended.
-LEGACY_OUTCOME_RULE = "goal-first"
-#: What each outcome rule means, in the words results state it with.
-OUTCOME_RULES = {
-    OUTCOME_RULE: "collision or exit if the rollout ended so, even after passing the goal; else "
-    "goal if it came within the goal radius; else none",
-    LEGACY_OUTCOME_RULE: "goal if it came within the goal radius before it ended, even if it then "
-    "collided or left the area; else how it ended (analysis files of format versions 1-2)",
-}
 #: Key of analysis.json holding the sha256 of analysis.npz. An optional key of version 2 (older
 #: readers ignore it): files written before it load, checked by their statistics alone.
 GRIDS_SHA256 = "grids_sha256"
@@ -185,11 +172,11 @@ def analysis_document(result: Saved) -> dict[str, Any]:
         "parameters": result.parameters,
         "conventions": {
             "name": result.conventions,
-            "meaning": CONVENTION_MEANINGS[result.conventions],
+            "meaning": rules.CONVENTION_MEANINGS[result.conventions],
         },
         "outcome_rule": {
             "name": result.outcome_rule,
-            "meaning": OUTCOME_RULES[result.outcome_rule],
+            "meaning": rules.OUTCOME_RULES[result.outcome_rule],
         },
         "grid": {"nx": int(result.x.size), "ny": int(result.y.size), "indexing": "[iy, ix]"},
         "verdict": result.verdict,
@@ -240,8 +227,8 @@ def read_analysis(folder: str | Path, build: type[Analysis]) -> Analysis:
 
     The grids are read with ``allow_pickle=False``; shapes, types and the consistency of the two
     files (the sha256 of analysis.npz recorded in analysis.json, the verdict and counts
-    recomputed from the grids) are checked. Files of format version 1 (before the sections beyond
-    the grid and ``goal_step``) and files without the sha256 load too.
+    recomputed from the grids) are checked. Files of format versions 1-2 (module docstring) and
+    files without the sha256 load too.
     """
     folder = Path(folder)
     if folder.name in (JSON_NAME, GRIDS_NAME):
@@ -287,14 +274,13 @@ def _legacy(document: dict[str, Any]) -> bool:
 
 
 def _parameters(document: dict[str, Any], json_path: Path) -> dict[str, Any]:
-    """The parameters of the file; those of versions 1-2 with the strict conventions and the
-    old outcome rule named (module docstring)."""
+    """The parameters; those of versions 1-2 with their conventions and outcome rule named."""
     parameters = _require(document, json_path, "parameters", dict)
     _require(parameters, json_path, "max_reward", float | int, "parameters.")
     if _legacy(document):
-        legacy = {"conventions": DEFAULT_CONVENTIONS, "outcome_rule": LEGACY_OUTCOME_RULE}
-        return {**parameters, **legacy}
-    for key, known in (("conventions", CONVENTIONS), ("outcome_rule", tuple(OUTCOME_RULES))):
+        return {**parameters, **rules.LEGACY_PARAMETERS}
+    named = {"conventions": rules.CONVENTIONS, "outcome_rule": tuple(rules.OUTCOME_RULES)}
+    for key, known in named.items():
         if parameters.get(key) not in known:
             problem = f"must be one of {', '.join(known)}, got {parameters.get(key)!r}"
             raise AnalysisError(located(json_path, f"parameters.{key}", problem))
@@ -348,13 +334,12 @@ def _load_sweep(
     swept = (theta.size, *result.infeasible.shape)
     values = {}
     for name in SWEEP_ARRAYS:
+        array = arrays.get(f"heading_{name}")
         if name == "reached" and _legacy(document):
-            values[name] = values["outcome"] == GOAL
-            continue
-        kind = _SWEEP_DTYPES[name]
+            array = values["outcome"] == GOAL  # the old rule's goal: a pass within the radius
         expected = (*swept, 3) if name == "final_state" else swept
-        _check_array(grids_path, f"heading_{name}", arrays.get(f"heading_{name}"), expected, kind)
-        values[name] = arrays[f"heading_{name}"]
+        _check_array(grids_path, f"heading_{name}", array, expected, _SWEEP_DTYPES[name])
+        values[name] = array
     sweep = HeadingSweep(
         theta=theta,
         infeasible=result.infeasible,
@@ -506,8 +491,6 @@ __all__ = [
     "FORMAT_VERSION",
     "GRIDS_NAME",
     "JSON_NAME",
-    "LEGACY_OUTCOME_RULE",
-    "OUTCOME_RULES",
     "SUPPORTED_VERSIONS",
     "analysis_arrays",
     "analysis_document",

@@ -11,12 +11,12 @@ from rich.console import Console
 from rich.table import Table
 
 from lyapunav.analysis.analyze import analyze
-from lyapunav.analysis.classify import CONVENTION_MEANINGS, freezes
+from lyapunav.analysis.conventions import CONVENTION_MEANINGS, OUTCOME_RULES, freezes
 from lyapunav.analysis.headings import parse_headings
 from lyapunav.analysis.options import AnalysisOptions, OptionError
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.search import Falsification
-from lyapunav.analysis.store import OUTCOME_RULES, is_analysis_folder
+from lyapunav.analysis.store import is_analysis_folder
 from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
 from lyapunav.errors import AnalysisError
 from lyapunav.files import check_output_folder, replaced_folder
