@@ -21,6 +21,7 @@ from lyapunav.plots import (
     write_analysis_figures,
 )
 from lyapunav.plots.analysis import worst_violations
+from lyapunav.plots.comparison import sign_codes
 from lyapunav.plots.grids import interest_range
 from lyapunav.policies import SteerToTarget
 
@@ -112,3 +113,12 @@ def test_map_figures_still_work(paper, tmp_path):
     renderer = MapRenderer(paper)
     frame = renderer.frame(np.array([[1.0, 1.0, 0.0], [2.0, 2.0, 0.0]]), np.array([2.0, 2, 0]))
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+
+
+def test_the_sign_map_shows_the_counted_infeasible_starts_under_paper(paper):
+    strict = analyze(SteerToTarget(paper), paper, grid_step=2.0, horizon=20)
+    counted = analyze(SteerToTarget(paper), paper, grid_step=2.0, horizon=20, conventions="paper")
+    assert (sign_codes(strict)[strict.infeasible] == 3).all()
+    codes = sign_codes(counted)
+    assert not (codes == 3).any()
+    np.testing.assert_array_equal(codes == 1, counted.violating)

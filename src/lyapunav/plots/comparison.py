@@ -37,10 +37,12 @@ KINDS = ("sign", "outcome")
 
 
 def sign_codes(result: LyapunovAnalysis) -> np.ndarray:
-    """0 where Eq. 19 holds, 1 at a violation, 2 in the target peak, 3 at an infeasible start."""
+    """0 where Eq. 19 holds, 1 at a violation, 2 in the target peak, 3 at an infeasible start
+    that is not counted (under the ``paper`` conventions the infeasible starts are counted, and
+    show their sign)."""
     codes = np.where(result.violating, 1, 0)
     codes = np.where(result.peak, 2, codes)
-    return np.where(result.infeasible, 3, codes)
+    return np.where(result.infeasible & ~(result.counted | result.peak), 3, codes)
 
 
 def outcome_codes_map(result: LyapunovAnalysis) -> np.ndarray:
