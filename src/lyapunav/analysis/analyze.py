@@ -136,7 +136,7 @@ def run_analysis(policy: Any, scenario: Scenario, options: AnalysisOptions) -> L
     x, y = start_grid(scenario, options.grid_step)
     headings = options.start_headings
     starts = np.concatenate([grid_starts(x, y, heading) for heading in headings])
-    positions = np.tile(grid_positions(x, y), (len(headings), 1))
+    positions = grid_positions(x, y)  # the same at every heading
     out = evaluate_starts(
         runner,
         scenario,

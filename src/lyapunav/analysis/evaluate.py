@@ -208,9 +208,10 @@ def evaluate_starts(
     memory is bounded by the chunk, not the grid; one compiled program serves every chunk (and
     convention). On a large map the chunk is smaller (:func:`~lyapunav.rollout.distance_batch`).
 
-    ``positions``: the starts' exact (x, y), float64 (N, 2), which the start classes are decided
-    on (module docstring); None: the float32 starts' own values. The result's ``infeasible`` is
-    that classification and, with the reward, ``value_start`` the exact reward(s_0), float64.
+    ``positions``: the starts' exact (x, y), float64, which the start classes are decided on
+    (module docstring): (N, 2), or (N / K, 2) for starts that repeat them K times (the grid at K
+    headings); None: the float32 starts' own values. The result's ``infeasible`` is that
+    classification and, with the reward, ``value_start`` the exact reward(s_0), float64.
     ``profile``: also the horizon profile over the counted starts (L > 0 for ``max_reward``,
     infeasible starts counted under ``paper``): ``last_break`` per start and ``holding``
     (horizon,), summed over the chunks.
@@ -218,9 +219,13 @@ def evaluate_starts(
     total = starts.shape[0]
     size = min(distance_batch(scenario, chunk), total)
     positions = np.asarray(starts[:, :2] if positions is None else positions, np.float64)
+    repeats, rest = divmod(total, positions.shape[0])  # the positions' classes, computed once
+    if rest:
+        raise ValueError(f"{positions.shape[0]} positions do not repeat into {total} starts")
     peak = scenario.max_reward if max_reward is None else max_reward
-    exact = None if critic else exact_start_values(scenario, positions, peak)
-    per_start = _start_classes(scenario, positions, exact, profile, peak, conventions)
+    exact = None if critic else np.tile(exact_start_values(scenario, positions, peak), repeats)
+    termination = np.tile(start_terminations(scenario, positions), repeats)
+    per_start = _start_classes(termination, exact, profile, peak, conventions)
     pieces: dict[str, list[np.ndarray]] = {}
     kwargs = {
         "scenario": scenario,
@@ -272,8 +277,7 @@ def exact_start_values(scenario: Scenario, positions: ArrayLike, max_reward: flo
 
 
 def _start_classes(
-    scenario: Scenario,
-    positions: np.ndarray,
+    termination: np.ndarray,
     exact: np.ndarray | None,
     profile: bool,
     max_reward: float,
@@ -283,7 +287,6 @@ def _start_classes(
     docstring): the termination at step 0, the exact reward(s_0) (``exact``, None with the
     critic) as a float32 at or below it, and, with a profile, the starts it tracks (counted
     under the conventions; with the reward, off the exact peak)."""
-    termination = start_terminations(scenario, positions)
     tracked = None
     if profile:
         tracked = np.ones(termination.shape, bool)
