@@ -183,14 +183,14 @@ CORNER_STARTS = [
 def test_starts_exactly_at_the_collision_distance_are_not_in_collision():
     starts = np.round(np.array(CORNER_STARTS), 10)
     assert (8.1, 6.2) in [tuple(start) for start in starts.tolist()]
-    assert not dynamics.start_collided(PAPER, starts).any()
-    np.testing.assert_allclose(dynamics.start_obstacle_distance(PAPER, starts), 0.5, atol=1e-12)
+    assert not PAPER.start_collided(starts).any()
+    np.testing.assert_allclose(PAPER.start_obstacle_distance(starts), 0.5, atol=1e-12)
     # float32 reads (8.1, 6.2) a hair inside (0.49999982 m): why the start classes are exact
     assert bool(dynamics.collided(PAPER, np.array([8.1, 6.2])))
     # a start 0.1 m closer is in collision; one at 0.5 m + 1e-6 is not
     closer = np.array([[8.1, 6.3], [8.2, 6.2], [8.5 - 0.4, 6.5 - 0.3 + 1e-6]])
-    assert dynamics.start_collided(PAPER, closer).tolist() == [True, True, True]
-    assert not dynamics.start_collided(PAPER, np.array([[8.5 - 0.4 - 1e-6, 6.2]])).any()
+    assert PAPER.start_collided(closer).tolist() == [True, True, True]
+    assert not PAPER.start_collided(np.array([[8.5 - 0.4 - 1e-6, 6.2]])).any()
 
 
 def test_starts_exactly_on_the_area_edge_are_inside():
@@ -198,9 +198,9 @@ def test_starts_exactly_on_the_area_edge_are_inside():
     beyond_edge, short_of_edge = 0.1 * 3 * 140 / 3, sum([0.1] * 140)
     assert beyond_edge > 14.0 > short_of_edge
     edge = np.array([[14.0, 12.0], [beyond_edge, 12.0], [12.0, 14.0], [13.0, 0.0], [0.0, 7.0]])
-    assert not dynamics.start_outside(PAPER, edge).any()
+    assert not PAPER.start_outside(edge).any()
     beyond = np.array([[14.0 + 1e-6, 12.0], [12.0, -1e-6], [-0.05, 7.0], [13.0, 14.1]])
-    assert dynamics.start_outside(PAPER, beyond).all()
+    assert PAPER.start_outside(beyond).all()
     # on the edge but on an obstacle point: in collision, so infeasible
     assert dynamics.start_infeasible(PAPER, np.array([[0.0, 0.0], [14.0, 12.0]])).tolist() == [
         True,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -321,3 +322,35 @@ def test_large_maps_load_and_classify_exactly(tmp_path):
     scenario = Scenario.from_toml(_variant(tmp_path, change))
     assert len(scenario.obstacles) > 2000
     assert scenario.is_free(np.array([[8.1, 6.2], [8.1, 6.3]])).tolist() == [True, False]
+
+
+def test_training_starts_at_exactly_the_collision_distance_are_free():
+    """SPEC.md: a start exactly at the collision distance is feasible, for training starts too.
+    Integer starts 3-4-5 away from obstacle points (offsets 0.3 and 0.4 m, exactly 0.5 m in
+    exact arithmetic, not in float32 or float64), and one a micrometre closer."""
+    data = paper_data()
+    data["obstacles"] = {
+        "points": [[3.3, 3.4], [6.6, 8.7], [10.0 - 0.4, 5.0 - 0.3], [12.0, 2.0 - 0.499999]],
+        "segment": [],
+        "rectangle": [],
+    }
+    scenario = Scenario.from_dict(data, source="3-4-5")
+    free = {tuple(cell) for cell in scenario.free_start_cells().tolist()}
+    assert {(3.0, 3.0), (7.0, 9.0), (10.0, 5.0)} <= free  # (6.6, 8.7) is 0.5 from (7, 9)
+    assert (12.0, 2.0) not in free  # 0.499999 m: in collision
+
+    def exact_free(x: float, y: float) -> bool:
+        gaps = [
+            (Fraction(str(x)) - Fraction(str(px))) ** 2
+            + (Fraction(str(y)) - Fraction(str(py))) ** 2
+            for px, py in data["obstacles"]["points"]
+        ]
+        return min(gaps) >= Fraction(1, 4)
+
+    lo, hi = data["start"]["x"]
+    cells = [
+        (float(x), float(y))
+        for x in range(int(lo), int(hi) + 1)
+        for y in range(int(lo), int(hi) + 1)
+    ]
+    assert free == {cell for cell in cells if exact_free(*cell)}

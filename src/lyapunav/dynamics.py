@@ -11,33 +11,27 @@ State s = (x, y, theta) (Eq. 14); action a = U3 = theta_v, the steering directio
 exactly at the collision distance of an obstacle point can read closer than it (0.49999982 m for
 (8.1, 6.2) and the block corner (8.5, 6.5)). Whether a *start* is in collision or outside the
 area is therefore decided on the host, in float64 from the values the caller gives (the grid's
-decimal values), by :func:`start_collided` and :func:`start_outside`; ``start_reward`` is Eq. 13
-there (SPEC.md, Lyapunov analysis: the classification is exact, whatever the float precision of
-the rollout). A value within :data:`EXACT_TOLERANCE` of the collision distance or of the area's
-edge is taken to lie exactly on it, which is feasible (the SPEC's inequalities are strict).
+decimal values), by :meth:`~lyapunav.scenario.Scenario.is_free` (the one rule, also for training
+starts); ``start_reward`` is Eq. 13 there (SPEC.md, Lyapunov analysis: the classification is
+exact, whatever the float precision of the rollout). A value within
+:data:`~lyapunav.scenario.EXACT_TOLERANCE` of the collision distance or of the area's edge is
+taken to lie exactly on it, which is feasible (the SPEC's inequalities are strict).
 """
 
 from __future__ import annotations
 
-import functools
 from types import ModuleType
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
-from scipy.spatial import cKDTree
 
 from lyapunav.scenario import TARGET_DISTANCE_FLOOR, Scenario
 
 #: The float32 nearest pi (just above it), the bound of the action space in float32: the angle
 #: that stands for pi, the end of (-pi, pi] that the action is wrapped into (Eq. 8).
 PI_FLOAT32 = np.float32(np.pi)
-#: Tolerance (m) of the exact classification of starts (module docstring): far below any real
-#: gap between a start's obstacle distance and the collision distance (grid values are decimals:
-#: on a 0.001 m grid the gap is at least 1e-6 m), far above float64 rounding at the map's
-#: coordinates (about 1e-15 m).
-EXACT_TOLERANCE = 1e-9
 
 
 def _xy(array: ArrayLike) -> jax.Array:
@@ -190,56 +184,19 @@ def reached_goal(scenario: Scenario, xy: ArrayLike) -> jax.Array:
 # -- the exact classification of starts, on the host in float64 (module docstring) -----------
 
 
-@functools.lru_cache(maxsize=16)
-def _obstacle_tree(scenario: Scenario) -> cKDTree:
-    return cKDTree(np.asarray(scenario.obstacles, np.float64))
-
-
-def _positions(xy: ArrayLike) -> np.ndarray:
-    return np.asarray(xy, np.float64)[..., :2]
-
-
-def start_obstacle_distance(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
-    """dist_obs of Eq. 11 at positions (..., 2) in float64 (the nearest obstacle point from a
-    k-d tree, fast on large maps); +inf without obstacles."""
-    xy = _positions(xy)
-    if len(scenario.obstacles) == 0:
-        return np.full(xy.shape[:-1], np.inf)
-    distance, _ = _obstacle_tree(scenario).query(xy.reshape(-1, 2))
-    return np.asarray(distance, np.float64).reshape(xy.shape[:-1])
-
-
-def start_collided(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
-    """Starts (..., 2) closer than the collision distance to an obstacle point (Sec. 2.2),
-    exactly: one within :data:`EXACT_TOLERANCE` of the collision distance is at it, so not in
-    collision (the 3-4-5 starts such as (8.1, 6.2) from (8.5, 6.5))."""
-    limit = scenario.collision_distance - EXACT_TOLERANCE
-    return start_obstacle_distance(scenario, xy) < limit
-
-
-def start_outside(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
-    """Starts (..., 2) outside the navigation area, exactly: one within
-    :data:`EXACT_TOLERANCE` of the area's edge is on it, so inside."""
-    xy = _positions(xy)
-    x_min, x_max, y_min, y_max = scenario.area
-    low_x, high_x = x_min - EXACT_TOLERANCE, x_max + EXACT_TOLERANCE
-    low_y, high_y = y_min - EXACT_TOLERANCE, y_max + EXACT_TOLERANCE
-    x, y = xy[..., 0], xy[..., 1]
-    return (x < low_x) | (x > high_x) | (y < low_y) | (y > high_y)
-
-
 def start_infeasible(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
-    """Starts (..., 2) in collision or outside the area, exactly (SPEC.md: "infeasible")."""
-    return start_collided(scenario, xy) | start_outside(scenario, xy)
+    """Starts (..., 2) in collision or outside the area, exactly (SPEC.md: "infeasible";
+    :meth:`~lyapunav.scenario.Scenario.is_free`)."""
+    return ~scenario.is_free(np.asarray(xy, np.float64)[..., :2])
 
 
 def start_reward(scenario: Scenario, xy: ArrayLike) -> np.ndarray:
     """Eq. 13 at positions (..., 2) in float64, from the exact distances: L = MaxReward -
     reward(s_0) and the target peak (L <= 0) are decided on it (SPEC.md)."""
-    xy = _positions(xy)
+    xy = np.asarray(xy, np.float64)[..., :2]
     target_x, target_y, _ = scenario.target
     dist_target = np.hypot(xy[..., 0] - target_x, xy[..., 1] - target_y)
     target_term, obstacle_term = _reward_terms(
-        np, scenario, dist_target, start_obstacle_distance(scenario, xy)
+        np, scenario, dist_target, scenario.start_obstacle_distance(xy)
     )
     return np.asarray(target_term + obstacle_term, np.float64)

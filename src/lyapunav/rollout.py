@@ -205,11 +205,11 @@ class _Checks:
 
 def start_terminations(scenario: Scenario, positions: ArrayLike) -> np.ndarray:
     """The termination at step 0 of rollouts from ``positions`` (N, 2 or more), decided exactly
-    on the host in float64 (:func:`~lyapunav.dynamics.start_collided`,
-    :func:`~lyapunav.dynamics.start_outside`; module docstring): COLLISION, else EXIT, else
+    on the host in float64 (:meth:`~lyapunav.scenario.Scenario.start_collided`,
+    :meth:`~lyapunav.scenario.Scenario.start_outside`; module docstring): COLLISION, else EXIT, else
     NONE (running), int8."""
-    collision = dynamics.start_collided(scenario, positions)
-    outside = dynamics.start_outside(scenario, positions)
+    collision = scenario.start_collided(positions)
+    outside = scenario.start_outside(positions)
     return np.where(collision, COLLISION, np.where(outside, EXIT, NONE)).astype(np.int8)
 
 

@@ -26,6 +26,11 @@ from lyapunav.scenario_spec import FLOAT32_MAX, ScenarioSpec, StartSpec, expand_
 #: Floor of dist_target in Eq. 13 so that the reward stays finite (SPEC.md, Decision).
 TARGET_DISTANCE_FLOOR = 1e-6
 #: The most integer training-start cells (the paper's 0..10 x 0..10 has 121).
+#: Tolerance (m) of the exact classification of starts: far below any real gap between a start's
+#: obstacle distance and the collision distance (grid values are decimals: on a 0.001 m grid the
+#: gap is at least 1e-6 m), far above float64 rounding at the map's coordinates (about 1e-15 m).
+#: A start within it of the collision distance or of the area's edge lies on it: feasible.
+EXACT_TOLERANCE = 1e-9
 MAX_START_CELLS = 1_000_000
 #: A length (the step V dt, the collision distance, the goal radius) must span at least this many
 #: float32 steps at the largest coordinate of the map, or the positions cannot resolve it.
@@ -164,29 +169,44 @@ class Scenario:
         grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
         return grid[self.is_free(grid)]
 
-    def is_free(self, xy: np.ndarray) -> np.ndarray:
-        """Whether positions (..., 2) are inside the area and not within the collision distance.
-
-        The nearest obstacle point comes from a k-d tree (fast on large maps); the distance to
-        it is then computed as everywhere else in float64, so that the classification is exact.
-        """
-        xy = np.asarray(xy, float)
-        x_min, x_max, y_min, y_max = self.area
-        inside = (
-            (xy[..., 0] >= x_min)
-            & (xy[..., 0] <= x_max)
-            & (xy[..., 1] >= y_min)
-            & (xy[..., 1] <= y_max)
-        )
+    def start_obstacle_distance(self, xy: np.ndarray) -> np.ndarray:
+        """dist_obs of Eq. 11 at positions (..., 2) in float64 (the nearest obstacle point from a
+        k-d tree, fast on large maps); +inf without obstacles."""
+        xy = np.asarray(xy, np.float64)[..., :2]
         if len(self.obstacles) == 0:
-            return inside
-        _, nearest = self._tree.query(xy)
-        gaps = np.linalg.norm(xy - self.obstacles[nearest], axis=-1)
-        return inside & (gaps >= self.collision_distance)
+            return np.full(xy.shape[:-1], np.inf)
+        distance, _ = self._tree.query(xy.reshape(-1, 2))
+        return np.asarray(distance, np.float64).reshape(xy.shape[:-1])
+
+    def start_collided(self, xy: np.ndarray) -> np.ndarray:
+        """Positions (..., 2) closer than the collision distance to an obstacle point (Sec. 2.2),
+        exactly: one within :data:`EXACT_TOLERANCE` of the collision distance is at it, so not
+        in collision (the 3-4-5 starts such as (8.1, 6.2) from (8.5, 6.5); SPEC.md)."""
+        limit = self.collision_distance - EXACT_TOLERANCE
+        return self.start_obstacle_distance(xy) < limit
+
+    def start_outside(self, xy: np.ndarray) -> np.ndarray:
+        """Positions (..., 2) outside the navigation area, exactly: one within
+        :data:`EXACT_TOLERANCE` of the area's edge is on it, so inside."""
+        xy = np.asarray(xy, np.float64)
+        x_min, x_max, y_min, y_max = self.area
+        x, y = xy[..., 0], xy[..., 1]
+        return (
+            (x < x_min - EXACT_TOLERANCE)
+            | (x > x_max + EXACT_TOLERANCE)
+            | (y < y_min - EXACT_TOLERANCE)
+            | (y > y_max + EXACT_TOLERANCE)
+        )
+
+    def is_free(self, xy: np.ndarray) -> np.ndarray:
+        """Whether positions (..., 2) are feasible starts: inside the area and not in collision,
+        decided exactly (:meth:`start_collided`, :meth:`start_outside`). The one rule for grid
+        starts, random starts and training starts alike."""
+        return ~(self.start_collided(xy) | self.start_outside(xy))
 
     @functools.cached_property
     def _tree(self) -> cKDTree:
-        return cKDTree(self.obstacles)
+        return cKDTree(np.asarray(self.obstacles, np.float64))
 
     def summary(self) -> dict[str, Any]:
         """A short description for ``lyapunav scenario check``."""
