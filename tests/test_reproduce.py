@@ -79,6 +79,7 @@ def test_comparison_matches_the_analyses(reproduction):
     comparison = json.loads((folder / "comparison.json").read_text())
     entries, parameters = read_study(folder)
     assert parameters["seeds"] == [3, 4]
+    assert parameters["analysis"]["conventions"] == "strict"
     for entry, row in zip(entries, comparison["agents"], strict=True):
         result = load_analysis(folder / entry.analysis)
         assert row["name"] == entry.name
@@ -89,6 +90,7 @@ def test_comparison_matches_the_analyses(reproduction):
             result.statistics["lyapunov_increment"]["min"]["value"]
         )
         assert result.parameters["horizon"] == 60 and result.parameters["grid_step"] == 0.5
+        assert result.conventions == "strict"
 
 
 def test_report_command_rebuilds_from_saved_results(reproduction, capsys):

@@ -30,6 +30,8 @@ from typing import Any
 
 from lyapunav.agent import load_agent
 from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
+from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
 from lyapunav.guided.runs import AGENT_KINDS, train
@@ -76,6 +78,7 @@ def reproduce(
     scenario: Scenario | str | Path | None = "paper",
     grid_step: float = 0.1,
     horizon: int = 200,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
     agent: str = "last",
     overrides: dict[str, Any] | None = None,
     progress: Callable | None = None,
@@ -85,7 +88,8 @@ def reproduce(
 
     ``agent``: which saved agent of each seed to judge, ``last`` (what MATLAB's training
     returns), ``best`` (by moving-average return) or ``best-stable`` (by the stability tracked
-    during training, :mod:`lyapunav.guided.tracking`).
+    during training, :mod:`lyapunav.guided.tracking`). ``conventions``: the analysis's,
+    ``strict`` or ``paper`` (SPEC.md), checked before the training starts.
     """
 
     if agent not in AGENT_KINDS:
@@ -93,6 +97,7 @@ def reproduce(
     seeds = [int(seed) for seed in seeds]
     if len(seeds) < 1 or len(set(seeds)) != len(seeds):
         raise LyapunavError(f"seeds must be distinct, got {seeds}")
+    judging = AnalysisOptions(grid_step=grid_step, horizon=horizon, conventions=conventions)
     out = Path(out)
     require_empty_folder(out, LyapunavError, "the output folder exists and is not empty")
     chosen = Scenario.resolve(scenario)
@@ -121,9 +126,8 @@ def reproduce(
         trained = load_agent(folder)
         log(f"simulating and analyzing {name} ({agent}) on the {grid_step:g} m grid, n = {horizon}")
         trajectories[name] = simulate(trained, starts, horizon, chosen)
-        analyses[name] = analyze(
-            trained, chosen, grid_step=grid_step, horizon=horizon, seed=seed, **BEYOND_THE_GRID
-        )
+        options = judging.model_copy(update={**BEYOND_THE_GRID, "seed": seed})
+        analyses[name] = analyze(trained, chosen, options=options)
         progress_files[name] = run.run_dir / f"seed-{seed}" / "progress.csv"
         agent_dirs[name] = folder.relative_to(out).as_posix()
     timings["analysis_s"] = time.perf_counter() - began
@@ -136,7 +140,12 @@ def reproduce(
         "overrides": all_overrides,
         "agent": agent,
         "scenario": chosen.name,
-        "analysis": {"grid_step": grid_step, "horizon": horizon, **BEYOND_THE_GRID},
+        "analysis": {
+            "grid_step": grid_step,
+            "horizon": horizon,
+            "conventions": conventions,
+            **BEYOND_THE_GRID,
+        },
     }
     save_study(out, analyses, parameters, trajectories, progress_files, agent_dirs)
     began = time.perf_counter()

@@ -77,7 +77,11 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     assert document["settings"]["rounds"] == ROUNDS
     assert document["settings"]["steps_per_round"] == STEPS
     assert document["settings"]["seeds_per_round"] == SEEDS
-    assert document["judging"] == {"grid_step": GRID_STEP, "horizon": HORIZON}
+    assert document["judging"] == {
+        "grid_step": GRID_STEP,
+        "horizon": HORIZON,
+        "conventions": "strict",
+    }
     rounds = document["rounds"]
     assert [entry["round"] for entry in rounds] == list(range(1, ROUNDS + 1))
     start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
@@ -163,6 +167,7 @@ def test_improve_refuses_bad_options_before_writing(start, tmp_path):
         ({"grid_step": 1e-4}, r"--grid-step 0.0001 m gives \d+ x \d+ starts"),
         ({"horizon": 0}, "--horizon must be a positive whole number"),
         ({"horizon": 10**7}, "--horizon must be at most 100,000"),
+        ({"conventions": "figure-4"}, "conventions"),
         ({"tracking": TrackingSpec(5, 1e-4, 200)}, "--track-grid-step 0.0001 m gives"),
         ({"overrides": {"agent.bogus": 1}}, "agent.bogus"),
         ({"overrides": {"training.max_episodes": -5}}, "training.max_episodes"),
@@ -223,6 +228,7 @@ def test_cli_improve(start, tmp_path, capsys):
         (["--horizon", "0"], "--horizon must be"),
         (["--track-grid-step", "0"], "--track-grid-step"),
         (["--track-every", "-1"], "--track-every"),
+        (["--conventions", "figure-4"], "--conventions"),
     ],
 )
 def test_cli_improve_refuses_a_bad_trust_region(start, tmp_path, capsys, extra, named):

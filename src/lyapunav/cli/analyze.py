@@ -17,7 +17,13 @@ from lyapunav.analysis.options import AnalysisOptions, OptionError
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.search import Falsification
 from lyapunav.analysis.store import is_analysis_folder
-from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
+from lyapunav.cli.common import (
+    AgentArgument,
+    ConventionsOption,
+    ScenarioOption,
+    option_error,
+    policy_and_scenario,
+)
 from lyapunav.errors import AnalysisError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import (
@@ -30,15 +36,6 @@ from lyapunav.plots import (
 from lyapunav.trajectories import Trajectories, checked_steps, simulate, trajectory_starts
 
 console = Console()
-
-ConventionsOption = Annotated[
-    str,
-    typer.Option(
-        "--conventions",
-        help="strict (a terminated rollout stays where it ended; infeasible starts apart) or "
-        "paper (Figure 4 literally: all n steps whatever happens; infeasible starts counted).",
-    ),
-]
 
 StartOption = Annotated[
     list[str] | None,

@@ -37,6 +37,15 @@ ScenarioOption = Annotated[
     ),
 ]
 
+ConventionsOption = Annotated[
+    str,
+    typer.Option(
+        "--conventions",
+        help="strict (a terminated rollout stays where it ended; infeasible starts apart) or "
+        "paper (Figure 4 literally: all n steps whatever happens; infeasible starts counted).",
+    ),
+]
+
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 
 
@@ -119,6 +128,7 @@ class Display:
 
 __all__ = [
     "AgentArgument",
+    "ConventionsOption",
     "Display",
     "QuietOption",
     "ScenarioOption",

@@ -12,7 +12,7 @@ from rich.table import Table
 from lyapunav.analysis.compare import Comparison, checked_names, compare
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.result import LyapunovAnalysis
-from lyapunav.cli.analyze import ConventionsOption
+from lyapunav.cli.common import ConventionsOption
 from lyapunav.errors import LyapunavError
 from lyapunav.files import check_output_folder, replaced_folder
 from lyapunav.plots import save_figure

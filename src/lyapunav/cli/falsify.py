@@ -11,8 +11,14 @@ from rich.console import Console
 
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.falsify import falsify
-from lyapunav.cli.analyze import ConventionsOption, analysis_options, counterexample_table
-from lyapunav.cli.common import AgentArgument, ScenarioOption, option_error, policy_and_scenario
+from lyapunav.cli.analyze import analysis_options, counterexample_table
+from lyapunav.cli.common import (
+    AgentArgument,
+    ConventionsOption,
+    ScenarioOption,
+    option_error,
+    policy_and_scenario,
+)
 from lyapunav.files import atomic_write, to_json
 from lyapunav.plots import save_figure
 from lyapunav.plots.trajectories import trajectories_figure

@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.cli.common import Display, QuietOption
+from lyapunav.cli.common import ConventionsOption, Display, QuietOption
 from lyapunav.guided.improve import checked_judging, improve
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.training.presets import parse_override
@@ -35,6 +35,7 @@ def improve_command(
     ] = Path("improved"),
     grid_step: Annotated[float, typer.Option(help="Grid of the judging analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19 in the judging analysis.")] = 200,
+    conventions: ConventionsOption = "strict",
     anchor_weight: Annotated[
         float,
         typer.Option(
@@ -86,6 +87,7 @@ def improve_command(
             seed=seed,
             grid_step=grid_step,
             horizon=horizon,
+            conventions=conventions,
             overrides=overrides,
             anchor_weight=anchor_weight,
             anchored_share=anchored_share,

@@ -10,7 +10,7 @@ from rich.console import Console
 
 from lyapunav.analysis.compare import compare_analyses
 from lyapunav.analysis.result import load_analysis
-from lyapunav.cli.common import Display, QuietOption
+from lyapunav.cli.common import ConventionsOption, Display, QuietOption
 from lyapunav.cli.compare import comparison_table
 from lyapunav.report.study import read_study
 from lyapunav.reproduce import reproduce
@@ -48,6 +48,7 @@ def reproduce_command(
     ] = "last",
     grid_step: Annotated[float, typer.Option(help="Grid of the analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19.")] = 200,
+    conventions: ConventionsOption = "strict",
     quiet: QuietOption = False,
 ) -> None:
     """Train two agents on the paper's map, simulate, analyze, compare and write the report."""
@@ -63,6 +64,7 @@ def reproduce_command(
             quick=quick,
             grid_step=grid_step,
             horizon=horizon,
+            conventions=conventions,
             agent=agent,
             progress=display,
             log=display.log,

@@ -81,8 +81,9 @@ from typing import Any
 from lyapunav.agent import Agent, load_agent, save_agent
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
 from lyapunav.analysis.grid import check_grid_workload
-from lyapunav.analysis.options import checked_grid_step
+from lyapunav.analysis.options import AnalysisOptions, checked_grid_step
 from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
 from lyapunav.guided.focus import DEFAULT_SHARE, check_share, focus_mask
@@ -169,9 +170,19 @@ class ImproveResult:
         return self.folder / "best"
 
 
-def judge(name: str, agent: Agent, grid_step: float, horizon: int, folder: Path) -> Judged:
-    """Analyze an agent on the judging grid and save the analysis in ``folder``."""
-    analysis = analyze(agent, grid_step=grid_step, horizon=horizon, progress=False)
+def judge(
+    name: str,
+    agent: Agent,
+    grid_step: float,
+    horizon: int,
+    folder: Path,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
+) -> Judged:
+    """Analyze an agent on the judging grid, under ``conventions`` (SPEC.md: ``strict`` or
+    ``paper``), and save the analysis in ``folder``."""
+    analysis = analyze(
+        agent, grid_step=grid_step, horizon=horizon, conventions=conventions, progress=False
+    )
     analysis.save(folder)
     episodes, steps = agent.metadata.get("episodes", 0), agent.metadata.get("steps", 0)
     return Judged(name, agent, analysis, StabilityMetrics.of(analysis, episodes, steps))
@@ -245,6 +256,7 @@ def improve(
     seed: int = 0,
     grid_step: float = 0.1,
     horizon: int = 200,
+    conventions: Conventions = DEFAULT_CONVENTIONS,
     overrides: dict[str, Any] | None = None,
     anchor_weight: float = ANCHOR_WEIGHT,
     anchored_share: float = ANCHORED_SHARE,
@@ -259,13 +271,15 @@ def improve(
     uses seeds ``seed + r * seeds`` onwards); ``overrides``: preset keys for the retraining
     (the agent's own preset otherwise); ``anchor_weight``: the trust region of a share
     ``anchored_share`` of the seeds (:func:`retraining_runs`; 0: every seed free);
-    ``grid_step`` and ``horizon``: the judging analysis.
+    ``grid_step``, ``horizon`` and ``conventions`` (``strict`` or ``paper``, SPEC.md): the
+    judging analysis; the stability tracked during the retraining stays ``strict``.
     """
     began = time.perf_counter()
     _check(rounds, steps, seeds, seed)
     _check_trust_region(overrides, anchor_weight, anchored_share)
     check_share(focus_share)
     grid_step, horizon = checked_judging(grid_step, horizon)
+    conventions = AnalysisOptions(conventions=conventions).conventions
     if tracking is None:  # every TRACK_EVERY episodes on the judging grid
         tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
     out = Path(out)
@@ -282,7 +296,7 @@ def improve(
     }
     _check_retraining(start, retraining, source, seeds)
     say = log or (lambda message: None)
-    best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis")
+    best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis", conventions)
     say(_line(best))
     history: list[dict[str, Any]] = []
     for round_number in range(1, rounds + 1):
@@ -314,7 +328,8 @@ def improve(
             for kind, weight, run_seeds in plan
         ]
         trained = time.perf_counter() - started
-        candidates = _candidates(runs, f"round-{round_number}", folder, grid_step, horizon)
+        round_name = f"round-{round_number}"
+        candidates = _candidates(runs, round_name, folder, grid_step, horizon, conventions)
         chosen = best
         for candidate in candidates:
             say(_line(candidate))
@@ -382,7 +397,14 @@ def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> di
     return overrides
 
 
-def _candidates(runs, name: str, folder: Path, grid_step: float, horizon: int) -> list[Judged]:
+def _candidates(
+    runs: list[Any],
+    name: str,
+    folder: Path,
+    grid_step: float,
+    horizon: int,
+    conventions: Conventions,
+) -> list[Judged]:
     """Every new candidate of a round's retraining runs, judged on the judging grid."""
     return [
         judge(
@@ -391,6 +413,7 @@ def _candidates(runs, name: str, folder: Path, grid_step: float, horizon: int) -
             grid_step,
             horizon,
             folder / "candidates" / f"seed-{status.seed}-{kind}",
+            conventions,
         )
         for result in runs
         for status in result.agents
@@ -446,6 +469,7 @@ def _save(out: Path, best: Judged, history, elapsed: float, settings: dict[str, 
         "judging": {
             "grid_step": best.analysis.parameters["grid_step"],
             "horizon": best.analysis.parameters["horizon"],
+            "conventions": best.analysis.conventions,
         },
         "rounds": history,
         "best": best.to_dict(),
