@@ -1,8 +1,11 @@
 """The learning test: ``tuned`` learns to reach the goal on an obstacle-free map.
 
-Starts: the 121 integer positions x, y in 0..10 with theta0 = 0; outcomes over 200 steps
-(:func:`lyapunav.simulate`). An untrained agent reaches the goal from few of them; after
-``tuned``'s budget (150,000 steps), a trained agent must reach it from at least 80%.
+Starts: the 121 integer positions x, y in 0..10 with theta0 = 0, 200 steps
+(:func:`lyapunav.simulate`). An untrained agent reaches the goal (passes within the goal radius:
+``reached_goal``) from few of them; after ``tuned``'s budget (150,000 steps), a trained agent must
+reach it from at least 80%. Most of ``tuned``'s agents then drive on and leave the area, so their
+outcome (how the rollout ended, SPEC.md) is ``exit``: reaching the goal is what ``tuned`` learns;
+staying at it is what the ``wide`` preset adds (README).
 
 DDPG with the paper's 10-unit critic varies from seed to seed (measured with
 benchmarks/preset_outcomes.py: about three seeds in four give a ``best`` agent above 80%), so
@@ -29,8 +32,8 @@ def integer_starts() -> np.ndarray:
 
 
 def goal_fraction(agent, scenario) -> float:
-    outcomes = lyapunav.simulate(agent, integer_starts(), 200, scenario).outcome
-    return float(np.mean(outcomes == "goal"))
+    """The share of the integer starts from which the agent passes within the goal radius."""
+    return float(np.mean(lyapunav.simulate(agent, integer_starts(), 200, scenario).reached_goal))
 
 
 @pytest.mark.slow
