@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
-from lyapunav.analysis.options import AnalysisOptions
+from lyapunav.analysis.options import AnalysisOptions, search_heading
 from lyapunav.analysis.search import (
     Counterexample,
     Falsification,
@@ -81,8 +81,7 @@ def falsify(
         options = AnalysisOptions(
             horizon=horizon,
             counterexamples=budget,
-            theta0=0.0 if theta is None else theta,
-            search_headings=theta is None,
+            **search_heading(theta),
             max_reward=max_reward,
             seed=seed,
             value=value,

@@ -132,6 +132,12 @@ def _checked_flag(flag: Any, name: str) -> bool:
     return bool(flag)
 
 
+def search_heading(theta: float | None) -> dict[str, Any]:
+    """The options of a counterexample search's start heading: ``theta`` fixes it (as
+    ``theta0``); None searches the headings too."""
+    return {"theta0": 0.0 if theta is None else theta, "search_headings": theta is None}
+
+
 # -- the options ----------------------------------------------------------------------------
 
 
@@ -371,4 +377,5 @@ __all__ = [
     "checked_grid_step",
     "checked_max_reward",
     "checked_number",
+    "search_heading",
 ]

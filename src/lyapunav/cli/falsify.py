@@ -11,6 +11,7 @@ from rich.console import Console
 
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.falsify import falsify
+from lyapunav.analysis.options import search_heading
 from lyapunav.cli.analyze import analysis_options, counterexample_table
 from lyapunav.cli.common import (
     AgentArgument,
@@ -62,8 +63,7 @@ def falsify_command(
     options = analysis_options(
         {"counterexamples": "--budget"},
         horizon=horizon,
-        theta0=0.0 if theta0 is None else theta0,
-        search_headings=theta0 is None,
+        **search_heading(theta0),
         value=value,
         conventions=conventions,
         seed=seed,
