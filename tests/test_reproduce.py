@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from helpers import small_data
@@ -12,6 +13,9 @@ from lyapunav.analysis.result import load_analysis
 from lyapunav.cli import main
 from lyapunav.report.study import read_study
 from lyapunav.reproduce import reproduce
+
+#: The module's fixtures are expensive: its tests run on one worker (conftest.py).
+pytestmark = pytest.mark.shared_setup(cost=60)
 
 TINY = {
     "training.max_total_steps": 600,
@@ -91,6 +95,34 @@ def test_comparison_matches_the_analyses(reproduction):
         )
         assert result.parameters["horizon"] == 60 and result.parameters["grid_step"] == 0.5
         assert result.conventions == "strict"
+
+
+def test_both_verdicts_side_by_side(reproduction):
+    """Each agent's grid is also judged under the paper's conventions (Figure 4 literally),
+    and the comparison, its conclusion and the report show both."""
+    folder = reproduction.folder
+    comparison = json.loads((folder / "comparison.json").read_text())
+    entries, parameters = read_study(folder)
+    assert parameters["analysis"]["cross_check"] == "paper"
+    for entry, row in zip(entries, comparison["agents"], strict=True):
+        assert entry.cross_check == f"{entry.analysis}/paper"
+        strict, paper = (
+            load_analysis(folder / entry.analysis),
+            load_analysis(folder / entry.cross_check),
+        )
+        assert paper.conventions == "paper" and paper.parameters["grid_step"] == 0.5
+        np.testing.assert_array_equal(paper.outcome, strict.outcome)
+        check = row["cross_check"]
+        assert check["conventions"] == "paper" and check["verdict"] == paper.verdict
+        assert check["violations"] == paper.statistics["violating"]
+        assert check["counted"] == paper.statistics["counted"] > strict.statistics["counted"]
+        passes = paper.counted & ~paper.infeasible & (paper.lyapunov_increment < 0)
+        assert check["passed_colliding"] == int((passes & (strict.outcome == 3)).sum())
+        if paper.stable != strict.stable or check["passed_colliding"]:
+            assert "the paper's check" in comparison["conclusion"]
+    report = (folder / "report.md").read_text()
+    assert "verdict under the other conventions" in report
+    assert "passed by the paper's check, colliding" in report
 
 
 def test_report_command_rebuilds_from_saved_results(reproduction, capsys):

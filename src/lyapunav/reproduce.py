@@ -4,11 +4,15 @@ Two agents are trained on the ``paper`` scenario from two seeds, in one populati
 paper's Agents K and J came from two trainings of the same setup); both are simulated from the
 same starts (Figures 9 and 14), analyzed on the paper's grid at n = 200 (Figures 10-19), with
 the horizon profile, a random-start certificate and a counterexample search beyond it, and
-compared (Sec. 3.3), and the report is written. The result is a study folder
+compared (Sec. 3.3), and the report is written. Each agent's grid is also judged under the other
+conventions (``paper`` beside ``strict``, or the reverse; SPEC.md), so that the comparison shows
+both verdicts side by side and its conclusion names where they disagree: what the paper's check
+(Figure 4 literally) passes that collides. The result is a study folder
 (:mod:`lyapunav.report.build`) with the training run inside::
 
     <out>/training/             the training run (lyapunav.guided.runs): run.json, seed-<k>/...
     <out>/agents/seed-<k>/      each agent's analysis, figures and trajectories
+    <out>/agents/seed-<k>/paper/  its grid under the other conventions (strict/ under paper)
     <out>/comparison.*, report.html, report.md, study.json, reproduce.json
 
 ``out`` must be new or empty, as for ``lyapunav train``: unlike ``analyze`` and ``compare``, a
@@ -30,7 +34,7 @@ from typing import Any
 
 from lyapunav.agent import load_agent
 from lyapunav.analysis.analyze import analyze
-from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
+from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions, other_conventions
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
@@ -117,6 +121,8 @@ def reproduce(
     timings["training_s"] = time.perf_counter() - began
 
     names, analyses, trajectories, progress_files, agent_dirs = [], {}, {}, {}, {}
+    cross_checks = {}
+    cross = judging.model_copy(update={"conventions": other_conventions(judging.conventions)})
     starts = trajectory_starts(chosen, 0.0, TRAJECTORY_STARTS_PER_AXIS)
     began = time.perf_counter()
     for seed in seeds:
@@ -128,6 +134,7 @@ def reproduce(
         trajectories[name] = simulate(trained, starts, horizon, chosen)
         options = judging.model_copy(update={**BEYOND_THE_GRID, "seed": seed})
         analyses[name] = analyze(trained, chosen, options=options)
+        cross_checks[name] = analyze(trained, chosen, options=cross)
         progress_files[name] = run.run_dir / f"seed-{seed}" / "progress.csv"
         agent_dirs[name] = folder.relative_to(out).as_posix()
     timings["analysis_s"] = time.perf_counter() - began
@@ -144,10 +151,11 @@ def reproduce(
             "grid_step": grid_step,
             "horizon": horizon,
             "conventions": conventions,
+            "cross_check": cross.conventions,
             **BEYOND_THE_GRID,
         },
     }
-    save_study(out, analyses, parameters, trajectories, progress_files, agent_dirs)
+    save_study(out, analyses, parameters, trajectories, progress_files, agent_dirs, cross_checks)
     began = time.perf_counter()
     log("writing the report")
     html_path, md_path = write_report(out)

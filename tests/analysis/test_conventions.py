@@ -182,6 +182,49 @@ def test_compare_states_the_conventions_and_refuses_a_mix(half_metre):
         compare_analyses([half_metre["paper"], half_metre["strict"]], ["a", "b"])
 
 
+def test_both_verdicts_side_by_side_and_what_the_papers_check_passes_that_collides(half_metre):
+    """The grid under the other conventions beside an agent's row: the verdicts, and the
+    feasible starts that Figure 4 passes (Delta L < 0 without freezing) whose rollout collides,
+    counted again from the reference rollout."""
+    strict, paper = half_metre["strict"], half_metre["paper"]
+    scenario, policy = strict.scenario, SteerToTarget(strict.scenario)
+    grid_x, grid_y = np.meshgrid(strict.x, strict.y)
+    xy = np.stack([grid_x.ravel(), grid_y.ravel()], axis=-1)
+    frozen = reference_paths(scenario, policy, xy, 200, freeze=True)[-1]
+    running_on = reference_paths(scenario, policy, xy, 200, freeze=False)[-1]
+    points = np.asarray(scenario.obstacles, float)
+
+    def clearance(at):
+        return np.sqrt(((at[:, None, :2] - points[None]) ** 2).sum(axis=-1).min(axis=1))
+
+    feasible = clearance(xy) >= scenario.collision_distance - 1e-9
+    collided = feasible & (clearance(frozen) < scenario.collision_distance)
+    start = _exact_reward(scenario, xy)
+    end = np.asarray(jax.jit(lambda p: _float32_reward(scenario, p))(running_on), np.float64)
+    passes = feasible & (scenario.max_reward - start > 0) & (start - end < 0)
+    expected = int((passes & collided).sum())
+    assert expected > 100  # most of the 176 starts that collide behind the blocks
+
+    for first, other in ((strict, paper), (paper, strict)):
+        comparison = compare_analyses([first], ["steer"], [other])
+        check = comparison.rows[0].cross_check
+        assert check.conventions == other.conventions and check.verdict == other.verdict
+        assert check.violations == other.statistics["violating"]
+        assert check.passed_colliding == expected
+        table = dict(comparison.table())
+        verdict = f"{other.verdict} ({other.conventions})"
+        assert table["verdict under the other conventions"] == [verdict]
+        assert table["passed by the paper's check, colliding"] == [f"{expected:,}"]
+        assert (
+            "The paper's check (Figure 4 literally) calls steer stable, but under the strict "
+            f"conventions 176 of its 716 counted starts break Eq. 19; the paper's check passes "
+            f"{expected:,} feasible starts from which steer collides."
+        ) in comparison.conclusion
+        assert comparison.to_dict()["agents"][0]["cross_check"]["passed_colliding"] == expected
+    with pytest.raises(LyapunavError, match="both analyses use the strict conventions"):
+        compare_analyses([strict], ["steer"], [strict])
+
+
 def test_a_heading_sweep_counts_the_infeasible_starts_under_paper():
     scenario = Scenario.paper()
     policy = SteerToTarget(scenario)

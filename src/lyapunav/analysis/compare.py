@@ -103,10 +103,14 @@ class Comparison:
 
 
 def compare_analyses(
-    analyses: Sequence[LyapunovAnalysis], names: Sequence[str] | None = None
+    analyses: Sequence[LyapunovAnalysis],
+    names: Sequence[str] | None = None,
+    others: Sequence[LyapunovAnalysis | None] | None = None,
 ) -> Comparison:
     """Compare analyses made on the same scenario, grid, horizon and conventions (a mismatch
-    raises :class:`~lyapunav.errors.LyapunavError` naming it)."""
+    raises :class:`~lyapunav.errors.LyapunavError` naming it); ``others``: per agent, its grid
+    under the other conventions (or None), shown beside its row
+    (:class:`~lyapunav.analysis.rows.ConventionsCheck`)."""
     if not analyses:
         raise LyapunavError("compare needs at least one agent or analysis")
     names = list(names) if names is not None else [f"agent {i + 1}" for i in range(len(analyses))]
@@ -120,8 +124,11 @@ def compare_analyses(
     parameters["outcome_rule"] = reference.outcome_rule
     if reference.parameters.get("headings") is not None:
         parameters["headings"] = reference.parameters["headings"]
+    others = list(others) if others is not None else [None] * len(analyses)
+    if len(others) != len(analyses):
+        raise LyapunavError(f"others: {len(others)} for {len(analyses)} analyses")
     return Comparison(
-        rows=[agent_row(n, r) for n, r in zip(names, analyses, strict=True)],
+        rows=[agent_row(*entry) for entry in zip(names, analyses, others, strict=True)],
         scenario_name=reference.scenario.name,
         area=reference.scenario.area,
         parameters=parameters,
@@ -282,8 +289,34 @@ def _found(row: AgentRow) -> str:
     return text
 
 
+def _other_verdict(row: AgentRow) -> str:
+    check = row.cross_check
+    return "-" if check is None else f"{check.verdict} ({check.conventions})"
+
+
+def _other_violations(row: AgentRow) -> str:
+    check = row.cross_check
+    return "-" if check is None else f"{check.violations:,} of {check.counted:,}"
+
+
+def _passed_colliding(row: AgentRow) -> str:
+    return "-" if row.cross_check is None else f"{row.cross_check.passed_colliding:,}"
+
+
+def _has_cross_check(row: AgentRow) -> bool:
+    return row.cross_check is not None
+
+
 #: Rows beyond the grid: (label, cell, whether the row has the section).
 BEYOND_COLUMNS = [
+    ("verdict under the other conventions", _other_verdict, _has_cross_check),
+    ("violating starts, other conventions", _other_violations, _has_cross_check),
+    (
+        "max L, other conventions",
+        lambda r: "-" if r.cross_check is None else as_number(r.cross_check.max_lyapunov),
+        _has_cross_check,
+    ),
+    ("passed by the paper's check, colliding", _passed_colliding, _has_cross_check),
     ("outcome rule", lambda r: r.outcome_rule, lambda r: r.outcome_rule != OUTCOME_RULE),
     ("violating share (certificate)", _bound, lambda r: r.certificate_bound is not None),
     (

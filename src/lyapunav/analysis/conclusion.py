@@ -63,6 +63,36 @@ def _stability_sentence(row: AgentRow, area: tuple[float, float, float, float]) 
     )
 
 
+def _conventions_sentence(row: AgentRow) -> str | None:
+    """Where the two conventions disagree on the row's grid (rows.ConventionsCheck)."""
+    check = row.cross_check
+    if check is None or row.verdict == "no counted starts":
+        return None
+    verdicts = {row.conventions: row.stable, check.conventions: check.stable}
+    colliding = (
+        f"; the paper's check passes {check.passed_colliding:,} feasible starts from which "
+        f"{row.name} collides"
+        if check.passed_colliding
+        else ""
+    )
+    if verdicts.get("strict") == verdicts.get("paper"):
+        verdict = "stable" if row.stable else "not stable"
+        return f"{row.name} is {verdict} under both conventions, strict and paper{colliding}."
+    strict = row if row.conventions == "strict" else check
+    paper = check if strict is row else row
+    if verdicts.get("paper"):
+        return (
+            f"The paper's check (Figure 4 literally) calls {row.name} stable, but under the "
+            f"strict conventions {strict.violations:,} of its {strict.counted:,} counted starts "
+            f"break Eq. 19{colliding}."
+        )
+    return (
+        f"{row.name} is stable under the strict conventions but not under the paper's check "
+        f"(Figure 4 literally, starts in collision counted): {paper.violations:,} of its "
+        f"{paper.counted:,} counted starts break Eq. 19 there."
+    )
+
+
 def _more(count: int) -> str:
     return f"; and {count} smaller zone{'s' if count != 1 else ''}" if count > 0 else ""
 
@@ -136,6 +166,7 @@ def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]
     sentences = []
     for row in rows:
         sentences.append(_stability_sentence(row, area))
+        sentences += filter(None, [_conventions_sentence(row)])
         sentences += _beyond_sentences(row)
         sentences.append(_navigation_sentence(row))
     sentences.append(_overall(rows))

@@ -51,6 +51,11 @@ def freezes(conventions: Conventions) -> bool:
     return conventions == "strict"
 
 
+def other_conventions(conventions: Conventions) -> Conventions:
+    """The conventions that are not ``conventions``: ``paper`` for ``strict`` and the reverse."""
+    return "paper" if conventions == "strict" else "strict"
+
+
 def counts_infeasible(conventions: Conventions) -> bool:
     """Whether the infeasible starts are counted in the verdict under ``conventions``."""
     return conventions == "paper"
@@ -60,6 +65,7 @@ __all__ = [
     "CONVENTIONS",
     "CONVENTION_MEANINGS",
     "DEFAULT_CONVENTIONS",
+    "other_conventions",
     "LEGACY_OUTCOME_RULE",
     "LEGACY_PARAMETERS",
     "OUTCOME_RULES",

@@ -7,6 +7,11 @@ starts (SPEC.md); the outcomes say how each rollout ended, so a start that passe
 then collides counts as a collision. With a heading sweep, the navigation shares, the share that
 passed within the goal radius (``reached``) and the mean steps to goal are over every (position,
 heading) start.
+
+**Both conventions.** Beside an agent's row, the same grid judged under the other conventions
+(:class:`ConventionsCheck`: ``reproduce`` analyzes both), so that a reader sees where the
+paper's check (Figure 4 literally) and ours disagree, and what the paper's check passes that
+collides: the feasible starts with Delta L < 0 under ``paper`` whose rollout ends in a collision.
 """
 
 from __future__ import annotations
@@ -18,10 +23,52 @@ from typing import Any
 
 from lyapunav.analysis.result import LyapunovAnalysis
 from lyapunav.analysis.zones import Zone
-from lyapunav.rollout import OUTCOME_RULE, OUTCOMES
+from lyapunav.errors import LyapunavError
+from lyapunav.rollout import COLLISION, OUTCOME_RULE, OUTCOMES
 
 #: Share of feasible starts whose outcome must be goal or exit (the navigation objectives).
 NAVIGATION_THRESHOLD = 0.9
+
+
+@dataclass(frozen=True)
+class ConventionsCheck:
+    """One agent's grid judged under the other conventions than its row's (module docstring)."""
+
+    conventions: str
+    verdict: str
+    counted: int
+    violations: int
+    max_lyapunov: float | None
+    passed_colliding: int  # feasible starts with Delta L < 0 under paper that collide
+
+    @property
+    def stable(self) -> bool:
+        return self.verdict == "stable"
+
+
+def conventions_check(result: LyapunovAnalysis, other: LyapunovAnalysis) -> ConventionsCheck:
+    """``other``, the analysis of the same agent on the same grid and horizon under the other
+    conventions, as it reads beside ``result``; a mismatch raises LyapunavError."""
+    for key in ("grid_step", "horizon", "theta0", "value", "max_reward"):
+        if result.parameters.get(key) != other.parameters.get(key):
+            raise LyapunavError(
+                f"the analysis under the other conventions has {key} "
+                f"{other.parameters.get(key)!r}, not {result.parameters.get(key)!r}"
+            )
+    if other.conventions == result.conventions:
+        raise LyapunavError(f"both analyses use the {result.conventions} conventions")
+    paper = other if other.conventions == "paper" else result
+    passes = paper.counted & (paper.lyapunov_increment < 0) & ~paper.infeasible
+    colliding = passes & (paper.outcome == COLLISION)
+    statistics = other.statistics
+    return ConventionsCheck(
+        conventions=other.conventions,
+        verdict=other.verdict,
+        counted=int(statistics["counted"]),
+        violations=int(statistics["violating"]),
+        max_lyapunov=statistics["lyapunov"]["max"]["value"],
+        passed_colliding=int(colliding.sum()),
+    )
 
 
 @dataclass(frozen=True)
@@ -60,6 +107,7 @@ class AgentRow:
     counterexamples_found: int | None = None
     counterexamples_searched: int | None = None
     counterexample_worst: float | None = None
+    cross_check: ConventionsCheck | None = None  # the grid under the other conventions
 
     @property
     def stable(self) -> bool:
@@ -87,8 +135,11 @@ class AgentRow:
         return data
 
 
-def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
-    """The comparison row of one analysis."""
+def agent_row(
+    name: str, result: LyapunovAnalysis, other: LyapunovAnalysis | None = None
+) -> AgentRow:
+    """The comparison row of one analysis; ``other``: the same grid under the other conventions
+    (:func:`conventions_check`)."""
     statistics = result.statistics
     counted = int(statistics["counted"])
     decreasing = int((result.counted & (result.lyapunov_increment < 0)).sum())
@@ -122,6 +173,7 @@ def agent_row(name: str, result: LyapunovAnalysis) -> AgentRow:
         outcome_rule=result.outcome_rule,
         reached=reached / feasible if reached is not None and feasible else None,
         zone_list=list(zones),
+        cross_check=None if other is None else conventions_check(result, other),
         **_beyond(result),
     )
 
@@ -177,8 +229,10 @@ def as_point(point: Sequence[float] | None) -> str:
 __all__ = [
     "NAVIGATION_THRESHOLD",
     "AgentRow",
+    "ConventionsCheck",
     "agent_row",
     "as_number",
     "as_percent",
     "as_point",
+    "conventions_check",
 ]

@@ -33,10 +33,16 @@ def comparison_table(comparison: Comparison) -> Table:
     for row in comparison.rows:
         table.add_column(row.name, justify="right")
     for label, cells in comparison.table():
-        if label == "verdict":
-            cells = [f"[{'green' if cell == 'stable' else 'red'}]{cell}[/]" for cell in cells]
+        if label.startswith("verdict"):  # and the verdict under the other conventions
+            cells = [_coloured_verdict(cell) for cell in cells]
         table.add_row(label, *cells)
     return table
+
+
+def _coloured_verdict(cell: str) -> str:
+    if cell == "-":
+        return cell
+    return f"[{'green' if cell.startswith('stable') else 'red'}]{cell}[/]"
 
 
 def training_progress(items: list[str], names: list[str]) -> dict[str, Path]:

@@ -8,11 +8,9 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from lyapunav.analysis.compare import compare_analyses
-from lyapunav.analysis.result import load_analysis
 from lyapunav.cli.common import ConventionsOption, Display, QuietOption
 from lyapunav.cli.compare import comparison_table
-from lyapunav.report.study import read_study
+from lyapunav.report.study import compare_agents, load_agents
 from lyapunav.reproduce import reproduce
 from lyapunav.training.xla import use_fast_cpu_settings
 
@@ -69,9 +67,8 @@ def reproduce_command(
             progress=display,
             log=display.log,
         )
-    entries, _ = read_study(result.folder)
-    analyses = [load_analysis(result.folder / entry.analysis) for entry in entries]
-    comparison = compare_analyses(analyses, [entry.name for entry in entries])
+    agents, _ = load_agents(result.folder)
+    comparison = compare_agents(agents)
     output = Console()
     output.print(comparison_table(comparison))
     output.print(comparison.conclusion)

@@ -18,6 +18,7 @@ Layout of a study folder::
     study.json                   the manifest (format lyapunav-study)
     agents/NAME/analysis.json, analysis.npz            each agent's analysis
     agents/NAME/trajectories.npz, progress.csv         its trajectories (Figures 9, 14), training
+    agents/NAME/strict/ or paper/  its grid under the other conventions (reproduce), beside it
     comparison.json, .md         the comparison (lyapunav.analysis.compare)
     figures/                     the report's figures, replaced whole by each report:
         scenario.png                 the map (Figure 6)
@@ -34,12 +35,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lyapunav.analysis.compare import compare_analyses
 from lyapunav.files import atomic_write, replaced_folder
 from lyapunav.report.figures import write_figures
 from lyapunav.report.html_report import html_page
 from lyapunav.report.markdown_report import markdown_report
-from lyapunav.report.study import ReportError, load_agents
+from lyapunav.report.study import ReportError, compare_agents, load_agents
 
 #: The report's figure folder in a study, replaced whole by each report.
 FIGURES = "figures"
@@ -54,9 +54,7 @@ def write_report(folder: str | Path) -> tuple[Path, Path]:
     """
     folder = Path(folder)
     agents, parameters = load_agents(folder)
-    comparison = compare_analyses(
-        [agent.analysis for agent in agents], [agent.entry.name for agent in agents]
-    )
+    comparison = compare_agents(agents)
     problem = f"exists and is not the report's figure folder ({FIGURES}/)"
     with replaced_folder(folder / FIGURES, lambda _: True, ReportError, problem) as drawn:
         figures = write_figures(drawn, agents)

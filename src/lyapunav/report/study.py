@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapunav.analysis.compare import Comparison, compare_analyses
 from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.errors import LyapunavError, located
 from lyapunav.files import atomic_path, atomic_write, inside, read_document, read_marker
@@ -30,7 +31,7 @@ STUDY_FORMAT = "lyapunav-study"
 STUDY_VERSION = 1
 STUDY_NAME = "study.json"
 #: The paths of an agent's entry in study.json, each relative to the study folder.
-PATH_KEYS = ("analysis", "trajectories", "progress", "agent")
+PATH_KEYS = ("analysis", "trajectories", "progress", "agent", "cross_check")
 
 
 class ReportError(LyapunavError):
@@ -49,6 +50,7 @@ class StudyAgent:
     trajectories: str | None = None  # trajectories.npz
     progress: str | None = None  # progress.csv of its training
     agent: str | None = None  # the agent folder, if any
+    cross_check: str | None = None  # its grid analysis under the other conventions, if any
 
     def to_dict(self) -> dict[str, Any]:
         return {key: value for key, value in self.__dict__.items()}
@@ -136,9 +138,11 @@ def save_study(
     trajectories: dict[str, Trajectories] | None = None,
     progress: dict[str, Path] | None = None,
     agents: dict[str, Path] | None = None,
+    cross_checks: dict[str, LyapunovAnalysis] | None = None,
 ) -> list[StudyAgent]:
-    """Save a study: each analysis (and trajectories, training progress) under
-    ``agents/NAME/``, and the manifest ``study.json``;
+    """Save a study: each analysis (and trajectories, training progress, its grid under the other
+    conventions in ``agents/NAME/<conventions>/``) under ``agents/NAME/``, and the manifest
+    ``study.json``;
     :func:`~lyapunav.report.build.write_report` then builds the report from these files alone."""
     folder = Path(folder)
     entries = []
@@ -154,6 +158,10 @@ def save_study(
             entry["progress"] = (base / "progress.csv").as_posix()
         if agents and name in agents:
             entry["agent"] = str(agents[name])
+        if cross_checks and name in cross_checks:
+            other = base / cross_checks[name].conventions
+            cross_checks[name].save(folder / other)
+            entry["cross_check"] = other.as_posix()
         entries.append(StudyAgent(**entry))
     write_study(folder, entries, parameters)
     return entries
@@ -216,6 +224,7 @@ class ReportAgent:
     trajectories: Trajectories | None
     progress: dict[str, np.ndarray] | None
     figures: dict[str, Path] = field(default_factory=dict)
+    cross_check: LyapunovAnalysis | None = None  # the grid under the other conventions
 
 
 def load_agents(folder: str | Path) -> tuple[list[ReportAgent], dict[str, Any]]:
@@ -231,5 +240,16 @@ def load_agents(folder: str | Path) -> tuple[list[ReportAgent], dict[str, Any]]:
             else None
         )
         progress = read_progress(folder / entry.progress) if entry.progress else None
-        agents.append(ReportAgent(entry, analysis, trajectories, progress))
+        other = load_analysis(folder / entry.cross_check) if entry.cross_check else None
+        agents.append(ReportAgent(entry, analysis, trajectories, progress, cross_check=other))
     return agents, parameters
+
+
+def compare_agents(agents: Sequence[ReportAgent]) -> Comparison:
+    """The comparison of a study's agents, each beside its grid under the other conventions
+    where the study has it."""
+    return compare_analyses(
+        [agent.analysis for agent in agents],
+        [agent.entry.name for agent in agents],
+        [agent.cross_check for agent in agents],
+    )
