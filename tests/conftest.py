@@ -31,10 +31,58 @@ def _session_compilation_cache() -> str | None:
 _CREATED_CACHE = _session_compilation_cache()
 
 
+#: Seconds (on a 2-core machine) that a test marked ``slow`` takes, for the placement below.
+SLOW_TEST_COST = 100.0
+
+
 def pytest_collection_modifyitems(config, items) -> None:
-    """The long learning tests first, so that the other cores run the rest meanwhile rather
-    than wait for them at the end."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    """Order the tests so that no expensive module fixture is built twice, and the long tests
+    start first.
+
+    pytest-xdist's work stealing hands each worker a contiguous share of this order at the start
+    (the first of N workers the first ``len // N`` tests, the next ``rest // (N - 1)``, and so on)
+    and later steals from the ends of the shares. The ``slow`` tests and the modules marked
+    ``shared_setup(cost, group)`` (a module fixture of about ``cost`` seconds; the modules of
+    one ``group`` share a fixture of the session) therefore go to the
+    beginnings of the shares, spread over the workers by their cost, each group whole, so that
+    a module's fixture is built on one worker only and the long ones run while the other workers
+    run the rest. Without xdist the order is the same with one share.
+    """
+    workers = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")), 1)
+    groups: dict[str, list] = {}
+    costs: dict[str, float] = {}
+    counted: set[tuple[str, str]] = set()
+    rest = []
+    for item in items:
+        slow, shared = item.get_closest_marker("slow"), item.get_closest_marker("shared_setup")
+        if slow is None and shared is None:
+            rest.append(item)
+            continue
+        group = item.nodeid if slow else shared.kwargs.get("group", item.module.__name__)
+        groups.setdefault(group, []).append(item)
+        if slow or (group, item.module.__name__) not in counted:  # a module's cost once
+            counted.add((group, item.module.__name__))
+            cost = SLOW_TEST_COST if slow else float(shared.kwargs.get("cost", 0.0))
+            costs[group] = costs.get(group, 0.0) + cost
+    heads: list[list] = [[] for _ in range(workers)]
+    loads = [0.0] * workers
+    for group in sorted(groups, key=lambda name: -costs[name]):
+        lightest = loads.index(min(loads))
+        heads[lightest].extend(groups[group])
+        loads[lightest] += costs[group]
+    items[:] = _shares(heads, rest, len(items))
+
+
+def _shares(heads: list[list], rest: list, total: int) -> list:
+    """The order whose xdist shares begin with ``heads`` and are filled up with ``rest``."""
+    order: list = []
+    for index, head in enumerate(heads):
+        size = (total - len(order)) // (len(heads) - index)
+        fill = max(size - len(head), 0) if index < len(heads) - 1 else len(rest)
+        order.extend(head)
+        order.extend(rest[:fill])
+        del rest[:fill]
+    return order + rest
 
 
 def pytest_unconfigure(config) -> None:

@@ -286,7 +286,7 @@ LAYERS = (
 KERNEL = frozenset(
     f"lyapunav.{name}"
     for name in ("errors", "files", "version", "scenario", "dynamics", "networks", "agent")
-    + ("policies", "rollout", "trajectories", "scenario_spec", "markdown")
+    + ("policies", "rollout", "collision_checks", "trajectories", "scenario_spec", "markdown")
 )
 #: Upward imports that DESIGN.md names: the environment renders its frames with the map drawing.
 ALLOWED_UPWARD = frozenset({("lyapunav.env.navigation", "lyapunav.plots.maps")})

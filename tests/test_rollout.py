@@ -11,6 +11,7 @@ import pytest
 
 from helpers import paper_data
 from lyapunav import Scenario, dynamics, simulate
+from lyapunav.collision_checks import block_length
 from lyapunav.env.navigation import NavigationFunctional
 from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.rollout import (
@@ -193,3 +194,27 @@ def test_same_terminations_as_the_environment_everywhere(paper, seed):
     np.testing.assert_array_equal(np.asarray(summary.end_step), end_step)
     np.testing.assert_allclose(np.asarray(summary.final_state), vehicle, atol=1e-3)
     assert len(set(termination.tolist())) > 1
+
+
+def test_the_block_length_divides_the_horizon_and_changes_nothing(paper, monkeypatch):
+    """Blocks of 6 steps for n = 60 (one compiled block, no shorter last one); the same
+    summary, bit for bit, as blocks of 8 and a last block of 4."""
+    assert [block_length(n) for n in (200, 60, 100, 50, 7, 13, 3)] == [8, 6, 5, 5, 7, 8, 8]
+    policy = MLPPolicy.random(2)
+    axis = np.linspace(0.2, 13.8, 24)
+    grid_x, grid_y = np.meshgrid(axis, axis)
+    starts = np.stack([grid_x.ravel(), grid_y.ravel(), np.zeros(grid_x.size)], -1)
+    starts = starts.astype(np.float32)
+
+    def summary():
+        return jax.jit(lambda params, s: closed_loop(paper, policy.actor_apply, params, s, 60))(
+            policy.actor_params, starts
+        )
+
+    blocks_of_six = summary()
+    monkeypatch.setattr("lyapunav.rollout.block_length", lambda steps: 8)  # as rollout sees it
+    blocks_of_eight = summary()
+    for name in ("final_state", "end_step", "termination", "reached_goal", "goal_step"):
+        ours, theirs = getattr(blocks_of_six, name), getattr(blocks_of_eight, name)
+        np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs), err_msg=name)
+    assert len(set(np.asarray(blocks_of_six.termination).tolist())) > 1

@@ -27,7 +27,7 @@ def _is_public(name: str) -> bool:
 def _public_functions(tree: ast.Module) -> Iterator[tuple[Function, bool]]:
     """The public module-level functions and the public methods of public classes (nested ones
     too), each with whether it is a method (its first parameter is ``self`` or ``cls`` then,
-    unless it is static). A private class (``_Checks``) is a module's inner workings."""
+    unless it is static). A private class (``_Loop``) is a module's inner workings."""
     stack: list[tuple[ast.AST, bool]] = [(node, False) for node in tree.body]
     while stack:
         node, in_class = stack.pop()

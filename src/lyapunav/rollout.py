@@ -20,11 +20,9 @@ distance is feasible, whatever the float precision of the rollout) and given to
 on, the states reached are checked in float32, as the environment checks them: if the first
 step ends within the collision distance, the outcome is ``collision`` at step 1.
 
-**Collision checks.** A check is a minimum over every obstacle point (Eq. 11), per step and start:
-as costly as the actor on the paper's map. The obstacle distance is 1-Lipschitz, so every
-``_CHECK_BLOCK`` steps only the starts that could come within the collision distance during the
-next block are checked, exactly, at every step of it (``_Checks``): the same terminations as
-checking every start at every step (tested against the functional environment).
+**Collision checks.** Every block of steps only the starts that could come within the collision
+distance during the block are checked, exactly, at every step of it
+(:mod:`lyapunav.collision_checks`): the same terminations as checking every start at every step.
 
 **Horizon profile.** Given a :class:`Profile`, the scan also follows the sign of Delta_j L =
 value(s_0) - value(s_j) (Eq. 19) at every step j, per start, with running reductions only: the
@@ -46,6 +44,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from lyapunav import dynamics
+from lyapunav.collision_checks import CollisionChecks, block_length
 from lyapunav.policies import ACTION_BOUND, ActorApply, policy_action, raw_action
 from lyapunav.scenario import Scenario
 
@@ -56,15 +55,6 @@ NONE, GOAL, EXIT, COLLISION = range(len(OUTCOMES))
 #: how the rollout ended, then whether it passed the goal.
 OUTCOME_RULE = "ended"
 
-#: Starts x obstacle points per compiled batch at most: the distances of Eq. 11 are held in
-#: memory (about 16 bytes a pair), so large maps run in smaller batches.
-DISTANCE_PAIRS = 1 << 24
-#: Slack (m) kept between a skipped check and the collision distance, far above float32 rounding.
-_CLEARANCE_SLACK = 1e-3
-#: Steps between two selections of the starts whose collisions must be checked.
-_CHECK_BLOCK = 8
-#: Sizes, as fractions of the batch, of the gathered batches of collision checks.
-_CHECK_FRACTIONS = (1 / 64, 1 / 16, 1 / 4, 1 / 2)
 #: Signs of Delta_j L kept by the horizon profile: not decided by the bounds (checked exactly
 #: at every step of the block), Eq. 19 holds (Delta L < 0 and L > 0), Eq. 19 breaks.
 _UNDECIDED, _HOLDS, _BREAKS = 0, 1, 2
@@ -137,70 +127,6 @@ class _Loop(NamedTuple):
     def in_start_order(self) -> _Loop:
         """Back to the order of the starts given."""
         return self.permuted(jnp.argsort(self.slot_start))
-
-
-def distance_batch(scenario: Scenario, wanted: int) -> int:
-    """The largest batch, at most ``wanted``, whose obstacle distances fit DISTANCE_PAIRS."""
-    return max(1, min(wanted, DISTANCE_PAIRS // max(1, len(scenario.obstacles))))
-
-
-def _check_sizes(count: int) -> tuple[int, ...]:
-    """Batch sizes of the collision checks: none, a few partial sizes, then every start."""
-    sizes = {max(1, int(count * fraction)) for fraction in _CHECK_FRACTIONS}
-    return (0, *sorted(size for size in sizes if size < count), count)
-
-
-class _Checks:
-    """The collision checks of one block of steps: which starts, how many.
-
-    The obstacle distance is 1-Lipschitz: at a position p it is at least D - |p - q|, where D
-    is the distance measured last, at q. A start whose bound exceeds collision_distance + slack +
-    block_length * V dt cannot collide within the block (Eqs. 4-5 move the vehicle by V dt per
-    step). At the start of a block the others are moved to the front slots (a stable partition
-    of the whole carry), and the smallest batch size that holds them all is checked, as one
-    contiguous slice, at every step of the block; the rest are not checked.
-    """
-
-    def __init__(self, scenario: Scenario, count: int):
-        self.scenario = scenario
-        self.sizes = _check_sizes(count)
-        self.reach = scenario.speed * scenario.dt
-
-    def select(self, loop: _Loop, block_length: int, also=None) -> tuple[_Loop, jax.Array]:
-        """The carry with the starts due for checks first (those that could collide within the
-        block, and those in ``also``), and the batch size (its index)."""
-        margin = self.scenario.collision_distance + _CLEARANCE_SLACK + block_length * self.reach
-        travelled = jnp.linalg.norm(loop.state[:, :2] - loop.checked_xy, axis=-1)
-        due = loop.running & (loop.checked_distance - travelled < margin)
-        if also is not None:
-            due = due | also
-        due_count = jnp.cumsum(due, dtype=jnp.int32)
-        total = due_count[-1]
-        others = jnp.arange(1, due.shape[0] + 1, dtype=jnp.int32) - due_count
-        slot = jnp.where(due, due_count - 1, total + others - 1)
-        source = jnp.zeros_like(slot).at[slot].set(jnp.arange(due.shape[0], dtype=jnp.int32))
-        return loop.permuted(source), jnp.searchsorted(jnp.asarray(self.sizes), total)
-
-    def run(self, size: int, moved, loop: _Loop):
-        """(collided, checked_xy, checked_distance) at the moved positions, exact in the first
-        ``size`` slots (the starts due for checks), unchanged after them.
-
-        Collided is dist_obs < collision distance (Sec. 2.2, as :func:`dynamics.collided`), from
-        the one obstacle distance computed (asking dynamics twice would compute it twice).
-        """
-        count = moved.shape[0]
-        if size == 0:
-            return jnp.zeros(count, bool), loop.checked_xy, loop.checked_distance
-        batch = moved[:size, :2]
-        distance = dynamics.obstacle_distance(self.scenario, batch).astype(jnp.float32)
-        return (
-            jnp.zeros(count, bool).at[:size].set(self.collided(distance)),
-            loop.checked_xy.at[:size].set(batch),
-            loop.checked_distance.at[:size].set(distance),
-        )
-
-    def collided(self, distance: jax.Array) -> jax.Array:
-        return distance < self.scenario.collision_distance
 
 
 def start_terminations(scenario: Scenario, positions: ArrayLike) -> np.ndarray:
@@ -357,7 +283,7 @@ def closed_loop(
     collision or exit. A static choice: one compiled program per convention.
     """
     starts = jnp.asarray(starts, jnp.float32)
-    checks = _Checks(scenario, starts.shape[0])
+    checks = CollisionChecks(scenario, starts.shape[0])
     by_reward = profile is not None and profile.critic is None
     bounds = _RewardProfile(scenario, steps, freeze) if by_reward else None
 
@@ -429,17 +355,18 @@ def closed_loop(
         return loop, (path, holding)
 
     step_indices = jnp.arange(1, steps + 1, dtype=jnp.int32)
-    blocks, rest = divmod(steps, _CHECK_BLOCK)
+    length = block_length(steps)
+    blocks, rest = divmod(steps, length)
     loop = _start(scenario, starts, steps, profile, start_termination, freeze)
     paths, holdings = [], []
     if blocks:
         loop, (path, holding) = jax.lax.scan(
-            block, loop, step_indices[: blocks * _CHECK_BLOCK].reshape(blocks, _CHECK_BLOCK)
+            block, loop, step_indices[: blocks * length].reshape(blocks, length)
         )
         paths.append(None if path is None else path.reshape(-1, *starts.shape))
         holdings.append(None if holding is None else holding.reshape(-1))
     if rest:
-        loop, (path, holding) = block(loop, step_indices[blocks * _CHECK_BLOCK :])
+        loop, (path, holding) = block(loop, step_indices[blocks * length :])
         paths.append(path)
         holdings.append(holding)
     loop = loop.in_start_order()
@@ -493,7 +420,6 @@ __all__ = [
     "LoopSummary",
     "Profile",
     "closed_loop",
-    "distance_batch",
     "outcome_codes",
     "start_terminations",
 ]

@@ -13,7 +13,7 @@ from helpers import GRID_STEP, HORIZON, SEEDS, SMALL, TRACKING, same_weights, un
 from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import LyapunavError, PresetError
-from lyapunav.guided.focus import focus_mask
+from lyapunav.guided.focus import capacity_for, focus_mask
 from lyapunav.guided.improve import (
     ANCHOR_WEIGHT,
     ANCHORED_NOISE_START,
@@ -22,6 +22,9 @@ from lyapunav.guided.improve import (
     retraining_runs,
 )
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
+
+#: The module's fixtures are expensive: its tests run on one worker (conftest.py).
+pytestmark = pytest.mark.shared_setup(cost=110, group="undertrained")
 
 ROUNDS = 2
 #: Agent steps per seed and round: a few chunks of the shared trainer (cheap once compiled).
@@ -86,6 +89,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     assert [entry["round"] for entry in rounds] == list(range(1, ROUNDS + 1))
     start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
     best = {"name": "start", **start}
+    capacity = 1  # the focus's room never shrinks: later rounds reuse the compiled trainers
     for entry in rounds:
         number = entry["round"]
         folder = out / f"round-{number}"
@@ -93,6 +97,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         focused_on = load_analysis(folder / "analysis")  # the agent it continued, judged
         assert focused_on.statistics["violating"] == best["violating"]
         assert entry["focus_starts"] == int(focus_mask(focused_on).sum()) > 0
+        capacity = max(capacity, capacity_for(entry["focus_starts"]))
         seeds = {number * SEEDS + index for index in range(SEEDS)}
         # the first half of the seeds (rounded up) retrain within the trust region, the rest free
         first = sorted(seeds)[: (SEEDS + 1) // 2]
@@ -104,6 +109,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         for run in entry["runs"]:  # each run trained with its own anchor weight and noise
             preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
             assert preset["preset"]["agent"]["anchor_weight"] == run["anchor_weight"]
+            assert preset["focus"]["capacity"] == capacity >= entry["focus_starts"]
             episode_start = "mean" if run["name"] == "free" else ANCHORED_NOISE_START
             assert preset["preset"]["agent"]["noise"] == {**noise, "episode_start": episode_start}
         names = [candidate["name"] for candidate in entry["candidates"]]
@@ -197,7 +203,7 @@ def _keep_xla_flags(monkeypatch):
 @pytest.mark.usefixtures("_keep_xla_flags")
 def test_cli_improve(start, tmp_path, capsys):
     out = tmp_path / "cli"
-    args = ["improve", str(start), "--rounds", "1", "--steps", "2000", "--grid-step", "0.5",
+    args = ["improve", str(start), "--rounds", "1", "--steps", str(STEPS), "--grid-step", "0.5",
             "--horizon", "60", "--track-every", "0", "--quiet", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     printed = capsys.readouterr().out

@@ -35,6 +35,9 @@ from lyapunav.guided.tracking import COLUMNS, StabilityMetrics, TrackingSpec, be
 from lyapunav.training.checkpoints import checkpoint_folder
 from lyapunav.training.run import TrainingInterrupted
 
+#: The module's fixtures are expensive: its tests run on one worker (conftest.py).
+pytestmark = pytest.mark.shared_setup(cost=40, group="undertrained")
+
 
 def table(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as handle:

@@ -13,6 +13,9 @@ from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.report.build import write_report
 from lyapunav.report.study import save_study
 
+#: The module's fixtures are expensive: its tests run on one worker (conftest.py).
+pytestmark = pytest.mark.shared_setup(cost=80)
+
 PNG = b"\x89PNG\r\n\x1a\n"
 BEYOND = {
     "headings": 2,

@@ -27,6 +27,9 @@ from lyapunav.report.study import (
 )
 from lyapunav.trajectories import simulate
 
+#: The module's fixtures are expensive: its tests run on one worker (conftest.py).
+pytestmark = pytest.mark.shared_setup(cost=20)
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
 

@@ -23,6 +23,9 @@ from lyapunav.training.logs import PROGRESS_COLUMNS, RunWarning
 from lyapunav.training.presets import Preset
 from lyapunav.training.run import TrainingInterrupted
 
+#: The module's fixtures are expensive: its tests run on one worker (conftest.py).
+pytestmark = pytest.mark.shared_setup(cost=15)
+
 #: Shared by every test here (and the other tests of runs), so that the trainer compiles once.
 SMALL = SMALL_RUN
 

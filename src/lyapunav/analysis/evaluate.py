@@ -42,6 +42,7 @@ from lyapunav.analysis.conventions import (
     counts_infeasible,
     freezes,
 )
+from lyapunav.collision_checks import distance_batch
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import (
     CompiledPolicy,
@@ -50,7 +51,7 @@ from lyapunav.policies import (
     has_critic,
     policy_action,
 )
-from lyapunav.rollout import NONE, Profile, closed_loop, distance_batch, start_terminations
+from lyapunav.rollout import NONE, Profile, closed_loop, start_terminations
 from lyapunav.scenario import Scenario
 
 #: The most starts of one analysis, grid or random (about 50 bytes per start are kept): the
@@ -206,7 +207,8 @@ def evaluate_starts(
 ) -> dict[str, np.ndarray]:
     """Run :func:`_evaluate` over the starts chunk by chunk (the last chunk padded), so that the
     memory is bounded by the chunk, not the grid; one compiled program serves every chunk (and
-    convention). On a large map the chunk is smaller (:func:`~lyapunav.rollout.distance_batch`).
+    convention). On a large map the chunk is smaller
+    (:func:`~lyapunav.collision_checks.distance_batch`).
 
     ``positions``: the starts' exact (x, y), float64, which the start classes are decided on
     (module docstring): (N, 2), or (N / K, 2) for starts that repeat them K times (the grid at K

@@ -126,15 +126,20 @@ def check_share(share: float) -> float:
     return share
 
 
-def focus_from_analysis(analysis: Any, share: float = DEFAULT_SHARE) -> StartFocus:
+def focus_from_analysis(
+    analysis: Any, share: float = DEFAULT_SHARE, capacity: int = 1
+) -> StartFocus:
     """The focus of an analysis (:class:`~lyapunav.analysis.result.LyapunovAnalysis`) at
-    ``share``.
+    ``share``, with room for at least ``capacity`` focus starts (:func:`capacity_for` of the
+    larger of the two), so that successive retrainings can share one compiled program.
 
     Without focus starts (a stable agent that never collides), every episode starts from the
     scenario's start distribution.
     """
     step = float(analysis.parameters["grid_step"])
-    return focus_at(analysis.scenario, focus_points(analysis), share, step / 2)
+    points = focus_points(analysis)
+    rows = capacity_for(max(points.shape[0], int(capacity)))
+    return focus_at(analysis.scenario, points, share, step / 2, rows)
 
 
 def focused_start(focus: StartFocus, key: jax.Array) -> jnp.ndarray:

@@ -86,7 +86,7 @@ from lyapunav.analysis.grid import check_grid_workload
 from lyapunav.analysis.options import AnalysisOptions, checked_grid_step
 from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
-from lyapunav.guided.focus import DEFAULT_SHARE, check_share, focus_mask
+from lyapunav.guided.focus import DEFAULT_SHARE, capacity_for, check_share, focus_mask
 from lyapunav.guided.runs import train_from
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec, best_stable
 from lyapunav.scenario import Scenario
@@ -299,6 +299,7 @@ def improve(
     best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis", conventions)
     say(_line(best))
     history: list[dict[str, Any]] = []
+    capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
     for round_number in range(1, rounds + 1):
         folder = out / f"round-{round_number}"
         if round_number > 1:
@@ -308,12 +309,14 @@ def improve(
             break
         started = time.perf_counter()
         plan = retraining_runs(seed + round_number * seeds, seeds, anchor_weight, anchored_share)
+        capacity = max(capacity, capacity_for(int(focus_mask(best.analysis).sum())))
         runs = [
             train_from(
                 best.agent,
                 out=folder / f"training-{kind}",
                 focus=best.analysis,
                 focus_share=focus_share,
+                focus_capacity=capacity,
                 overrides={
                     **retraining_overrides(horizon, steps, anchored=weight > 0),
                     **(overrides or {}),

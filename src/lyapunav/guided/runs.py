@@ -85,6 +85,7 @@ def train_from(
     out: str | Path,
     focus: Any = None,
     focus_share: float = DEFAULT_SHARE,
+    focus_capacity: int = 1,
     preset: Preset | str | Path | None = None,
     overrides: dict[str, Any] | None = None,
     seeds: int | Sequence[int] = 1,
@@ -102,15 +103,16 @@ def train_from(
     (:class:`~lyapunav.analysis.result.LyapunovAnalysis` or its folder); a share
     ``focus_share`` of the episodes then starts in the cells of its violation zones and of its
     collision starts (:mod:`lyapunav.guided.focus`), the rest from the scenario's start
-    distribution. The agent's own stability is tracked at episode 0, so ``best-stable`` is never
-    worse than the agent.
+    distribution; ``focus_capacity``: room for at least that many focus starts (retrainings
+    with the same room share one compiled trainer). The agent's own stability is tracked at
+    episode 0, so ``best-stable`` is never worse than the agent.
     """
     agent = agent if isinstance(agent, Agent) else load_agent(agent)
     starts, origin = StartSampler(), {}
     if focus is not None:
         analysis, where = _analysis(focus)
         _check_same_scenario(analysis.scenario, agent.scenario, where)
-        start_focus = focus_from_analysis(analysis, focus_share)
+        start_focus = focus_from_analysis(analysis, focus_share, focus_capacity)
         starts = focus_sampler(start_focus)
         origin["focus"] = {
             "analysis": where,
