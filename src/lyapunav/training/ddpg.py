@@ -175,15 +175,28 @@ class DDPG:
         self.actor_optimizer = optimizer(preset.actor)
         self.critic_optimizer = optimizer(preset.critic)
         self._init_population = jax.jit(jax.vmap(self.init))
+        self._fresh_networks = jax.jit(jax.vmap(self.fresh_networks))
         self.run = jax.jit(self._run, static_argnums=1, donate_argnums=0)
         self._start_from = jax.jit(self._start_from_impl)
 
     # -- state --------------------------------------------------------------------------------
-    def init(self, seed: jnp.ndarray, starts: Any = ()) -> TrainState:
-        """A fresh agent for ``seed``: Glorot networks, targets equal to them, an empty buffer;
-        its episodes start where the start sampler draws them with the state ``starts``."""
-        network_key, reset_key, key = jax.random.split(jax.random.key(seed), 3)
-        actor, critic = self.networks.init(network_key)
+    def fresh_networks(self, seed: jnp.ndarray) -> tuple[Params, Params]:
+        """The Glorot-initialized actor and critic of a fresh agent for ``seed``.
+
+        A program of its own, which depends only on the networks: the trainers of every preset
+        with the same networks share it (most of the compile time of :meth:`init_population`).
+        """
+        network_key, _, _ = jax.random.split(jax.random.key(seed), 3)
+        return self.networks.init(network_key)
+
+    def init(
+        self, seed: jnp.ndarray, starts: Any = (), networks: tuple[Params, Params] | None = None
+    ) -> TrainState:
+        """A fresh agent for ``seed``: Glorot networks (``networks``, from
+        :meth:`fresh_networks`, if given), targets equal to them, an empty buffer; its episodes
+        start where the start sampler draws them with the state ``starts``."""
+        _, reset_key, key = jax.random.split(jax.random.key(seed), 3)
+        actor, critic = self.fresh_networks(seed) if networks is None else networks
         learner = self.learner(actor, critic)
         env_state, observation = self.env.reset_to(self.training_start(starts, reset_key))
         window = self.preset.training.score_averaging_window_length
@@ -241,7 +254,8 @@ class DDPG:
         """Independent agents, one per seed, stacked along a leading axis; ``starts``: the start
         sampler's state, the same for all."""
         seeds = jnp.asarray(np.asarray(seeds, np.uint32))
-        return self._init_population(seeds, stacked(starts, seeds.shape[0]))
+        networks = self._fresh_networks(seeds)
+        return self._init_population(seeds, stacked(starts, seeds.shape[0]), networks)
 
     def start_from(self, state: TrainState, actor: Params, critic: Params) -> TrainState:
         """The population continuing one trained agent: every member starts from ``actor`` and
