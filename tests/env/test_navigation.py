@@ -161,6 +161,28 @@ def test_uniform_start_distribution_is_free_and_inside():
     assert len(np.unique(starts[:, 0])) > 400  # continuous, not a lattice
 
 
+def test_the_float32_rejection_of_uniform_starts_is_exact_beyond_a_hair_of_the_circle():
+    """Uniform training starts are rejected in float32 on the device (dynamics.collided); that
+    decision equals the exact one (Scenario.start_collided, float64) for every point more than
+    5e-8 m from a collision circle (measured: they differ within 1.7e-8 m only)."""
+    scenario = Scenario.paper()
+    rng = np.random.default_rng(3)
+    points = np.asarray(scenario.obstacles, float)
+    count = 400_000
+    centre = points[rng.integers(0, len(points), count)]
+    angle = rng.uniform(0, 2 * math.pi, count)
+    radius = scenario.collision_distance + rng.uniform(-2e-6, 2e-6, count)
+    xy = (centre + np.stack([np.cos(angle), np.sin(angle)], -1) * radius[:, None]).astype(
+        np.float32
+    )
+    device = np.asarray(jax.jit(lambda p: dynamics.collided(scenario, p))(xy))
+    exact = scenario.start_collided(xy.astype(np.float64))
+    distance = scenario.start_obstacle_distance(xy.astype(np.float64))
+    differ = device != exact
+    assert differ.any()  # the band exists: float32 is not exact at the circle itself
+    assert (np.abs(distance[differ] - scenario.collision_distance) < 5e-8).all()
+
+
 def test_scenario_keyword_accepts_a_path(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(

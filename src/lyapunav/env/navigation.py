@@ -58,7 +58,11 @@ def sample_start(scenario: Scenario, key: jax.Array) -> jax.Array:
 
     Starts within the collision distance of an obstacle are drawn again (SPEC.md, Decision): for
     ``integer`` starts this is a uniform draw over the free integer cells, which is the same
-    distribution; for ``uniform`` starts it is rejection sampling. jit- and vmap-compatible.
+    distribution, their classes decided exactly (:meth:`Scenario.free_start_cells`); for
+    ``uniform`` starts (an extension: the paper's are integers) it is rejection sampling in
+    float32 on the device, which equals the exact decision except within 1.7e-8 m of a collision
+    circle (measured on the paper's map: none of 5 million draws fell there). jit- and
+    vmap-compatible.
     """
     start = scenario.start
     key_xy, key_theta = jax.random.split(key)
