@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from helpers import paper_data
-from lyapunav import Scenario, ScenarioError
+from lyapunav import Scenario, ScenarioError, simulate
+from lyapunav.policies import SteerToTarget
 
 
 def _paper_points() -> set[tuple[float, float]]:
@@ -354,3 +355,30 @@ def test_training_starts_at_exactly_the_collision_distance_are_free():
         for y in range(int(lo), int(hi) + 1)
     ]
     assert free == {cell for cell in cells if exact_free(*cell)}
+
+
+def test_a_second_map_ships_beside_the_papers():
+    """``detour``: the target in the top-left corner and a wall at y = 7 to go around; steering
+    straight at the target from below the wall collides with it, from above it arrives."""
+    detour = Scenario.resolve("detour")
+    assert detour == Scenario.shipped("detour") and detour.name == "detour"
+    assert detour.target == (2.0, 12.0, 0.0) and detour.area == Scenario.paper().area
+    points = np.asarray(detour.obstacles)
+    wall = points[(points[:, 1] == 7.0) & (points[:, 0] >= 3.0)]
+    assert len(wall) == 23 and wall[:, 0].min() == 3.0 and wall[:, 0].max() == 14.0
+    # the free integer starts, counted again with exact squared distances (the points are halves)
+    free = 0
+    for x in range(11):
+        for y in range(11):
+            clear = all(
+                (Fraction(x) - Fraction(px)) ** 2 + (Fraction(y) - Fraction(py)) ** 2
+                >= Fraction(1, 4)
+                for px, py in points.tolist()
+            )
+            free += clear
+    assert len(detour.free_start_cells()) == free == 90
+    starts = np.array([[10.0, 3.0, 0.0], [6.0, 9.0, 0.0]])
+    paths = simulate(SteerToTarget(detour), starts, 300, detour)
+    assert list(paths.outcome) == ["collision", "goal"]
+    with pytest.raises(ScenarioError, match="no shipped scenario 'nope'; shipped: paper, detour"):
+        Scenario.shipped("nope")

@@ -31,6 +31,8 @@ TARGET_DISTANCE_FLOOR = 1e-6
 #: gap is at least 1e-6 m), far above float64 rounding at the map's coordinates (about 1e-15 m).
 #: A start within it of the collision distance or of the area's edge lies on it: feasible.
 EXACT_TOLERANCE = 1e-9
+#: The scenarios that ship in ``lyapunav/scenarios/`` (:meth:`Scenario.shipped`).
+SHIPPED = ("paper", "detour")
 MAX_START_CELLS = 1_000_000
 #: A length (the step V dt, the collision distance, the goal radius) must span at least this many
 #: float32 steps at the largest coordinate of the map, or the positions cannot resolve it.
@@ -68,11 +70,20 @@ class Scenario:
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
-    @functools.cache
     def paper(cls) -> Scenario:
         """The default scenario of the paper (Figure 6, Sec. 3.1)."""
-        text = resources.files("lyapunav").joinpath("scenarios/paper.toml").read_text("utf-8")
-        return cls.from_toml_text(text, source="paper")
+        return cls.shipped("paper")
+
+    @classmethod
+    @functools.cache
+    def shipped(cls, name: str) -> Scenario:
+        """A scenario that ships with lyapunav, by name (:data:`SHIPPED`): ``paper``, the
+        paper's map, or ``detour``, a second map (another target corner, a wall to go around);
+        one instance per name."""
+        if name not in SHIPPED:
+            raise ScenarioError(f"no shipped scenario {name!r}; shipped: {', '.join(SHIPPED)}")
+        text = resources.files("lyapunav").joinpath(f"scenarios/{name}.toml").read_text("utf-8")
+        return cls.from_toml_text(text, source=name)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
@@ -89,9 +100,12 @@ class Scenario:
 
     @classmethod
     def resolve(cls, scenario: Scenario | str | Path | None) -> Scenario:
-        """A Scenario from a Scenario, the name ``"paper"``, a file path, or None (the default)."""
-        if scenario is None or (str(scenario) == "paper" and not Path(str(scenario)).exists()):
+        """A Scenario from a Scenario, a shipped name (``"paper"``, ``"detour"``; a file of that
+        name in the working folder comes first), a file path, or None (the paper's)."""
+        if scenario is None:
             return cls.paper()
+        if str(scenario) in SHIPPED and not Path(str(scenario)).exists():
+            return cls.shipped(str(scenario))
         if isinstance(scenario, Scenario):
             return scenario
         return cls.from_toml(scenario)
