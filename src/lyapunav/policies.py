@@ -31,6 +31,7 @@ from jax.typing import ArrayLike
 from lyapunav import dynamics
 from lyapunav.agent import load_agent
 from lyapunav.errors import AnalysisError
+from lyapunav.sb3 import read_sb3
 from lyapunav.scenario import Scenario
 
 #: Bound of the steering direction U3 (the environment's action space).
@@ -96,25 +97,69 @@ class SteerToTarget:
         return f"SteerToTarget(scenario={self.scenario.name!r})"
 
 
-def _mlp(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+def _hidden(params: dict[str, Any], observation: jax.Array, activation: Any) -> jax.Array:
+    """The last layer's first output of a feed-forward network with ``activation`` between."""
     hidden = jnp.asarray(observation, jnp.float32)
     layers = params["layers"]
     for index, (kernel, bias) in enumerate(layers):
         hidden = hidden @ kernel + bias
         if index < len(layers) - 1:
-            hidden = jax.nn.relu(hidden)
-    return jnp.tanh(hidden[..., 0]) * params["scale"]
+            hidden = activation(hidden)
+    return hidden[..., 0]
+
+
+def _mlp(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+    return jnp.tanh(_hidden(params, observation, jax.nn.relu)) * params["scale"]
+
+
+def _mlp_tanh(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+    return jnp.tanh(_hidden(params, observation, jnp.tanh)) * params["scale"]
+
+
+def _mlp_clip(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+    scale = params["scale"]
+    return jnp.clip(_hidden(params, observation, jax.nn.relu), -scale, scale)
+
+
+def _mlp_tanh_clip(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+    scale = params["scale"]
+    return jnp.clip(_hidden(params, observation, jnp.tanh), -scale, scale)
+
+
+#: The actor function per (hidden activation, output): one function object each, so that the
+#: compiled programs of equal networks are shared.
+MLP_APPLY = {
+    ("relu", "tanh"): _mlp,
+    ("tanh", "tanh"): _mlp_tanh,
+    ("relu", "clip"): _mlp_clip,
+    ("tanh", "clip"): _mlp_tanh_clip,
+}
+_JITTED_MLP = {key: jax.jit(apply) for key, apply in MLP_APPLY.items()}
 
 
 class MLPPolicy:
-    """A feed-forward actor from plain weight arrays: relu hidden layers, tanh output x pi.
+    """A feed-forward actor from plain weight arrays: ``activation`` (relu or tanh) between the
+    layers, then the output: ``tanh`` x ``scale`` (squashed) or clipped to [-scale, scale].
 
     The shape of the paper's actor (Table 2: 4-50-50-1, ActorTanh, ActorScaling) by default;
-    useful to analyze weights exported from elsewhere and in benchmarks (:meth:`random`).
-    ``layers`` is a list of (kernel (inputs, outputs), bias (outputs,)) pairs.
+    useful to analyze weights exported from elsewhere (Stable-Baselines3, :mod:`lyapunav.sb3`)
+    and in benchmarks (:meth:`random`). ``layers`` is a list of (kernel (inputs, outputs), bias
+    (outputs,)) pairs; ``path``: the file the weights came from, if any.
     """
 
-    def __init__(self, layers: list[tuple[ArrayLike, ArrayLike]], scale: float = ACTION_BOUND):
+    def __init__(
+        self,
+        layers: list[tuple[ArrayLike, ArrayLike]],
+        scale: float = ACTION_BOUND,
+        activation: str = "relu",
+        output: str = "tanh",
+        path: str | Path | None = None,
+    ):
+        if (activation, output) not in MLP_APPLY:
+            raise AnalysisError(
+                f"an MLP policy takes activation relu or tanh and output tanh or clip, "
+                f"not {activation!r} and {output!r}"
+            )
         self.actor_params = {
             "layers": [
                 (jnp.asarray(kernel, jnp.float32), jnp.asarray(bias, jnp.float32))
@@ -122,8 +167,8 @@ class MLPPolicy:
             ],
             "scale": jnp.asarray(scale, jnp.float32),
         }
-
-    actor_apply = staticmethod(_mlp)
+        self.activation, self.output, self.path = activation, output, path
+        self.actor_apply = MLP_APPLY[(activation, output)]
 
     @classmethod
     def random(cls, seed: int = 0, sizes: tuple[int, ...] = (4, 50, 50, 1)) -> MLPPolicy:
@@ -137,10 +182,8 @@ class MLPPolicy:
 
     def act(self, observation: ArrayLike) -> np.ndarray:
         """The action (N, 4) -> (N,) in numpy, through the same function as the compiled path."""
-        return np.asarray(_jitted_mlp(self.actor_params, jnp.asarray(observation, jnp.float32)))
-
-
-_jitted_mlp = jax.jit(_mlp)
+        jitted = _JITTED_MLP[(self.activation, self.output)]
+        return np.asarray(jitted(self.actor_params, jnp.asarray(observation, jnp.float32)))
 
 
 class HostPolicy:
@@ -314,13 +357,24 @@ BUILTIN_POLICIES = {"steer-to-target": SteerToTarget}
 
 
 def load_policy(spec: str | Path, scenario: Scenario | None = None) -> CompiledPolicy:
-    """A built-in policy by name (``steer-to-target``, for ``scenario``) or an agent from its
-    folder or files (:func:`lyapunav.load_agent`; a bad file raises ``AgentFileError``)."""
+    """A built-in policy by name (``steer-to-target``, for ``scenario``), a Stable-Baselines3
+    ``.zip`` (:func:`sb3_policy`) or an agent from its folder or files
+    (:func:`lyapunav.load_agent`; a bad file raises ``AgentFileError``)."""
     name = str(spec)
     if name in BUILTIN_POLICIES and not Path(name).exists():
         return BUILTIN_POLICIES[name](scenario)
-
+    if name.endswith(".zip"):
+        return sb3_policy(spec)
     return load_agent(spec)
+
+
+def sb3_policy(
+    path: str | Path, activation: str | None = None, action_scale: float = 1.0
+) -> MLPPolicy:
+    """A Stable-Baselines3 agent's actor (TD3, DDPG, SAC, PPO, A2C) as a compiled MLP policy,
+    read without unpickling (:func:`lyapunav.sb3.read_sb3`)."""
+    actor = read_sb3(path, activation, action_scale)
+    return MLPPolicy(actor.layers, actor.bound, actor.activation, actor.output, path=actor.path)
 
 
 __all__ = [
@@ -343,5 +397,6 @@ __all__ = [
     "load_policy",
     "policy_action",
     "raw_action",
+    "sb3_policy",
     "resolve_scenario",
 ]

@@ -1,0 +1,162 @@
+"""Stable-Baselines3 agents read without unpickling: the actor of a saved zip acts as SB3's own
+``predict(deterministic=True)`` does, compiled, for TD3, DDPG, SAC and PPO; bad zips and files
+with anything but tensors are refused in one line. Skipped without stable-baselines3."""
+
+from __future__ import annotations
+
+import io
+import json
+import warnings
+import zipfile
+
+import numpy as np
+import pytest
+
+sb3 = pytest.importorskip("stable_baselines3")
+torch = pytest.importorskip("torch")
+
+import gymnasium as gym  # noqa: E402
+
+import lyapunav  # noqa: E402,F401  (registers lyapunav/Navigation-v0)
+from lyapunav import analyze  # noqa: E402
+from lyapunav.cli import main  # noqa: E402
+from lyapunav.policies import is_compiled, load_policy, sb3_policy  # noqa: E402
+from lyapunav.sb3 import SB3Error, read_sb3  # noqa: E402
+
+OBSERVATIONS = (
+    np.random.default_rng(0)
+    .uniform([0.0, 0.0, -3.1, 0.0], [14.0, 14.0, 6.2, 17.0], (2000, 4))
+    .astype(np.float32)
+)
+
+
+def trained(algorithm, path, steps=64, **options):
+    """An SB3 agent trained for a few steps on the environment (its weights no longer the
+    initial ones), saved as SB3 saves it."""
+    env = gym.make("lyapunav/Navigation-v0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = algorithm("MlpPolicy", env, seed=0, verbose=0, **options)
+        model.learn(steps)
+    model.save(path)
+    return model
+
+
+@pytest.fixture(scope="module")
+def zips(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sb3")
+
+    def small():  # SB3 adds its own keys to policy_kwargs: a fresh dict per agent
+        return {"policy_kwargs": {"net_arch": [32, 24]}}
+
+    off_policy = {"learning_starts": 16, "batch_size": 16}
+    made = {
+        "td3": trained(sb3.TD3, folder / "td3.zip", **off_policy, **small()),
+        "ddpg": trained(sb3.DDPG, folder / "ddpg.zip", **off_policy, **small()),
+        "sac": trained(sb3.SAC, folder / "sac.zip", **off_policy, **small()),
+        "ppo": trained(sb3.PPO, folder / "ppo.zip", n_steps=32, batch_size=16, **small()),
+    }
+    return folder, made
+
+
+@pytest.mark.parametrize("name", ["td3", "ddpg", "sac", "ppo"])
+def test_the_actor_acts_as_sb3_predicts(zips, name):
+    folder, made = zips
+    policy = load_policy(folder / f"{name}.zip")
+    assert is_compiled(policy)
+    expected, _ = made[name].predict(OBSERVATIONS, deterministic=True)
+    np.testing.assert_allclose(policy.act(OBSERVATIONS), expected[:, 0], atol=1e-5)
+    actor = read_sb3(folder / f"{name}.zip")
+    assert [kernel.shape for kernel, _ in actor.layers] == [(4, 32), (32, 24), (24, 1)]
+    assert actor.activation == ("tanh" if name == "ppo" else "relu")
+    assert actor.bound == pytest.approx(np.pi)
+
+
+def test_a_custom_activation_is_assumed_with_a_warning_and_can_be_given(tmp_path):
+    path = tmp_path / "tanh.zip"
+    kwargs = {"net_arch": [16, 16], "activation_fn": torch.nn.Tanh}
+    model = trained(sb3.TD3, path, learning_starts=16, batch_size=16, policy_kwargs=kwargs)
+    expected, _ = model.predict(OBSERVATIONS, deterministic=True)
+    with pytest.warns(UserWarning, match="policy_kwargs is stored pickled.*assuming.*relu"):
+        assumed = sb3_policy(path)
+    assert np.abs(assumed.act(OBSERVATIONS) - expected[:, 0]).max() > 1e-3
+    given = sb3_policy(path, activation="tanh")
+    np.testing.assert_allclose(given.act(OBSERVATIONS), expected[:, 0], atol=1e-5)
+
+
+def test_analyze_takes_the_zip_at_the_command_line(zips, tmp_path, capsys):
+    folder, _ = zips
+    out = tmp_path / "analysis"
+    args = ["analyze", str(folder / "td3.zip"), "--grid-step", "1", "--horizon", "20"]
+    assert main([*args, "--out", str(out)]) == 0
+    saved = json.loads((out / "analysis.json").read_text())
+    assert saved["policy"]["path"] == str(folder / "td3.zip")
+    direct = analyze(load_policy(folder / "td3.zip"), grid_step=1.0, horizon=20)
+    assert saved["statistics"]["violating"] == direct.statistics["violating"]
+
+
+class Planted:
+    """An object whose unpickling would run code: a file holding it must be refused unread."""
+
+    ran = False
+
+    def __reduce__(self):
+        return (Planted._run, ())
+
+    @staticmethod
+    def _run():
+        Planted.ran = True
+        return Planted()
+
+
+def test_a_policy_file_with_anything_but_tensors_is_refused_unread(zips, tmp_path):
+    folder, _ = zips
+    hostile = tmp_path / "hostile.zip"
+    with zipfile.ZipFile(folder / "td3.zip") as source, zipfile.ZipFile(hostile, "w") as target:
+        for item in source.namelist():
+            if item != "policy.pth":
+                target.writestr(item, source.read(item))
+        buffer = io.BytesIO()
+        torch.save({"actor.mu.0.weight": Planted()}, buffer)
+        target.writestr("policy.pth", buffer.getvalue())
+    with pytest.raises(
+        SB3Error, match="policy.pth.*not a file of tensors only.*nothing unpickled"
+    ) as error:
+        read_sb3(hostile)
+    assert "\n" not in str(error.value) and not Planted.ran
+
+
+@pytest.mark.parametrize(
+    ("change", "problem"),
+    [
+        (lambda data: data.pop("action_space"), "data.action_space': must be a gymnasium Box"),
+        (lambda data: data["observation_space"].update(_shape=[5]), "shape \\(5,\\)"),
+        (lambda data: data["action_space"].update(low="[-1.]"), "must be symmetric"),
+    ],
+)
+def test_spaces_that_are_not_this_tasks_are_one_line(zips, tmp_path, change, problem):
+    folder, _ = zips
+    changed = tmp_path / "changed.zip"
+    with zipfile.ZipFile(folder / "td3.zip") as source, zipfile.ZipFile(changed, "w") as target:
+        for item in source.namelist():
+            content = source.read(item)
+            if item == "data":
+                data = json.loads(content)
+                change(data)
+                content = json.dumps(data).encode()
+            target.writestr(item, content)
+    with pytest.raises(SB3Error, match=problem) as error:
+        read_sb3(changed)
+    assert str(changed) in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_zip_that_is_not_an_sb3_agent(tmp_path, capsys):
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(other, "w") as archive:
+        archive.writestr("readme.txt", "hello")
+    with pytest.raises(SB3Error, match="not a Stable-Baselines3 zip"):
+        read_sb3(other)
+    assert main(["analyze", str(other), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(other) in err[0]
+    assert not (tmp_path / "a").exists()
