@@ -223,6 +223,12 @@ def test_both_verdicts_side_by_side_and_what_the_papers_check_passes_that_collid
         assert comparison.to_dict()["agents"][0]["cross_check"]["passed_colliding"] == expected
     with pytest.raises(LyapunavError, match="both analyses use the strict conventions"):
         compare_analyses([strict], ["steer"], [strict])
+    data = scenario.to_dict()
+    data["obstacles"] = {"points": [], "segment": [], "rectangle": []}
+    elsewhere = Scenario.from_dict(data, source="open")
+    other = analyze(SteerToTarget(elsewhere), elsewhere, grid_step=0.5, horizon=200)
+    with pytest.raises(LyapunavError, match="of another scenario"):
+        compare_analyses([strict], ["steer"], [other])
 
 
 def test_a_heading_sweep_counts_the_infeasible_starts_under_paper():

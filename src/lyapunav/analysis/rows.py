@@ -55,6 +55,8 @@ def conventions_check(result: LyapunovAnalysis, other: LyapunovAnalysis) -> Conv
                 f"the analysis under the other conventions has {key} "
                 f"{other.parameters.get(key)!r}, not {result.parameters.get(key)!r}"
             )
+    if other.scenario != result.scenario:
+        raise LyapunavError("the analysis under the other conventions is of another scenario")
     if other.conventions == result.conventions:
         raise LyapunavError(f"both analyses use the {result.conventions} conventions")
     paper = other if other.conventions == "paper" else result
