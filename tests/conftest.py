@@ -58,10 +58,10 @@ def pytest_collection_modifyitems(config, items) -> None:
         if slow is None and shared is None:
             rest.append(item)
             continue
-        group = item.nodeid if slow else shared.kwargs.get("group", item.module.__name__)
+        group = item.nodeid if slow else shared.kwargs.get("group", str(item.path))
         groups.setdefault(group, []).append(item)
-        if slow or (group, item.module.__name__) not in counted:  # a module's cost once
-            counted.add((group, item.module.__name__))
+        if slow or (group, str(item.path)) not in counted:  # a module's cost once
+            counted.add((group, str(item.path)))
             cost = SLOW_TEST_COST if slow else float(shared.kwargs.get("cost", 0.0))
             costs[group] = costs.get(group, 0.0) + cost
     heads: list[list] = [[] for _ in range(workers)]
