@@ -76,8 +76,8 @@ def _conventions_sentence(row: AgentRow) -> str | None:
         else ""
     )
     if verdicts.get("strict") == verdicts.get("paper"):
-        verdict = "stable" if row.stable else "not stable"
-        return f"{row.name} is {verdict} under both conventions, strict and paper{colliding}."
+        both = "stable under both conventions" if row.stable else "stable under neither convention"
+        return f"{row.name} is {both}, strict and paper{colliding}."
     strict = row if row.conventions == "strict" else check
     paper = check if strict is row else row
     if verdicts.get("paper"):
