@@ -114,6 +114,16 @@ class Scenario:
         """The scenario as plain data (the content of a scenario file); inverse of from_dict."""
         return self.spec.model_dump(mode="json")
 
+    def with_starts_over_area(self) -> Scenario:
+        """This scenario with the start distribution of its analysis grid: x0, y0 uniform over
+        the whole area and theta0 uniform in [0, 2 pi) (the paper's starts are integers in
+        0..10, Sec. 3; the grid of the analysis covers the area)."""
+        x_low, x_high, y_low, y_high = self.area
+        start = StartSpec(
+            kind="uniform", x=[x_low, x_high], y=[y_low, y_high], theta=[0.0, 2.0 * math.pi]
+        )
+        return Scenario(spec=self.spec.model_copy(update={"start": start}), source=self.source)
+
     # -- convenient views ---------------------------------------------------------------------
     @property
     def name(self) -> str:

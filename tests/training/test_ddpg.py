@@ -251,6 +251,21 @@ def test_episodes_start_from_the_scenarios_start_distribution(trainer, trained):
     assert {tuple(point) for point in xy.tolist()} <= free
 
 
+def test_starts_over_the_area_cover_the_positions_the_analysis_judges(trainer):
+    area = DDPG(small_preset(**{"training.starts": "area"}), trainer.scenario)
+    keys = jax.random.split(jax.random.key(0), 4000)
+    starts = np.asarray(jax.vmap(lambda key: area.training_start((), key))(keys))
+    x_low, x_high, y_low, y_high = trainer.scenario.area
+    assert starts[:, 0].min() >= x_low and starts[:, 0].max() <= x_high
+    assert starts[:, 1].min() >= y_low and starts[:, 1].max() <= y_high
+    assert np.mean(starts[:, 0] > 10) > 0.15 and np.mean(starts[:, 1] > 10) > 0.15  # beyond 0..10
+    assert np.mean(starts[:, :2] != np.round(starts[:, :2])) > 0.99  # not the integer cells
+    assert trainer.scenario.is_free(starts[:, :2].astype(np.float64)).all()
+    assert 0 <= starts[:, 2].min() < 0.1 and 2 * math.pi - 0.1 < starts[:, 2].max() < 2 * math.pi
+    # the agent keeps its scenario: only the start distribution of training changes
+    assert area.scenario == trainer.scenario and area.start_scenario != trainer.scenario
+
+
 def test_actions_are_clipped_to_the_action_bounds(trained):
     state, _ = trained
     assert np.all(np.abs(np.asarray(state.buffer.data[:, :600, ACTION])) <= math.pi)

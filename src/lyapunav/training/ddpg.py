@@ -170,8 +170,14 @@ class DDPG:
         self.networks = preset_networks(preset, self.scenario)
         self.scaling = self.networks.scaling
         self.env = NavigationFunctional(self.scenario, preset.training.max_steps_per_episode)
-        #: where episodes start: ``starts(scenario, state.starts, key)`` (lyapunav.training.starts)
+        #: where episodes start: ``starts(start_scenario, state.starts, key)``
+        #: (lyapunav.training.starts), with the start distribution the preset chooses
         self.draw_start = starts
+        self.start_scenario = (
+            self.scenario.with_starts_over_area()
+            if preset.training.starts == "area"
+            else self.scenario
+        )
         self.actor_optimizer = optimizer(preset.actor)
         self.critic_optimizer = optimizer(preset.critic)
         self._init_population = jax.jit(jax.vmap(self.init))
@@ -233,7 +239,7 @@ class DDPG:
 
     def training_start(self, starts: Any, key: jax.Array) -> jnp.ndarray:
         """A new episode's start, drawn by the start sampler with its state ``starts``."""
-        return self.draw_start(self.scenario, starts, key)
+        return self.draw_start(self.start_scenario, starts, key)
 
     def learner(self, actor: Params, critic: Params) -> Learner:
         """Networks with targets equal to them and fresh optimizer states."""

@@ -135,6 +135,11 @@ class TrainingSpec(_Strict):
     stop_training_value: float = 200.0
     #: Total environment steps per agent; 0 means no limit (Stable-Baselines3's total_timesteps).
     max_total_steps: Annotated[int, Field(ge=0)] = 0
+    #: Where episodes start: ``scenario``, the scenario's start distribution (Sec. 3: the paper's
+    #: x0, y0 are integers in 0..10); ``area``, x0, y0 uniform over the whole area and theta0
+    #: uniform in [0, 2 pi) (:meth:`lyapunav.Scenario.with_starts_over_area`), the positions
+    #: that the analysis grid judges. Focused starts (``improve``) replace a share of either.
+    starts: Literal["scenario", "area"] = "scenario"
 
 
 class Preset(_Strict):

@@ -4,8 +4,10 @@ A sampler is a pure function ``draw(scenario, state, key) -> (x0, y0, theta0)`` 
 pytree of arrays that lives in the training state (one per agent, checkpointed with it). The
 function is part of the compiled program (one program per function); the state is data, so
 samplers whose states have the same shapes share one program. The default draws from the
-scenario's own start distribution (Sec. 3, :func:`lyapunav.env.navigation.sample_start`) and has
-no state; a layer above may direct the starts elsewhere (:mod:`lyapunav.guided.focus`).
+start distribution of the scenario it is given (Sec. 3,
+:func:`lyapunav.env.navigation.sample_start`) and has no state: the trainer gives it the scenario
+with the start distribution of the preset's ``training.starts``; a layer above may direct the
+starts elsewhere (:mod:`lyapunav.guided.focus`).
 """
 
 from __future__ import annotations
