@@ -287,7 +287,7 @@ KERNEL = frozenset(
     f"lyapunav.{name}"
     for name in ("errors", "files", "version", "scenario", "dynamics", "networks", "agent")
     + ("policies", "rollout", "collision_checks", "trajectories", "scenario_spec", "markdown")
-    + ("sb3",)
+    + ("sb3", "onnx_graph", "onnx_io", "onnx_export")
 )
 #: Upward imports that DESIGN.md names: the environment renders its frames with the map drawing.
 ALLOWED_UPWARD = frozenset({("lyapunav.env.navigation", "lyapunav.plots.maps")})
