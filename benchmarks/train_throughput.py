@@ -11,8 +11,19 @@ the population), the median of ``--repeats`` interleaved measurements, and the r
 
 Targets: one agent >= 10x SB3; a population of 16 >= 15x SB3 in agent steps per second.
 
-Run: ``python benchmarks/train_throughput.py [--repeats 3] [--population 16] [--json out.json]``.
-PyTorch gets one thread (``--torch-threads``): on this 2-core machine that is SB3's fastest setting.
+SB3's DDPG is also measured on our vector env (``gymnasium.make_vec``, N environments in one
+compiled call, through the SB3 ``VecEnv`` adapter :func:`lyapunav.env.sb3_vec.sb3_vec_env`,
+with ``VecMonitor`` for SB3's episode statistics) against the plain env (SB3's ``DummyVecEnv`` of
+one ``Monitor``-wrapped env, what SB3 makes of a Gymnasium env): with 1 environment (the same
+algorithm: the env's cost per step), and with ``--sb3-envs`` environments against a
+``DummyVecEnv`` of as many plain envs (one gradient step per vector step, as SB3 does with
+``train_freq=1, gradient_steps=1``: 1/N of the single env's updates per transition, so those two
+compare collection, not the single-env algorithm). Reported in environment steps (transitions)
+per second.
+
+Run: ``python benchmarks/train_throughput.py [--repeats 3] [--population 16] [--sb3-envs 16]
+[--json out.json]``. PyTorch gets one thread (``--torch-threads``): on this 2-core machine that is
+SB3's fastest setting.
 """
 
 from __future__ import annotations
@@ -29,6 +40,7 @@ import jax
 import numpy as np
 
 import lyapunav
+from lyapunav.env.sb3_vec import sb3_vec_env
 from lyapunav.training.ddpg import DDPG
 from lyapunav.training.presets import Preset
 from lyapunav.training.xla import use_fast_cpu_settings
@@ -52,14 +64,33 @@ def ours(population: int, steps: int, chunk: int) -> tuple[callable, int]:
     return run, (steps // chunk) * chunk * population
 
 
-def stable_baselines(steps: int, threads: int) -> tuple[callable, int]:
-    """A timed run of SB3's DDPG on our Gymnasium environment, after warm-up."""
+def sb3_env(kind: str, num_envs: int):
+    """What SB3's DDPG steps: ``plain``, our Gymnasium env (SB3 wraps it in a ``DummyVecEnv``
+    of one ``Monitor``-wrapped env), or ``dummy`` (a ``DummyVecEnv`` of ``num_envs`` of them) or
+    ``vector`` (our vector env, ``SAME_STEP`` autoreset, through the SB3 adapter)."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    if kind == "plain":
+        return gym.make(lyapunav.ENV_ID)
+    if kind == "dummy":
+        return make_vec_env(lyapunav.ENV_ID, n_envs=num_envs, seed=0)
+    same_step = gym.vector.AutoresetMode.SAME_STEP
+    vector = gym.make_vec(lyapunav.ENV_ID, num_envs=num_envs, autoreset_mode=same_step)
+    return VecMonitor(sb3_vec_env(vector))
+
+
+def stable_baselines(
+    steps: int, threads: int, kind: str = "plain", num_envs: int = 1
+) -> tuple[callable, int]:
+    """A timed run of SB3's DDPG on our environment (:func:`sb3_env`), after warm-up."""
     import torch
     from stable_baselines3 import DDPG as SB3DDPG
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 
     torch.set_num_threads(threads)
-    env = gym.make(lyapunav.ENV_ID)
+    env = sb3_env(kind, num_envs)
     model = SB3DDPG(
         "MlpPolicy",
         env,
@@ -78,6 +109,7 @@ def stable_baselines(steps: int, threads: int) -> tuple[callable, int]:
         device="cpu",
         seed=0,
     )
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes a folder
     model.learn(1000)  # warm-up: buffer filling and the first updates
 
     def run() -> None:
@@ -99,13 +131,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ours-steps", type=int, default=20_000, help="steps per repeat, 1 agent")
     parser.add_argument("--population-steps", type=int, default=3000, help="steps per agent")
     parser.add_argument("--sb3-steps", type=int, default=3000)
+    parser.add_argument("--sb3-envs", type=int, default=16, help="N of the SB3 vector runs")
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     use_fast_cpu_settings()  # what `lyapunav train` uses; before JAX's first computation
 
+    envs = args.sb3_envs
     runs = {
         "sb3": stable_baselines(args.sb3_steps, args.torch_threads),
+        "sb3_vector_1": stable_baselines(args.sb3_steps, args.torch_threads, "vector", 1),
+        f"sb3_dummy_{envs}": stable_baselines(args.sb3_steps, args.torch_threads, "dummy", envs),
+        f"sb3_vector_{envs}": stable_baselines(args.sb3_steps, args.torch_threads, "vector", envs),
         "ours_1": ours(1, args.ours_steps, 2000),
         f"ours_{args.population}": ours(args.population, args.population_steps, 1000),
     }
@@ -125,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
         "ours_population_agent_steps_per_s": population,
         "ratio_single": single / sb3,
         "ratio_population": population / sb3,
+        "sb3_vector_1_steps_per_s": median["sb3_vector_1"],
+        "sb3_envs": envs,
+        f"sb3_dummy_{envs}_steps_per_s": median[f"sb3_dummy_{envs}"],
+        f"sb3_vector_{envs}_steps_per_s": median[f"sb3_vector_{envs}"],
         "all_measurements": rates,
     }
     print(f"device: {results['device']}, {results['cpu_count']} CPUs, medians of {args.repeats}")
@@ -136,6 +177,15 @@ def main(argv: list[str] | None = None) -> int:
     ):
         verdict = "ok" if rate / sb3 >= target else "MISSED"
         print(f"{label:<34}{rate:>12,.0f}{rate / sb3:>9.1f}{target:>8.0f}x {verdict}")
+    print(f"\n{'SB3 DDPG on':<44}{'steps/s':>12}{'x plain, same N':>17}")
+    for label, name, reference in (
+        ("the plain env (DummyVecEnv of 1)", "sb3", "sb3"),
+        ("the vector env, 1 env", "sb3_vector_1", "sb3"),
+        (f"{envs} plain envs (DummyVecEnv of {envs})", f"sb3_dummy_{envs}", f"sb3_dummy_{envs}"),
+        (f"the vector env, {envs} envs", f"sb3_vector_{envs}", f"sb3_dummy_{envs}"),
+    ):
+        ratio = median[name] / median[reference]
+        print(f"{label:<44}{median[name]:>12,.0f}{ratio:>17.2f}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as handle:
             json.dump(results, handle, indent=2)

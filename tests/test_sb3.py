@@ -1,11 +1,15 @@
 """Stable-Baselines3 agents read without unpickling: the actor of a saved zip acts as SB3's own
-``predict(deterministic=True)`` does, compiled, for TD3, DDPG, SAC and PPO; bad zips and files
-with anything but tensors are refused in one line. Skipped without stable-baselines3."""
+``predict(deterministic=True)`` does, compiled, for TD3, DDPG, SAC and PPO, on the plain and on
+the normalized action space; its critic gives SB3's Q(s, pi(s)) (PPO: V(s)) for the critic value;
+bad zips and files with anything but tensors are refused in one line; SB3 trains on the vector
+env through the VecEnv adapter. Skipped without stable-baselines3."""
 
 from __future__ import annotations
 
 import io
 import json
+import math
+import tempfile
 import warnings
 import zipfile
 
@@ -16,11 +20,17 @@ sb3 = pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 
 import gymnasium as gym  # noqa: E402
+from gymnasium.vector import AutoresetMode  # noqa: E402
+from stable_baselines3.common.logger import Logger  # noqa: E402
+from stable_baselines3.common.vec_env import VecEnv  # noqa: E402
 
 import lyapunav  # noqa: E402,F401  (registers lyapunav/Navigation-v0)
-from lyapunav import analyze  # noqa: E402
+from lyapunav import Scenario, analyze, dynamics  # noqa: E402
+from lyapunav.analysis.evaluate import state_value  # noqa: E402
+from lyapunav.cli import analyze as cli_analyze  # noqa: E402
 from lyapunav.cli import main  # noqa: E402
-from lyapunav.policies import is_compiled, load_policy, sb3_policy  # noqa: E402
+from lyapunav.env.sb3_vec import sb3_vec_env  # noqa: E402
+from lyapunav.policies import has_critic, is_compiled, load_policy, sb3_policy  # noqa: E402
 from lyapunav.sb3 import SB3Error, read_sb3  # noqa: E402
 
 OBSERVATIONS = (
@@ -30,14 +40,24 @@ OBSERVATIONS = (
 )
 
 
-def trained(algorithm, path, steps=64, **options):
+def quiet_learn(model, steps):
+    """``model.learn`` with a logger that writes nowhere (SB3's default makes a folder
+    ``SB3-<date>`` in the temporary folder at every ``learn``)."""
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn(steps)
+    return model
+
+
+def trained(algorithm, path, steps=64, env=None, **options):
     """An SB3 agent trained for a few steps on the environment (its weights no longer the
     initial ones), saved as SB3 saves it."""
-    env = gym.make("lyapunav/Navigation-v0")
+    env = env or gym.make("lyapunav/Navigation-v0")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = algorithm("MlpPolicy", env, seed=0, verbose=0, **options)
-        model.learn(steps)
+    quiet_learn(model, steps)
     model.save(path)
     return model
 
@@ -49,14 +69,36 @@ def zips(tmp_path_factory):
     def small():  # SB3 adds its own keys to policy_kwargs: a fresh dict per agent
         return {"policy_kwargs": {"net_arch": [32, 24]}}
 
+    def normalized():
+        return gym.make("lyapunav/Navigation-v0", normalized_actions=True)
+
     off_policy = {"learning_starts": 16, "batch_size": 16}
+    on_policy = {"n_steps": 32, "batch_size": 16}
     made = {
         "td3": trained(sb3.TD3, folder / "td3.zip", **off_policy, **small()),
         "ddpg": trained(sb3.DDPG, folder / "ddpg.zip", **off_policy, **small()),
         "sac": trained(sb3.SAC, folder / "sac.zip", **off_policy, **small()),
-        "ppo": trained(sb3.PPO, folder / "ppo.zip", n_steps=32, batch_size=16, **small()),
+        "ppo": trained(sb3.PPO, folder / "ppo.zip", **on_policy, **small()),
+        "td3-normalized": trained(
+            sb3.TD3, folder / "td3-normalized.zip", env=normalized(), **off_policy, **small()
+        ),
+        "ppo-normalized": trained(
+            sb3.PPO, folder / "ppo-normalized.zip", env=normalized(), **on_policy, **small()
+        ),
     }
     return folder, made
+
+
+def sb3_value(model, observations):
+    """SB3's own critic value at the deterministic action: Q(s, pi(s)) of the first Q-network
+    (``model.critic(obs, action)[0]``, the action as SB3's actor gives it, in [-1, 1]), or
+    PPO's V(s)."""
+    obs = torch.as_tensor(observations)
+    with torch.no_grad():
+        if isinstance(model, sb3.PPO):
+            return model.policy.predict_values(obs)[:, 0].numpy()
+        options = {"deterministic": True} if isinstance(model, sb3.SAC) else {}
+        return model.critic(obs, model.actor(obs, **options))[0][:, 0].numpy()
 
 
 @pytest.mark.parametrize("name", ["td3", "ddpg", "sac", "ppo"])
@@ -70,6 +112,65 @@ def test_the_actor_acts_as_sb3_predicts(zips, name):
     assert [kernel.shape for kernel, _ in actor.layers] == [(4, 32), (32, 24), (24, 1)]
     assert actor.activation == ("tanh" if name == "ppo" else "relu")
     assert actor.bound == pytest.approx(np.pi)
+
+
+@pytest.mark.parametrize("name", ["td3-normalized", "ppo-normalized"])
+def test_a_normalized_action_space_is_scaled_to_radians(zips, name):
+    folder, made = zips
+    assert made[name].action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    expected, _ = made[name].predict(OBSERVATIONS, deterministic=True)
+    policy = sb3_policy(folder / f"{name}.zip")  # the bounds read from the zip's data
+    np.testing.assert_allclose(policy.act(OBSERVATIONS), math.pi * expected[:, 0], atol=1e-5)
+    assert read_sb3(folder / f"{name}.zip").bound == pytest.approx(math.pi)
+    given = sb3_policy(folder / f"{name}.zip", action_scale=2.0)  # an override
+    np.testing.assert_allclose(given.act(OBSERVATIONS), 2.0 * expected[:, 0], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["td3", "ddpg", "sac", "ppo", "td3-normalized"])
+def test_the_critic_value_is_sb3s(zips, name):
+    """Q(s, pi(s)) as the analysis computes it (clipped action, from the state) is SB3's."""
+    folder, made = zips
+    policy = load_policy(folder / f"{name}.zip")
+    assert has_critic(policy)
+    expected = sb3_value(made[name], OBSERVATIONS)
+    actions = policy.act(OBSERVATIONS)
+    values = policy.critic_apply(policy.critic_params, OBSERVATIONS, actions)
+    np.testing.assert_allclose(values, expected, atol=1e-5, rtol=1e-5)
+    scenario = Scenario.paper()
+    states = OBSERVATIONS[:200, :3]  # RelPos (Eq. 6) is the state's, as the analysis observes it
+    by_analysis = state_value(
+        scenario, policy.actor_apply, policy.critic_apply, policy.actor_params,
+        policy.critic_params, states,
+    )  # fmt: skip
+    observed = np.array(dynamics.observe(scenario, states))
+    np.testing.assert_allclose(by_analysis, sb3_value(made[name], observed), atol=1e-5, rtol=1e-5)
+
+
+def test_analyze_with_the_critic_value(zips, tmp_path, monkeypatch):
+    folder, _ = zips
+    monkeypatch.setattr(cli_analyze, "write_analysis_figures", lambda *args: [])  # tested apart
+    out = tmp_path / "critic"
+    args = ["analyze", str(folder / "td3.zip"), "--grid-step", "1", "--horizon", "10"]
+    assert main([*args, "--value", "critic", "--out", str(out)]) == 0
+    saved = json.loads((out / "analysis.json").read_text())
+    assert saved["parameters"]["value"] == "critic"
+    direct = analyze(load_policy(folder / "td3.zip"), grid_step=1.0, horizon=10, value="critic")
+    assert saved["statistics"]["violating"] == direct.statistics["violating"]
+
+
+def test_sb3_trains_on_the_vector_env_and_learn_leaves_no_folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where SB3's logger would write
+    vector = gym.make_vec(
+        "lyapunav/Navigation-v0", num_envs=4, autoreset_mode=AutoresetMode.SAME_STEP
+    )
+    env = sb3_vec_env(vector)
+    assert isinstance(env, VecEnv) and env.num_envs == 4
+    small = {"learning_starts": 32, "batch_size": 16, "policy_kwargs": {"net_arch": [16]}}
+    model = trained(sb3.TD3, tmp_path / "td3.zip", steps=96, env=env, **small)
+    assert model.num_timesteps == 96 and model.replay_buffer.pos == 24  # 4 transitions a step
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["td3.zip"]
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        sb3_vec_env(gym.make_vec("lyapunav/Navigation-v0", num_envs=2))
 
 
 def test_a_custom_activation_is_assumed_with_a_warning_and_can_be_given(tmp_path):

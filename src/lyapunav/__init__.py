@@ -21,7 +21,10 @@ ENV_ID = "lyapunav/Navigation-v0"
 def _register() -> None:
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(
-            id=ENV_ID, entry_point="lyapunav.env:NavigationEnv", max_episode_steps=1000
+            id=ENV_ID,
+            entry_point="lyapunav.env:NavigationEnv",
+            vector_entry_point="lyapunav.env.vector:NavigationVectorEnv",
+            max_episode_steps=1000,
         )
 
 

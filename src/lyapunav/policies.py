@@ -31,7 +31,8 @@ from jax.typing import ArrayLike
 from lyapunav import dynamics
 from lyapunav.agent import load_agent
 from lyapunav.errors import AnalysisError
-from lyapunav.sb3 import read_sb3
+from lyapunav.onnx_io import OnnxMLP, read_onnx
+from lyapunav.sb3 import CRITIC_APPLY, critic_params, read_sb3
 from lyapunav.scenario import Scenario
 
 #: Bound of the steering direction U3 (the environment's action space).
@@ -98,53 +99,64 @@ class SteerToTarget:
 
 
 def _hidden(params: dict[str, Any], observation: jax.Array, activation: Any) -> jax.Array:
-    """The last layer's first output of a feed-forward network with ``activation`` between."""
-    hidden = jnp.asarray(observation, jnp.float32)
+    """The last layer's outputs of a feed-forward network with ``activation`` between, on the
+    observation normalized as the agents' networks normalize it, (observation - offset) / scale
+    (:class:`lyapunav.networks.InputScaling`; offset 0 and scale 1 leave it exactly as is)."""
+    observation = jnp.asarray(observation, jnp.float32)
+    hidden = (observation - params["observation_offset"]) / params["observation_scale"]
     layers = params["layers"]
     for index, (kernel, bias) in enumerate(layers):
         hidden = hidden @ kernel + bias
         if index < len(layers) - 1:
             hidden = activation(hidden)
-    return hidden[..., 0]
+    return hidden
 
 
-def _mlp(params: dict[str, Any], observation: jax.Array) -> jax.Array:
-    return jnp.tanh(_hidden(params, observation, jax.nn.relu)) * params["scale"]
+#: The activations between the layers of an :class:`MLPPolicy`.
+MLP_ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jnp.tanh, "sigmoid": jax.nn.sigmoid}
+#: The outputs of an :class:`MLPPolicy`: ``tanh`` x scale, clipped to [-scale, scale], or the
+#: direction encoding's atan2(v, u) of the last layer's two outputs (u, v)
+#: (:mod:`lyapunav.networks`, Action encoding).
+MLP_OUTPUTS = ("tanh", "clip", "atan2")
 
 
-def _mlp_tanh(params: dict[str, Any], observation: jax.Array) -> jax.Array:
-    return jnp.tanh(_hidden(params, observation, jnp.tanh)) * params["scale"]
+def _mlp_apply(activation: str, output: str) -> ActorApply:
+    between = MLP_ACTIVATIONS[activation]
 
+    def actor_apply(params: dict[str, Any], observation: jax.Array) -> jax.Array:
+        hidden = _hidden(params, observation, between)
+        if output == "atan2":
+            return jnp.arctan2(hidden[..., 1], hidden[..., 0])
+        if output == "clip":
+            return jnp.clip(hidden[..., 0], -params["scale"], params["scale"])
+        return jnp.tanh(hidden[..., 0]) * params["scale"]
 
-def _mlp_clip(params: dict[str, Any], observation: jax.Array) -> jax.Array:
-    scale = params["scale"]
-    return jnp.clip(_hidden(params, observation, jax.nn.relu), -scale, scale)
-
-
-def _mlp_tanh_clip(params: dict[str, Any], observation: jax.Array) -> jax.Array:
-    scale = params["scale"]
-    return jnp.clip(_hidden(params, observation, jnp.tanh), -scale, scale)
+    return actor_apply
 
 
 #: The actor function per (hidden activation, output): one function object each, so that the
 #: compiled programs of equal networks are shared.
 MLP_APPLY = {
-    ("relu", "tanh"): _mlp,
-    ("tanh", "tanh"): _mlp_tanh,
-    ("relu", "clip"): _mlp_clip,
-    ("tanh", "clip"): _mlp_tanh_clip,
+    (activation, output): _mlp_apply(activation, output)
+    for activation in MLP_ACTIVATIONS
+    for output in MLP_OUTPUTS
 }
 _JITTED_MLP = {key: jax.jit(apply) for key, apply in MLP_APPLY.items()}
 
 
 class MLPPolicy:
-    """A feed-forward actor from plain weight arrays: ``activation`` (relu or tanh) between the
-    layers, then the output: ``tanh`` x ``scale`` (squashed) or clipped to [-scale, scale].
+    """A feed-forward actor from plain weight arrays: the observation normalized,
+    (observation - ``observation_offset``) / ``observation_scale`` (default: as it is), the
+    layers with ``activation`` (relu, tanh or sigmoid) between them, then the output: ``tanh``
+    x ``scale`` (squashed), clipped to [-scale, scale] (``clip``), or ``atan2`` of the last
+    layer's two outputs (u, v), the direction encoding of :mod:`lyapunav.networks`.
 
     The shape of the paper's actor (Table 2: 4-50-50-1, ActorTanh, ActorScaling) by default;
-    useful to analyze weights exported from elsewhere (Stable-Baselines3, :mod:`lyapunav.sb3`)
-    and in benchmarks (:meth:`random`). ``layers`` is a list of (kernel (inputs, outputs), bias
-    (outputs,)) pairs; ``path``: the file the weights came from, if any.
+    useful to analyze weights exported from elsewhere (Stable-Baselines3, :mod:`lyapunav.sb3`;
+    ONNX graphs, :mod:`lyapunav.onnx_io`) and in benchmarks (:meth:`random`). ``layers`` is a
+    list of (kernel (inputs, outputs), bias (outputs,)) pairs; ``path``: the file the weights
+    came from, if any; ``scenario``: the scenario it was trained in, if known (the default
+    scenario of an analysis, and checked against the one given, as an agent's is).
     """
 
     def __init__(
@@ -154,20 +166,28 @@ class MLPPolicy:
         activation: str = "relu",
         output: str = "tanh",
         path: str | Path | None = None,
+        observation_offset: ArrayLike = (0.0, 0.0, 0.0, 0.0),
+        observation_scale: ArrayLike = (1.0, 1.0, 1.0, 1.0),
+        scenario: Scenario | None = None,
     ):
         if (activation, output) not in MLP_APPLY:
             raise AnalysisError(
-                f"an MLP policy takes activation relu or tanh and output tanh or clip, "
-                f"not {activation!r} and {output!r}"
+                f"an MLP policy takes activation {', '.join(MLP_ACTIVATIONS)} and output "
+                f"{', '.join(MLP_OUTPUTS)}, not {activation!r} and {output!r}"
             )
+        if output == "atan2" and np.shape(layers[-1][1]) != (2,):
+            raise AnalysisError("an MLP policy with output atan2 needs 2 outputs (u, v)")
         self.actor_params = {
             "layers": [
                 (jnp.asarray(kernel, jnp.float32), jnp.asarray(bias, jnp.float32))
                 for kernel, bias in layers
             ],
             "scale": jnp.asarray(scale, jnp.float32),
+            "observation_offset": jnp.asarray(observation_offset, jnp.float32).reshape(4),
+            "observation_scale": jnp.asarray(observation_scale, jnp.float32).reshape(4),
         }
         self.activation, self.output, self.path = activation, output, path
+        self.scenario = scenario
         self.actor_apply = MLP_APPLY[(activation, output)]
 
     @classmethod
@@ -313,7 +333,8 @@ def resolve_scenario(policy: Any, scenario: Scenario | str | None) -> Scenario:
     """The scenario to run a policy in: the one given (checked against the policy's own), else
     the policy's own (an agent's training scenario), else the paper's."""
     if scenario is None:
-        own = getattr(policy, "scenario", None)
+        inner = policy.policy if isinstance(policy, HostPolicy) else policy
+        own = getattr(inner, "scenario", None)
         return own if isinstance(own, Scenario) else Scenario.paper()
     scenario = Scenario.resolve(scenario)
     check_scenario(policy, scenario)
@@ -358,23 +379,60 @@ BUILTIN_POLICIES = {"steer-to-target": SteerToTarget}
 
 def load_policy(spec: str | Path, scenario: Scenario | None = None) -> CompiledPolicy:
     """A built-in policy by name (``steer-to-target``, for ``scenario``), a Stable-Baselines3
-    ``.zip`` (:func:`sb3_policy`) or an agent from its folder or files
-    (:func:`lyapunav.load_agent`; a bad file raises ``AgentFileError``)."""
+    ``.zip`` (:func:`sb3_policy`), an ONNX actor ``.onnx`` (:func:`onnx_policy`) or an agent
+    from its folder or files (:func:`lyapunav.load_agent`; a bad file raises
+    ``AgentFileError``)."""
     name = str(spec)
     if name in BUILTIN_POLICIES and not Path(name).exists():
         return BUILTIN_POLICIES[name](scenario)
     if name.endswith(".zip"):
         return sb3_policy(spec)
+    if name.endswith(".onnx"):
+        return onnx_policy(spec)
     return load_agent(spec)
 
 
+def onnx_policy(
+    path: str | Path,
+    observation: str | tuple[str, ...] | None = None,
+    batch: str | None = None,
+    action_scale: float | None = None,
+    runtime: str = "auto",
+) -> CompiledPolicy:
+    """An ONNX actor, read as data (:func:`lyapunav.onnx_io.read_onnx`): an MLP-shaped graph
+    as a compiled :class:`MLPPolicy`, any other run by onnxruntime through a
+    :class:`HostPolicy` (always with ``runtime="onnxruntime"``). ``observation`` (the values of
+    (x, y, theta, RelPos) that the graph takes, in its order), ``batch`` (its batch axis:
+    ``first`` or ``last``) and ``action_scale`` (times its output): where the graph's metadata
+    does not say."""
+    actor = read_onnx(path, observation, batch, action_scale, runtime)
+    if not isinstance(actor, OnnxMLP):
+        return HostPolicy(actor)
+    return MLPPolicy(
+        actor.layers,
+        actor.scale,
+        actor.activation,
+        actor.output,
+        path=actor.path,
+        observation_offset=actor.observation_offset,
+        observation_scale=actor.observation_scale,
+        scenario=actor.scenario,
+    )
+
+
 def sb3_policy(
-    path: str | Path, activation: str | None = None, action_scale: float = 1.0
+    path: str | Path, activation: str | None = None, action_scale: float | None = None
 ) -> MLPPolicy:
     """A Stable-Baselines3 agent's actor (TD3, DDPG, SAC, PPO, A2C) as a compiled MLP policy,
-    read without unpickling (:func:`lyapunav.sb3.read_sb3`)."""
+    read without unpickling (:func:`lyapunav.sb3.read_sb3`; ``action_scale`` None: from the
+    zip's action space), with its critic for ``value="critic"``: Q(s, pi(s)) of ``qf0``, or
+    PPO's and A2C's V(s)."""
     actor = read_sb3(path, activation, action_scale)
-    return MLPPolicy(actor.layers, actor.bound, actor.activation, actor.output, path=actor.path)
+    policy = MLPPolicy(actor.layers, actor.bound, actor.activation, actor.output, path=actor.path)
+    if actor.critic is not None:
+        policy.critic_apply = CRITIC_APPLY[(actor.activation, actor.critic.kind)]
+        policy.critic_params = critic_params(actor)
+    return policy
 
 
 __all__ = [
@@ -395,6 +453,7 @@ __all__ = [
     "has_critic",
     "is_compiled",
     "load_policy",
+    "onnx_policy",
     "policy_action",
     "raw_action",
     "sb3_policy",

@@ -44,6 +44,25 @@ def test_stable_baselines3_check_env():
         sb3_env_checker.check_env(make().unwrapped, warn=True)
 
 
+def test_the_normalized_action_space_passes_both_checkers_without_a_warning():
+    sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = make(normalized_actions=True)
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+        sb3_env_checker.check_env(env.unwrapped, warn=True)
+
+
+def test_a_normalized_action_steers_by_pi_times_it():
+    plain, normalized = make(), make(normalized_actions=True)
+    for action in (0.5, -1.0, 3.0):  # 3.0 is clipped to 1, i.e. pi
+        plain.reset(options={"state": (6.0, 6.0, 0.0)})
+        normalized.reset(options={"state": (6.0, 6.0, 0.0)})
+        expected = plain.step([math.pi * min(action, 1.0)])[0]
+        np.testing.assert_array_equal(normalized.step([action])[0], expected)
+
+
 def test_reset_with_given_state_is_exact():
     env = make()
     obs, info = env.reset(seed=3, options={"state": (2.5, 3.0, 0.75)})
