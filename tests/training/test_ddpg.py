@@ -170,7 +170,7 @@ def test_update_soft_updates_targets_after_the_gradient_step(trainer):
     learner = agent(trainer.init_population([0, 1]).learner, 0)
     batch = jax.random.uniform(jax.random.key(0), (16, 11), minval=0.5, maxval=10.0)
     batch = batch.at[:, TERMINAL].set(0.0)
-    new, losses = trainer.update(learner, batch)
+    new, losses = jax.jit(trainer.update)(learner, batch)  # one program, not ~200 eager ones
     tau = trainer.preset.agent.target_smooth_factor
     for target, old, online in (
         (new.target_actor, learner.target_actor, new.actor),
@@ -391,8 +391,9 @@ def test_anchor_pulls_the_actor_towards_the_anchor(trainer):
         return float(jnp.mean((apply(actor, observation) - apply(anchor, observation)) ** 2))
 
     before = gap(learner.actor)
+    update = jax.jit(anchored.update)  # one program for the 50 steps, not 50 eager ones
     for _ in range(50):
-        learner, _ = anchored.update(learner, batch, anchor)
+        learner, _ = update(learner, batch, anchor)
     assert gap(learner.actor) < 0.5 * before
 
 

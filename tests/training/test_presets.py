@@ -49,11 +49,14 @@ def test_tuned_preset_keeps_the_papers_structure():
     assert tuned.actor.learn_rate < 0.1 and tuned.critic.learn_rate < 0.1
 
 
-def test_direction_preset_is_wide_with_the_direction_encoding():
+def test_direction_preset_is_wide_with_the_direction_encoding_and_shorter_episodes():
     direction, wide = Preset.shipped("direction"), Preset.shipped("wide")
     assert direction.inputs.action_encoding == "direction"
     assert wide.inputs.action_encoding == "angle"  # the paper's, as every other shipped preset
-    same = wide.with_overrides({"inputs.action_encoding": "direction"}).to_dict()
+    assert direction.training.max_steps_per_episode == 250  # the judging horizon plus 50
+    same = wide.with_overrides(
+        {"inputs.action_encoding": "direction", "training.max_steps_per_episode": 250}
+    ).to_dict()
     assert {
         key: v for key, v in direction.to_dict().items() if key not in ("name", "description")
     } == {key: v for key, v in same.items() if key not in ("name", "description")}

@@ -1,11 +1,15 @@
-"""Speed of ``analyze`` on an ONNX actor, side by side in one run: the paper's grid (141 x 141
-starts, n = 200 steps, theta0 = 0, the reward as the value) for
+"""Speed of ``analyze`` on actors trained or kept elsewhere, side by side in one run: the paper's
+grid (141 x 141 starts, n = 200 steps, theta0 = 0, the reward as the value) for
 
 1. the native agent (``agents/stable-direction``, loaded from its folder);
 2. its ONNX export read back (``lyapunav.policies.onnx_policy``): MLP-shaped, so converted to
    the compiled path (an :class:`~lyapunav.policies.MLPPolicy`). Target: the native speed;
 3. the same ONNX file through onnxruntime (``runtime="onnxruntime"``): a host callback per step
-   for all starts.
+   for all starts;
+4. a Stable-Baselines3 TD3 zip (trained a few hundred steps on the environment, with our actor's
+   two hidden layers of 50), read without unpickling (:func:`lyapunav.policies.sb3_policy`): a
+   compiled MLP policy too. Target: the native speed. Another agent, so its verdict is its own
+   and its grid is not compared.
 
 Each is timed end to end (``analyze()``, the result included) after one warm-up call (the
 compilation, reported apart), in interleaved rounds so that load drifts hit them alike; the
@@ -13,7 +17,8 @@ ratios are to the native agent. Beside each: its verdict, and how far its Delta 
 the native agent's (the compiled ONNX path gives the same arrays and operations: 0; onnxruntime
 sums the layers in another order, and a start whose rollout then ends otherwise differs).
 
-Run: ``python benchmarks/onnx_speed.py`` (``--help`` for options; needs the ``onnx`` extra).
+Run: ``python benchmarks/import_speed.py`` (``--help`` for options; needs the ``onnx`` and
+``sb3`` extras; without SB3 its row is left out).
 """
 
 from __future__ import annotations
@@ -29,9 +34,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from lyapunav import analyze, load_agent
+from lyapunav import ENV_ID, analyze, load_agent
 from lyapunav.onnx_export import export_actor
-from lyapunav.policies import onnx_policy
+from lyapunav.policies import onnx_policy, sb3_policy
 
 AGENT = Path(__file__).resolve().parents[1] / "agents" / "stable-direction"
 HORIZON = 200
@@ -61,6 +66,9 @@ def main() -> None:
             "ONNX, compiled": onnx_policy(path),
             "ONNX, onnxruntime": onnx_policy(path, runtime="onnxruntime"),
         }
+        zip_path = sb3_td3_zip(Path(folder) / "td3.zip")
+        if zip_path is not None:
+            policies["SB3 TD3 zip"] = sb3_policy(zip_path)
         results, compile_s = {}, {}
         for name, policy in policies.items():
             wall, _ = timed(lambda p=policy, n=name: results.__setitem__(n, run(p, args)))
@@ -81,9 +89,10 @@ def main() -> None:
     for name, pairs in times.items():
         walls, cpus = [wall for wall, _ in pairs], [cpu for _, cpu in pairs]
         result = results[name]
+        same_agent = not name.startswith("SB3")
         differences = np.abs(result.lyapunov_increment - own.lyapunov_increment)
-        largest = float(np.nanmax(differences))
-        apart = int(np.count_nonzero(differences > 1e-5))  # starts whose Delta L differs
+        largest = float(np.nanmax(differences)) if same_agent else float("nan")
+        apart = int(np.count_nonzero(differences > 1e-5)) if same_agent else -1
         row = {
             "first_call_s": compile_s[name],
             "wall_min_s": min(walls),
@@ -104,6 +113,23 @@ def main() -> None:
         )
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+
+
+def sb3_td3_zip(path: Path) -> Path | None:
+    """A TD3 agent of Stable-Baselines3 trained briefly on the environment, saved as SB3 saves
+    it; None without SB3."""
+    try:
+        import gymnasium as gym
+        from stable_baselines3 import TD3
+        from stable_baselines3.common.logger import Logger
+    except ImportError:
+        print("Stable-Baselines3 is not installed: its row is left out")
+        return None
+    model = TD3("MlpPolicy", gym.make(ENV_ID), policy_kwargs={"net_arch": [50, 50]}, seed=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    model.learn(300)
+    model.save(path)
+    return path
 
 
 def run(policy, args):
