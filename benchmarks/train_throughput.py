@@ -41,16 +41,17 @@ per second.
 
 Its environment, a virtual environment of its own (rejax 0.1.3 needs gymnax 0.0.9, whose step
 returns the five values it unpacks; JAX, Flax, optax, numpy and Gymnasium as the project's tests
-have them; PyTorch's CPU build)::
+have them; PyTorch's CPU build), made outside the work tree, from the repository's root::
 
-    python3 -m venv .venv-bench
-    .venv-bench/bin/pip install -e '.[sb3,gymnax]' 'torch==2.13.0' 'stable-baselines3==2.9.2' \
-        'sbx-rl==0.28.0' 'rejax==0.1.3' 'gymnax==0.0.9' 'jax==0.10.2' 'jaxlib==0.10.2' \
-        'flax==0.12.8' 'optax==0.2.9' 'numpy==2.4.6' 'gymnasium==1.4.0'
+    python3 -m venv /tmp/lyapunav-bench
+    /tmp/lyapunav-bench/bin/pip install -e '.[sb3,gymnax]' 'torch==2.13.0' \
+        'stable-baselines3==2.9.2' 'sbx-rl==0.28.0' 'rejax==0.1.3' 'gymnax==0.0.9' \
+        'jax==0.10.2' 'jaxlib==0.10.2' 'flax==0.12.8' 'optax==0.2.9' 'numpy==2.4.6' \
+        'gymnasium==1.4.0'
 
-Run: ``python benchmarks/train_throughput.py [--repeats 3] [--population 16] [--sb3-envs 16]
-[--json out.json]``. PyTorch gets one thread (``--torch-threads``): on this 2-core machine that is
-SB3's fastest setting.
+Run: ``/tmp/lyapunav-bench/bin/python benchmarks/train_throughput.py [--repeats 3]
+[--population 16] [--sb3-envs 16] [--json out.json]``. PyTorch gets one thread
+(``--torch-threads``): on this 2-core machine that is SB3's fastest setting.
 """
 
 from __future__ import annotations
@@ -318,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = (
         ("SBX DDPG (sbx-rl, SB3 in JAX)", "sbx", None),
         ("rejax TD3 as DDPG, 1 agent", "rejax_1", None),
-        ("rejax TD3 as DDPG, 1 agent, its default buffer", "rejax_1_default_buffer", None),
+        ("rejax TD3 as DDPG, 1 agent, 131,072 buffer", "rejax_1_default_buffer", None),
         (f"rejax TD3 as DDPG, {population} agents (agent steps)", f"rejax_{population}", None),
         ("lyapunav, 1 agent", "ours_1", TARGET_SINGLE),
         (f"lyapunav, {population} agents (agent steps)", f"ours_{population}", TARGET_POPULATION),

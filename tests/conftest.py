@@ -30,6 +30,13 @@ def _session_compilation_cache() -> str | None:
 #: Set before JAX is imported by any test, and inherited by the xdist workers.
 _CREATED_CACHE = _session_compilation_cache()
 
+#: One set of XLA flags for the whole session, in every worker and subprocess. The commands set
+#: the fast CPU flags when XLA_FLAGS is unset (lyapunav.training.xla), which change results in
+#: the last bits; without this, whether a worker's JAX started with them depended on which test
+#: ran first there, and a training killed in a subprocess and resumed in the worker (a test of
+#: bit-identical weights) could compute with different flags than its reference.
+os.environ.setdefault("XLA_FLAGS", "")
+
 
 #: Seconds (on a 2-core machine) that a test marked ``slow`` takes, for the placement below.
 SLOW_TEST_COST = 100.0

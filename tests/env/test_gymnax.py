@@ -238,14 +238,14 @@ def make_train(env, env_params, num_envs=16, num_updates=8, gamma=0.99, tau=0.01
 
 @FIVE_VALUES
 def test_a_purejaxrl_style_trainer_runs_on_it():
-    key = jax.random.key(0)
-    out = jax.jit(make_train(env, env.default_params))(key)  # jax.vmap it over seeds' keys
-    losses, mean_rewards = out["metrics"]
+    out = jax.jit(make_train(env, env.default_params))(jax.random.key(0))  # vmap it over seeds
+    losses, mean_rewards = jax.device_get(out["metrics"])
     assert losses.shape == (8, 2) and mean_rewards.shape == (8,)
-    assert bool(jnp.isfinite(losses).all()) and bool((mean_rewards > 0).all())
-    nets, targets = out["runner_state"][:2]  # the targets lag behind the nets once they move
-    moved = jax.tree.map(lambda net, target: bool(jnp.any(net != target)), nets, targets)
-    assert all(jax.tree.leaves(moved))
+    assert np.isfinite(losses).all() and (mean_rewards > 0).all()
+    nets, targets = jax.device_get(out["runner_state"][:2])  # targets lag once the nets move
+    pairs = zip(jax.tree.leaves(nets), jax.tree.leaves(targets), strict=True)
+    moved = [(net != target).any() for net, target in pairs]
+    assert all(moved) and len(moved) == 8
 
 
 @FIVE_VALUES
