@@ -22,6 +22,8 @@ TINY = {
     "agent.experience_buffer_length": 2000,
     "agent.mini_batch_size": 32,
 }
+#: Every analysis beyond the grid, at small budgets (the defaults take 20,000 and 10,000).
+BEYOND = {"horizon_profile": True, "random_starts": 500, "counterexamples": 256}
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +41,13 @@ def reproduction(small, tmp_path_factory):
     scenario, _ = small
     out = tmp_path_factory.mktemp("repro") / "study"
     return reproduce(
-        out, scenario=scenario, seeds=(3, 4), overrides=TINY, grid_step=0.5, horizon=60
+        out,
+        scenario=scenario,
+        seeds=(3, 4),
+        overrides=TINY,
+        beyond_the_grid=BEYOND,
+        grid_step=0.5,
+        horizon=60,
     )
 
 
@@ -64,8 +72,14 @@ def test_every_file_is_produced(reproduction):
         agent = folder / "agents" / f"seed-{seed}"
         for name in ("analysis.json", "analysis.npz", "trajectories.npz"):
             assert (agent / name).is_file(), name
+        document = json.loads((agent / "analysis.json").read_text())
+        assert document["certificate"]["trials"] == BEYOND["random_starts"]
+        assert document["certificate"]["seed"] == seed
+        assert document["horizon_profile"] is not None and "counterexamples" in document
         assert (folder / "figures" / "agents" / f"seed-{seed}" / "trajectories.png").is_file()
     assert reproduction.names == ["seed-3", "seed-4"]
+    analysis = json.loads((folder / "reproduce.json").read_text())["analysis"]
+    assert {name: analysis[name] for name in BEYOND} == BEYOND
 
 
 def test_the_agents_are_trained_not_fresh(reproduction):

@@ -85,6 +85,7 @@ def reproduce(
     conventions: Conventions = DEFAULT_CONVENTIONS,
     agent: str = "last",
     overrides: dict[str, Any] | None = None,
+    beyond_the_grid: dict[str, Any] | None = None,
     progress: Callable | None = None,
     log: Callable[[str], None] = lambda message: None,
 ) -> Reproduction:
@@ -93,7 +94,8 @@ def reproduce(
     ``agent``: which saved agent of each seed to judge, ``last`` (what MATLAB's training
     returns), ``best`` (by moving-average return) or ``best-stable`` (by the stability tracked
     during training, :mod:`lyapunav.guided.tracking`). ``conventions``: the analysis's,
-    ``strict`` or ``paper`` (SPEC.md), checked before the training starts.
+    ``strict`` or ``paper`` (SPEC.md), checked before the training starts. ``beyond_the_grid``:
+    the analysis options beyond the paper's grid (default ``BEYOND_THE_GRID``), also checked first.
     """
 
     if agent not in AGENT_KINDS:
@@ -102,6 +104,8 @@ def reproduce(
     if len(seeds) < 1 or len(set(seeds)) != len(seeds):
         raise LyapunavError(f"seeds must be distinct, got {seeds}")
     judging = AnalysisOptions(grid_step=grid_step, horizon=horizon, conventions=conventions)
+    beyond = dict(BEYOND_THE_GRID if beyond_the_grid is None else beyond_the_grid)
+    judging_beyond = AnalysisOptions(**{**judging.model_dump(), **beyond})  # checked up front
     out = Path(out)
     require_empty_folder(out, LyapunavError, "the output folder exists and is not empty")
     chosen = Scenario.resolve(scenario)
@@ -132,7 +136,7 @@ def reproduce(
         trained = load_agent(folder)
         log(f"simulating and analyzing {name} ({agent}) on the {grid_step:g} m grid, n = {horizon}")
         trajectories[name] = simulate(trained, starts, horizon, chosen)
-        options = judging.model_copy(update={**BEYOND_THE_GRID, "seed": seed})
+        options = judging_beyond.model_copy(update={"seed": seed})
         analyses[name] = analyze(trained, chosen, options=options)
         cross_checks[name] = analyze(trained, chosen, options=cross)
         progress_files[name] = run.run_dir / f"seed-{seed}" / "progress.csv"
@@ -152,7 +156,7 @@ def reproduce(
             "horizon": horizon,
             "conventions": conventions,
             "cross_check": cross.conventions,
-            **BEYOND_THE_GRID,
+            **beyond,
         },
     }
     save_study(out, analyses, parameters, trajectories, progress_files, agent_dirs, cross_checks)

@@ -356,8 +356,9 @@ def _anchor_case(trainer):
 
 def test_anchor_weight_zero_leaves_the_update_unchanged(trainer):
     learner, batch, anchor = _anchor_case(trainer)
-    plain, plain_losses = trainer.update(learner, batch)
-    with_anchor, losses = trainer.update(learner, batch, anchor)
+    update = jax.jit(trainer.update)  # one program, not ~200 eager ones
+    plain, plain_losses = update(learner, batch)
+    with_anchor, losses = update(learner, batch, anchor)
     assert leaves_equal(plain, with_anchor)
     np.testing.assert_array_equal(np.asarray(plain_losses), np.asarray(losses))
 
@@ -366,10 +367,9 @@ def test_anchor_adds_its_penalty_to_the_actor_loss(trainer):
     weight = 7.0
     anchored = DDPG(small_preset(**{"agent.anchor_weight": weight}), trainer.scenario)
     learner, batch, anchor = _anchor_case(trainer)
-    _, plain = trainer.update(learner, batch)
-    new, losses = anchored.update(learner, batch, anchor)
+    critic, plain = jax.jit(trainer.update)(learner, batch)
+    new, losses = jax.jit(anchored.update)(learner, batch, anchor)
     # The critic step does not depend on the anchor: the same critic, the same Q.
-    critic, _ = trainer.update(learner, batch)
     assert leaves_equal(new.critic, critic.critic)
     apply = trainer.networks.actor_apply
     observation = batch[:, OBSERVATION]
@@ -480,8 +480,11 @@ def test_episodes_start_with_stationary_noise_when_asked():
     first = np.asarray(state.noise.value)
     # 64 seeds: the first episode's noise is spread, not at the mean
     assert first.std() == pytest.approx(ou_stationary_std(spec, spec.variance, 0.1), rel=0.3)
-    plain = DDPG(small_preset(), Scenario.paper()).init_population(list(range(64)))
-    np.testing.assert_array_equal(np.asarray(plain.noise.value), spec.mean)
+
+
+def test_episodes_start_at_the_noise_mean_by_default(trainer):
+    plain = trainer.init_population([0, 1])  # the shape the other tests compile
+    np.testing.assert_array_equal(np.asarray(plain.noise.value), trainer.preset.agent.noise.mean)
 
 
 def test_stationary_noise_needs_a_mean_attraction():

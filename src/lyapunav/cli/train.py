@@ -16,7 +16,7 @@ from lyapunav.errors import PresetError, located
 from lyapunav.guided import runs
 from lyapunav.guided.tracking import TrackingSpec, best_stable
 from lyapunav.training.launch import RESUMABLE_FIELDS
-from lyapunav.training.presets import Preset, PresetWarning, parse_override
+from lyapunav.training.presets import DEFAULT_PRESET, Preset, PresetWarning, parse_override
 from lyapunav.training.run import TrainingInterrupted
 from lyapunav.training.xla import use_fast_cpu_settings
 
@@ -129,7 +129,7 @@ def train(
             "--preset",
             "-p",
             help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file.",
-            show_default="tuned; with --from, the agent's own",
+            show_default=f"{DEFAULT_PRESET}; with --from, the agent's own",
         ),
     ] = None,
     scenario: Annotated[
@@ -229,7 +229,7 @@ def train(
         raise PresetError("--from: not with --resume (a resumed run continues its own agents)")
     resolved = None  # the preset, resolved once here; the API warns about it, once
     if resume is None and (from_agent is None or preset is not None):
-        resolved = Preset.resolve(preset or "tuned").with_overrides(overrides)
+        resolved = Preset.resolve(preset).with_overrides(overrides)
     display = Display(quiet)
     try:
         with display, warnings.catch_warnings():

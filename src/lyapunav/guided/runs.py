@@ -28,7 +28,7 @@ from lyapunav.training.checkpoints import checkpoint_folder
 from lyapunav.training.hooks import ChunkHook
 from lyapunav.training.launch import DEFAULT_CHECKPOINT_EVERY, DEFAULT_CHUNK_STEPS
 from lyapunav.training.logs import PROGRESS_COLUMNS as TRAINER_COLUMNS
-from lyapunav.training.presets import Preset
+from lyapunav.training.presets import DEFAULT_PRESET, Preset
 from lyapunav.training.run import TRAINED_KINDS, ProgressCallback, TrainingRun, TrainResult
 from lyapunav.training.starts import StartSampler
 
@@ -40,7 +40,7 @@ PROGRESS_COLUMNS = (*TRAINER_COLUMNS, *COLUMNS)
 
 
 def train(
-    preset: Preset | str | Path | None = "tuned",
+    preset: Preset | str | Path | None = DEFAULT_PRESET,
     scenario: Scenario | str | Path | None = "paper",
     *,
     out: str | Path,

@@ -30,7 +30,7 @@ from lyapunav.training.checkpoints import CHECKPOINT_DIR, FORMAT_VERSION, checkp
 from lyapunav.training.ddpg import preset_networks
 from lyapunav.training.hooks import ChunkHook
 from lyapunav.training.logs import ProgressLogs, RunWarning
-from lyapunav.training.presets import Preset
+from lyapunav.training.presets import DEFAULT_PRESET, Preset
 from lyapunav.training.replay import TRANSITION_WIDTH
 from lyapunav.training.run import (
     RUN_ENTRIES,
@@ -58,7 +58,7 @@ def no_setup(config: dict[str, Any]) -> tuple[StartSampler, Sequence[ChunkHook]]
 
 
 def train(
-    preset: Preset | str | Path | None = "tuned",
+    preset: Preset | str | Path | None = DEFAULT_PRESET,
     scenario: Scenario | str | Path | None = "paper",
     *,
     out: str | Path,

@@ -33,6 +33,9 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 Count = Annotated[int, Field(ge=1)]
 
 SHIPPED = ("paper", "tuned", "wide", "direction")
+#: The preset of ``lyapunav train`` and :func:`lyapunav.train` when none is given: the one that
+#: navigates from most seeds (README, Training; measured with benchmarks/preset_outcomes.py).
+DEFAULT_PRESET = "direction"
 #: A learn rate at or above this is the paper's printed value or close to it: warn.
 LARGE_LEARN_RATE = 0.1
 
@@ -178,9 +181,10 @@ class Preset(_Strict):
 
     @classmethod
     def resolve(cls, preset: Preset | str | Path | None) -> Preset:
-        """A Preset from a Preset, a shipped name (``paper``, ``tuned``), a path, or None: tuned."""
+        """A Preset from a Preset, a shipped name (``paper``, ``tuned``), a path, or None: the
+        default (``DEFAULT_PRESET``)."""
         if preset is None:
-            return cls.shipped("tuned")
+            return cls.shipped(DEFAULT_PRESET)
         if isinstance(preset, Preset):
             return preset
         if str(preset) in SHIPPED and not Path(str(preset)).exists():
