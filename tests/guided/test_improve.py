@@ -59,9 +59,11 @@ def violating(folder: Path) -> int:
     return int(load_analysis(folder).statistics["violating"])
 
 
-def key(entry: dict) -> tuple[int, int]:
-    """The order improve keeps the best by: fewest violating, then most goal-or-exit starts."""
-    return entry["violating"], -entry["navigating"]
+def key(entry: dict) -> tuple[bool, int, int]:
+    """The order improve keeps the best by: meeting the navigation objectives (goal or exit
+    from 90% of the feasible starts), then fewest violating, then most goal-or-exit starts."""
+    meets = entry["navigating"] / entry["feasible"] >= 0.9
+    return not meets, entry["violating"], -entry["navigating"]
 
 
 def test_improve_reduces_the_violating_starts_of_an_undertrained_agent(improved):

@@ -31,7 +31,15 @@ from lyapunav.cli import main
 from lyapunav.errors import PresetError
 from lyapunav.guided import runs
 from lyapunav.guided.focus import capacity_for, focus_mask
-from lyapunav.guided.tracking import COLUMNS, StabilityMetrics, TrackingSpec, best_stable, better
+from lyapunav.analysis.rows import NAVIGATION_THRESHOLD
+from lyapunav.guided.tracking import (
+    COLUMNS,
+    StabilityMetrics,
+    TrackingSpec,
+    best_stable,
+    better,
+    required_navigating,
+)
 from lyapunav.training.checkpoints import checkpoint_folder
 from lyapunav.training.run import TrainingInterrupted
 
@@ -159,7 +167,7 @@ def test_best_stable_agent_matches_a_separate_analysis(tracked):
         )
 
 
-def test_best_stable_is_the_tracked_row_with_the_fewest_violating_starts(tracked):
+def test_best_stable_is_the_tracked_row_first_in_the_best_stable_order(tracked):
     result, out = tracked
     for status in result.agents:
         folder = out / f"seed-{status.seed}"
@@ -171,18 +179,38 @@ def test_best_stable_is_the_tracked_row_with_the_fewest_violating_starts(tracked
             navigating = (float(row["goal_share"]) + float(row["exit_share"])) * feasible
             assert abs(violating - round(violating)) < 1e-3
             assert abs(navigating - round(navigating)) < 1e-3
-            # fewest violating, then most goal-or-exit, then the earliest
-            ranked.append((round(violating), -round(navigating), int(row["episode"])))
-        assert min(ranked)[2] == stability["episode"]
-        assert min(ranked)[0] == stability["violating"]
-        assert -min(ranked)[1] == stability["navigating"]
+            # meeting the objectives, then fewest violating, most goal-or-exit, the earliest
+            meets = round(navigating) / feasible >= NAVIGATION_THRESHOLD
+            ranked.append((not meets, round(violating), -round(navigating), int(row["episode"])))
+        assert min(ranked)[3] == stability["episode"]
+        assert min(ranked)[1] == stability["violating"]
+        assert -min(ranked)[2] == stability["navigating"]
 
 
 def test_the_best_stable_order():
-    """Fewer violating starts first, then more goal-or-exit starts; a full tie keeps the earlier."""
+    """Meeting the navigation objectives first, then fewer violating starts, then more
+    goal-or-exit starts; a full tie keeps the earlier."""
     violating = np.array([3, 6, 5, 5, 5])
     navigating = np.array([0, 99, 9, 10, 11])
-    assert better(violating, navigating, 5, 10).tolist() == [True, False, False, False, True]
+    # no snapshot meets the objectives (100 needed) or all of them do (none needed)
+    for required in (100, 0):
+        expected = [True, False, False, False, True]
+        assert better(violating, navigating, 5, 10, required).tolist() == expected
+    # 50 needed: the best so far (10) does not meet them, the one with 99 does, despite 6
+    assert better(violating, navigating, 5, 10, 50).tolist() == [True, True, False, False, True]
+    # the best so far meets them: nothing that does not can replace it, even with 0 violating
+    # (and among those that do, fewer violating wins)
+    assert better(np.array([0, 3, 5]), np.array([40, 50, 60]), 4, 50, 50).tolist() == [
+        False,
+        True,
+        False,
+    ]
+
+
+@pytest.mark.parametrize("feasible", [1, 7, 9, 10, 11, 19, 20, 97, 100, 154, 716, 16422])
+def test_the_required_navigating_count_is_the_comparisons_share(feasible):
+    required = required_navigating(feasible)
+    assert required / feasible >= NAVIGATION_THRESHOLD > (required - 1) / feasible
 
 
 def test_tensorboard_holds_the_stability_scalars(tracked):

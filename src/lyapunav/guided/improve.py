@@ -13,8 +13,9 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    freely; every seed's stability is tracked every 5 episodes on the judging grid itself
    (:data:`TRACK_EVERY`);
 4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
-   best agent seen so far: the fewest violating starts, then the most goal-or-exit starts
-   (the order of :mod:`lyapunav.guided.tracking`), the agent it started from included.
+   best agent seen so far in the order of :mod:`lyapunav.guided.tracking` (one that meets the
+   navigation objectives first, then the fewest violating starts, then the most goal-or-exit
+   starts), the agent it started from included.
 
 The next round continues the best agent.
 
@@ -88,7 +89,7 @@ from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
 from lyapunav.guided.focus import DEFAULT_SHARE, capacity_for, check_share, focus_mask
 from lyapunav.guided.runs import train_from
-from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec, best_stable
+from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec, best_stable, rank
 from lyapunav.scenario import Scenario
 from lyapunav.training.launch import check_memory, check_networks_fit
 from lyapunav.training.presets import Preset
@@ -137,11 +138,9 @@ class Judged:
         return self.analysis.stable and self.navigates
 
     def better_than(self, other: Judged) -> bool:
-        """Fewer violating starts, then more goal-or-exit starts."""
-        mine, theirs = self.metrics, other.metrics
-        return mine.violating < theirs.violating or (
-            mine.violating == theirs.violating and mine.navigating > theirs.navigating
-        )
+        """The best-stable order (:func:`lyapunav.guided.tracking.better`): meeting the
+        navigation objectives first, then fewer violating starts, then more goal-or-exit."""
+        return rank(self.metrics) < rank(other.metrics)
 
     def to_dict(self) -> dict[str, Any]:
         statistics = self.analysis.statistics

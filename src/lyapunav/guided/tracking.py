@@ -16,8 +16,14 @@ lie, on the device) and logs what it found, in progress.csv and as TensorBoard s
 - ``goal_share``, ``exit_share``, ``collision_share``: the navigation outcomes over the feasible
   starts (SPEC.md, Lyapunov analysis).
 
-The ``best-stable`` agent is the tracked snapshot with the fewest violating starts, ties broken by
-the most starts that reach the goal or exit; an earlier snapshot wins a full tie; it is saved per
+The ``best-stable`` agent is the tracked snapshot with the fewest violating starts among those that
+meet the navigation objectives (goal or exit from at least 90% of the feasible starts of the
+tracking grid, as the comparison counts them) if any snapshot does, else among all; ties are
+broken by the most starts that reach the goal or exit, and an earlier snapshot wins a full tie
+(:func:`better`). A snapshot that hovers short of the target from many starts can break Eq. 19
+at fewer starts than one that navigates, and is of no use (measured: seed 6 of the ``direction``
+preset on the paper's map, whose fewest-violating snapshot reached the goal from 53% of the
+starts, its last agent from 89%). It is saved per
 seed as ``best-stable/`` and is the anchor of the trust region (``agent.anchor_weight``). MATLAB
 returns only the last agent, and the paper shows why that is not enough: neither of its agents was
 both stable and navigating. A run that continues an agent has that agent analyzed at episode 0,
@@ -40,6 +46,7 @@ from jax.typing import ArrayLike
 
 from lyapunav.agent import save_agent
 from lyapunav.analysis.analyze import analyze
+from lyapunav.analysis.rows import NAVIGATION_THRESHOLD
 from lyapunav.errors import CheckpointError, PresetError, located
 from lyapunav.policies import NonFiniteActionError
 from lyapunav.scenario import Scenario
@@ -177,16 +184,41 @@ class StabilityMetrics:
         )
 
 
+def required_navigating(feasible: int) -> int:
+    """The fewest goal-or-exit starts, of ``feasible``, that meet the navigation objectives: a
+    share of at least :data:`~lyapunav.analysis.rows.NAVIGATION_THRESHOLD`, as the comparison
+    computes it (``count / feasible``), found exactly. No feasible start: never met."""
+    if feasible <= 0:
+        return 1
+    required = math.ceil(NAVIGATION_THRESHOLD * feasible)
+    while required > 0 and (required - 1) / feasible >= NAVIGATION_THRESHOLD:
+        required -= 1
+    while required / feasible < NAVIGATION_THRESHOLD:
+        required += 1
+    return required
+
+
 def better(
     violating: ArrayLike,
     navigating: ArrayLike,
     best_violating: ArrayLike,
     best_navigating: ArrayLike,
-) -> jax.Array | np.ndarray:
-    """The best-stable order: fewer violating starts, then more goal-or-exit starts."""
-    return (violating < best_violating) | (
-        (violating == best_violating) & (navigating > best_navigating)
-    )
+    required: ArrayLike,
+) -> jax.Array:
+    """The best-stable order: one that meets the navigation objectives (at least ``required``
+    goal-or-exit starts, :func:`required_navigating`) before one that does not, then fewer
+    violating starts, then more goal-or-exit starts."""
+    meets = jnp.asarray(navigating) >= required
+    best_meets = jnp.asarray(best_navigating) >= required
+    fewer = jnp.asarray(violating) < best_violating
+    tie = (jnp.asarray(violating) == best_violating) & (jnp.asarray(navigating) > best_navigating)
+    return (meets & ~best_meets) | ((meets == best_meets) & (fewer | tie))
+
+
+def rank(metrics: StabilityMetrics) -> tuple[bool, int, int]:
+    """The best-stable order on the host, as a sort key (smaller is better; :func:`better`)."""
+    meets = metrics.navigating >= required_navigating(metrics.feasible)
+    return not meets, metrics.violating, -metrics.navigating
 
 
 class TrackedActor:
@@ -223,10 +255,12 @@ def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> Stability
 
 
 @jax.jit
-def _update(snapshots: Snapshots, done, violating, navigating, next_episode) -> Snapshots:
+def _update(
+    snapshots: Snapshots, done, violating, navigating, required, next_episode
+) -> Snapshots:
     """Consume the analyzed snapshots (``done``) and keep the better ones as best-stable."""
     improved = done & better(
-        violating, navigating, snapshots.best_violating, snapshots.best_navigating
+        violating, navigating, snapshots.best_violating, snapshots.best_navigating, required
     )
 
     def pick(new, old):
@@ -259,6 +293,7 @@ def track(
     violating = np.full(size, NO_SNAPSHOT, np.int32)
     navigating = np.full(size, -1, np.int32)
     metrics = {}
+    feasible = 0  # the same for every snapshot: the tracking grid's
     for index in members:
         policy = TrackedActor(
             networks, scenario, member(snapshots.actor, index), member(snapshots.critic, index)
@@ -269,9 +304,11 @@ def track(
             metrics[index] = found
             violating[index] = found.violating
             navigating[index] = found.navigating
+            feasible = found.feasible
+    required = np.int32(required_navigating(feasible))
     before = np.asarray(snapshots.best_episode)
     next_episode = np.where(done, waiting + spec.every, NO_SNAPSHOT).astype(np.int32)
-    updated = _update(snapshots, done, violating, navigating, next_episode)
+    updated = _update(snapshots, done, violating, navigating, required, next_episode)
     improved = {int(i) for i in np.flatnonzero(np.asarray(updated.best_episode) != before)}
     return updated, metrics, improved
 

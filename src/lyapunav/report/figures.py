@@ -16,6 +16,7 @@ import plotly.io as pio
 from matplotlib.figure import Figure
 
 from lyapunav.analysis.result import LyapunovAnalysis
+from lyapunav.analysis.rows import NAVIGATION_THRESHOLD
 from lyapunav.plots import save_figure, scenario_figure
 from lyapunav.plots.analysis import write_analysis_figures
 from lyapunav.plots.beyond import holding_share_figure
@@ -92,8 +93,11 @@ def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
         violating.plot(episode, share, "o-", color=colour, label=name)
         navigation = progress["goal_share"][rows] + progress["exit_share"][rows]
         navigating.plot(episode, navigation, "o-", color=colour, label=name)
-        # best-stable: the fewest violating, then the most goal-or-exit, then the earliest
-        best = np.lexsort((episode, -navigation, share))[0]
+        # best-stable (lyapunav.guided.tracking.better): meeting the navigation objectives
+        # (the shares are progress.csv's, to 6 digits), then the fewest violating, then the
+        # most goal-or-exit, then the earliest
+        meets = navigation >= NAVIGATION_THRESHOLD - 1e-5
+        best = np.lexsort((episode, -navigation, share, ~meets))[0]
         for axes, values in ((violating, share), (navigating, navigation)):
             axes.plot(episode[best], values[best], "*", color=colour, markersize=14, mec="k")
     violating.set_ylabel("violating share of the counted starts")
