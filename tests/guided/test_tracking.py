@@ -27,11 +27,11 @@ from helpers import (
     undertrained,
 )
 from lyapunav import Scenario, load_agent, load_analysis
+from lyapunav.analysis.rows import NAVIGATION_THRESHOLD
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
 from lyapunav.guided import runs
 from lyapunav.guided.focus import capacity_for, focus_mask
-from lyapunav.analysis.rows import NAVIGATION_THRESHOLD
 from lyapunav.guided.tracking import (
     COLUMNS,
     StabilityMetrics,

@@ -266,6 +266,27 @@ def test_starts_over_the_area_cover_the_positions_the_analysis_judges(trainer):
     assert area.scenario == trainer.scenario and area.start_scenario != trainer.scenario
 
 
+def test_a_share_of_the_starts_over_the_area_the_rest_from_the_scenario(trainer):
+    mixed = DDPG(
+        small_preset(**{"training.starts": "area", "training.area_share": 0.3}), trainer.scenario
+    )
+    keys = jax.random.split(jax.random.key(1), 4000)
+    starts = np.asarray(jax.vmap(lambda key: mixed.training_start((), key))(keys))
+    free = {tuple(cell) for cell in trainer.scenario.free_start_cells().tolist()}
+    on_cells = np.array([tuple(point) in free for point in starts[:, :2].tolist()])
+    # the integer cells of the scenario's distribution, else continuous over the area
+    assert np.mean(~on_cells) == pytest.approx(0.3, abs=0.03)
+    assert np.mean(starts[~on_cells, 0] > 10) > 0.15
+    assert trainer.scenario.is_free(starts[:, :2].astype(np.float64)).all()
+
+
+def test_an_area_share_needs_starts_over_the_area():
+    from lyapunav.errors import PresetError
+
+    with pytest.raises(PresetError, match="area_share"):
+        small_preset(**{"training.area_share": 0.5})
+
+
 def test_actions_are_clipped_to_the_action_bounds(trained):
     state, _ = trained
     assert np.all(np.abs(np.asarray(state.buffer.data[:, :600, ACTION])) <= math.pi)

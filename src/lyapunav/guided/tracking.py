@@ -255,9 +255,7 @@ def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> Stability
 
 
 @jax.jit
-def _update(
-    snapshots: Snapshots, done, violating, navigating, required, next_episode
-) -> Snapshots:
+def _update(snapshots: Snapshots, done, violating, navigating, required, next_episode) -> Snapshots:
     """Consume the analyzed snapshots (``done``) and keep the better ones as best-stable."""
     improved = done & better(
         violating, navigating, snapshots.best_violating, snapshots.best_navigating, required

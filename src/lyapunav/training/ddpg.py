@@ -51,7 +51,6 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from lyapunav.dynamics import wrap_angle
 from lyapunav.env.navigation import EnvState, NavigationFunctional
@@ -66,16 +65,11 @@ from lyapunav.networks import (
 from lyapunav.rollout import COLLISION, EXIT, NONE
 from lyapunav.scenario import Scenario
 from lyapunav.training.noise import OUNoise, episode_start_noise, ou_noise_step
-from lyapunav.training.optimizers import optimizer, soft_update
+from lyapunav.training.optimizers import optimizer
 from lyapunav.training.population import stacked, tree_where
 from lyapunav.training.presets import Preset
 from lyapunav.training.record import Limits, Record, limits_of, moving_average, stop_reason
 from lyapunav.training.replay import (
-    ACTION,
-    NEXT_OBSERVATION,
-    OBSERVATION,
-    REWARD,
-    TERMINAL,
     ReplayBuffer,
     buffer_add,
     buffer_sample,
@@ -83,17 +77,10 @@ from lyapunav.training.replay import (
 )
 from lyapunav.training.snapshots import Snapshots, fresh_snapshots, take_snapshot
 from lyapunav.training.starts import StartDraw, scenario_start
+from lyapunav.training.update import GradientStep, Learner
 
-
-class Learner(NamedTuple):
-    """The networks, their targets and their optimizer states."""
-
-    actor: Params
-    critic: Params
-    target_actor: Params
-    target_critic: Params
-    actor_optimizer: optax.OptState
-    critic_optimizer: optax.OptState
+#: The PRNG stream (folded into an agent's key) of its twin critic's initial weights.
+TWIN_CRITIC_STREAM = 1
 
 
 class Episode(NamedTuple):
@@ -180,6 +167,15 @@ class DDPG:
         )
         self.actor_optimizer = optimizer(preset.actor)
         self.critic_optimizer = optimizer(preset.critic)
+        #: one gradient step (lyapunav.training.update: DDPG, with TD3's options)
+        self.gradient_step = GradientStep(
+            preset.agent,
+            self.networks,
+            self.actor_optimizer,
+            self.critic_optimizer,
+            self.noisy_action,
+            self.action_difference,
+        )
         self._init_population = jax.jit(jax.vmap(self.init))
         self._fresh_networks = jax.jit(jax.vmap(self.fresh_networks))
         self.run = jax.jit(self._run, static_argnums=1, donate_argnums=0)
@@ -195,6 +191,13 @@ class DDPG:
         network_key, _, _ = jax.random.split(jax.random.key(seed), 3)
         return self.networks.init(network_key)
 
+    def fresh_twin_critic(self, key: jax.Array) -> Params:
+        """With ``agent.twin_critics``, a Glorot-initialized second critic (from its own stream
+        of ``key``); else none (``()``)."""
+        if not self.preset.agent.twin_critics:
+            return ()
+        return self.networks.init(jax.random.fold_in(key, TWIN_CRITIC_STREAM))[1]
+
     def init(
         self, seed: jnp.ndarray, starts: Any = (), networks: tuple[Params, Params] | None = None
     ) -> TrainState:
@@ -203,7 +206,7 @@ class DDPG:
         start where the start sampler draws them with the state ``starts``."""
         _, reset_key, key = jax.random.split(jax.random.key(seed), 3)
         actor, critic = self.fresh_networks(seed) if networks is None else networks
-        learner = self.learner(actor, critic)
+        learner = self.learner(actor, critic, self.fresh_twin_critic(jax.random.key(seed)))
         env_state, observation = self.env.reset_to(self.training_start(starts, reset_key))
         window = self.preset.training.score_averaging_window_length
         zero = jnp.zeros((), jnp.int32)
@@ -238,19 +241,21 @@ class DDPG:
         return OUNoise(episode_start_noise(mean, key, spec, sample_time), sigma)
 
     def training_start(self, starts: Any, key: jax.Array) -> jnp.ndarray:
-        """A new episode's start, drawn by the start sampler with its state ``starts``."""
-        return self.draw_start(self.start_scenario, starts, key)
+        """A new episode's start, drawn by the start sampler with its state ``starts``: over
+        the area for a share ``training.area_share`` of the episodes when the preset's starts
+        are ``area``, else (and for the others) from the scenario's start distribution."""
+        share = self.preset.training.area_share
+        if self.start_scenario is self.scenario or share >= 1.0:
+            return self.draw_start(self.start_scenario, starts, key)
+        area_key, scenario_key, choice_key = jax.random.split(key, 3)
+        over_area = self.draw_start(self.start_scenario, starts, area_key)
+        from_scenario = self.draw_start(self.scenario, starts, scenario_key)
+        return jnp.where(jax.random.uniform(choice_key) < share, over_area, from_scenario)
 
-    def learner(self, actor: Params, critic: Params) -> Learner:
-        """Networks with targets equal to them and fresh optimizer states."""
-        return Learner(
-            actor,
-            critic,
-            actor,
-            critic,
-            self.actor_optimizer.init(actor),
-            self.critic_optimizer.init(critic),
-        )
+    def learner(self, actor: Params, critic: Params, twin_critic: Params = ()) -> Learner:
+        """Networks with targets equal to them and fresh optimizer states (and the twin critic's,
+        with ``agent.twin_critics``)."""
+        return self.gradient_step.learner(actor, critic, twin_critic)
 
     def limits(self) -> Limits:
         """The preset's limits for one agent (Table 4)."""
@@ -266,14 +271,18 @@ class DDPG:
     def start_from(self, state: TrainState, actor: Params, critic: Params) -> TrainState:
         """The population continuing one trained agent: every member starts from ``actor`` and
         ``critic`` (targets equal to them, fresh optimizer states) and keeps its own noise,
-        buffer and episodes. Compiled, so that each copy of the weights is its own buffer (the
+        buffer and episodes; with ``agent.twin_critics`` the twin critic starts fresh (an agent
+        keeps one critic). Compiled, so that each copy of the weights is its own buffer (the
         training chunk donates the state)."""
         return self._start_from(state, actor, critic)
 
     def _start_from_impl(self, state: TrainState, actor: Params, critic: Params) -> TrainState:
         size = state.record.episodes.shape[0]
         actor, critic = stacked(actor, size), stacked(critic, size)
-        learner = jax.vmap(self.learner)(actor, critic)
+        twin = jax.vmap(lambda key: self.fresh_twin_critic(jax.random.wrap_key_data(key)))(
+            state.key
+        )
+        learner = jax.vmap(self.learner)(actor, critic, twin)
         snapshots = jax.vmap(fresh_snapshots)(actor, critic)
         return state._replace(
             learner=learner, best_actor=actor, best_critic=critic, snapshots=snapshots
@@ -281,65 +290,22 @@ class DDPG:
 
     # -- one gradient step --------------------------------------------------------------------
     def update(
-        self, learner: Learner, batch: jnp.ndarray, anchor: Params | None = None
+        self,
+        learner: Learner,
+        batch: jnp.ndarray,
+        anchor: Params | None = None,
+        key: jax.Array | None = None,
+        update_actor: jnp.ndarray | bool = True,
     ) -> tuple[Learner, jnp.ndarray]:
-        """One DDPG gradient step on a mini-batch: critic, actor, then soft target update.
+        """One gradient step on a mini-batch: critic, actor, then soft target update
+        (:class:`lyapunav.training.update.GradientStep`, with TD3's options).
 
         With ``agent.anchor_weight`` w > 0 the actor's loss gains w mean((pi(s) - pi_a(s))^2),
         pi_a the ``anchor`` actor (a trust region around it; the difference is the angle between
         the directions for the ``direction`` encoding). Returns the new learner and
         (critic loss, actor loss, mean Q(s, pi(s))).
         """
-        agent = self.preset.agent
-        actor_apply, critic_apply = self.networks.actor_apply, self.networks.critic_apply
-        observation, action = batch[:, OBSERVATION], batch[:, ACTION]
-        reward, terminal = batch[:, REWARD], batch[:, TERMINAL]
-        next_observation = batch[:, NEXT_OBSERVATION]
-        next_value = critic_apply(
-            learner.target_critic,
-            next_observation,
-            actor_apply(learner.target_actor, next_observation),
-        )
-        target = reward + agent.discount_factor * (1.0 - terminal) * next_value
-
-        def critic_loss(critic):
-            return 0.5 * jnp.mean((critic_apply(critic, observation, action) - target) ** 2)
-
-        critic_value, gradient = jax.value_and_grad(critic_loss)(learner.critic)
-        step, critic_optimizer = self.critic_optimizer.update(
-            gradient, learner.critic_optimizer, learner.critic
-        )
-        critic = optax.apply_updates(learner.critic, step)
-
-        anchored = agent.anchor_weight > 0 and anchor is not None
-        anchor_action = actor_apply(anchor, observation) if anchored else None
-
-        def actor_loss(actor):
-            action = actor_apply(actor, observation)
-            q_value = jnp.mean(critic_apply(critic, observation, action))
-            loss = -q_value
-            if anchored:
-                gap = self.action_difference(action, anchor_action)
-                loss = loss + agent.anchor_weight * jnp.mean(gap**2)
-            return loss, q_value
-
-        (actor_value, q_value), gradient = jax.value_and_grad(actor_loss, has_aux=True)(
-            learner.actor
-        )
-        step, actor_optimizer = self.actor_optimizer.update(
-            gradient, learner.actor_optimizer, learner.actor
-        )
-        actor = optax.apply_updates(learner.actor, step)
-        tau = agent.target_smooth_factor
-        new = Learner(
-            actor,
-            critic,
-            soft_update(learner.target_actor, actor, tau),
-            soft_update(learner.target_critic, critic, tau),
-            actor_optimizer,
-            critic_optimizer,
-        )
-        return new, jnp.stack([critic_value, actor_value, q_value])
+        return self.gradient_step(learner, batch, anchor, key, update_actor)
 
     # -- one agent step -----------------------------------------------------------------------
     def stored_reward(self, reward: jnp.ndarray) -> jnp.ndarray:
@@ -422,10 +388,13 @@ class DDPG:
 
         warm_start = min(agent.warm_start_steps, agent.experience_buffer_length)
         learn = active & (buffer.size >= max(agent.mini_batch_size, warm_start))
+        delay = agent.policy_delay
         updated, losses = self.update(
             learner,
             buffer_sample(buffer, batch_key, agent.mini_batch_size),
             state.snapshots.best_actor if agent.anchor_weight > 0 else None,
+            jax.random.fold_in(batch_key, 1) if agent.target_policy_noise > 0 else None,
+            state.record.gradient_steps % delay == 0 if delay > 1 else True,
         )
         learner = tree_where(learn, updated, learner)
 

@@ -93,6 +93,16 @@ class AgentSpec(_Strict):
     #: in the paper. Fine-tuning a good agent needs it: without it the first gradient steps
     #: follow the critic's errors away from the agent.
     anchor_weight: NonNegative = 0.0
+    #: TD3's three changes to DDPG (lyapunav.training.update), all off in the paper: a second
+    #: critic, the target taking the smaller of the two target critics (clipped double
+    #: Q-learning; the agent keeps the first critic) ...
+    twin_critics: bool = False
+    #: ... Gaussian noise of this standard deviation (rad) on the target actor's action in the
+    #: critic's target, clipped to +- target_noise_clip (target policy smoothing; 0: off) ...
+    target_policy_noise: NonNegative = 0.0
+    target_noise_clip: NonNegative = 0.5
+    #: ... and the actor and the targets updated on every policy_delay-th gradient step only.
+    policy_delay: Count = 1
 
     @model_validator(mode="after")
     def _stationary_noise_exists(self) -> AgentSpec:
@@ -143,6 +153,17 @@ class TrainingSpec(_Strict):
     #: uniform in [0, 2 pi) (:meth:`lyapunav.Scenario.with_starts_over_area`), the positions
     #: that the analysis grid judges. Focused starts (``improve``) replace a share of either.
     starts: Literal["scenario", "area"] = "scenario"
+    #: With ``starts = "area"``: the share of the episodes that start over the area, the others
+    #: from the scenario's start distribution (1: all over the area).
+    area_share: Fraction = 1.0
+
+    @model_validator(mode="after")
+    def _area_share_with_area_starts(self) -> TrainingSpec:
+        if self.area_share != 1.0 and self.starts != "area":
+            raise ValueError(
+                f"area_share = {self.area_share!r} needs starts = 'area' (got {self.starts!r})"
+            )
+        return self
 
 
 class Preset(_Strict):
