@@ -446,17 +446,6 @@ def test_direction_encoding_wraps_the_noisy_action_and_the_anchor_gap(trainer):
     np.testing.assert_allclose(trainer.action_difference(jnp.array([3.1]), jnp.array([-3.1])), 6.2)
 
 
-def test_direction_encoding_trains(trainer):
-    """A direction trainer runs the same loop: actions within [-pi, pi), gradient steps taken."""
-    direction = DDPG(small_preset(**{"inputs.action_encoding": "direction"}), trainer.scenario)
-    assert direction.networks.action_encoding == "direction"
-    state, log = advance(direction, direction.init_population([0, 1]), chunks=2)
-    assert bool(np.all(log.learned[-1]))
-    assert np.all(np.isfinite(log.critic_loss[log.learned]))
-    buffer = np.asarray(state.buffer.data)[:, : int(state.buffer.size[0]), ACTION]
-    assert np.all(buffer >= -math.pi) and np.all(buffer < math.pi)
-
-
 # -- the noise at an episode start (noise.episode_start) ---------------------------------------
 
 

@@ -3,6 +3,8 @@ the smaller target, target policy smoothing, and the delayed actor and target up
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -122,7 +124,8 @@ def test_a_delayed_step_updates_the_critic_only():
 
 
 def test_training_with_every_td3_option():
-    """A population trains with all three: the actor takes every second gradient step."""
+    """A population of the direction encoding trains with all three: the actor takes every
+    second gradient step; the actions taken are directions in [-pi, pi)."""
     td3 = trainer(
         **{
             "agent.twin_critics": True,
@@ -140,3 +143,6 @@ def test_training_with_every_td3_option():
     np.testing.assert_array_equal(adam(state.learner.twin_critic_optimizer), steps)
     np.testing.assert_array_equal(adam(state.learner.actor_optimizer), (steps + 1) // 2)
     assert not leaves_equal(state.learner.critic, state.learner.twin_critic)
+    assert td3.networks.action_encoding == "direction"
+    taken = np.asarray(state.buffer.data)[:, : int(state.buffer.size[0]), ACTION]
+    assert np.all(taken >= -math.pi) and np.all(taken < math.pi)

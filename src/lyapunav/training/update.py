@@ -83,7 +83,9 @@ class GradientStep:
             self.critic_optimizer.init(twin_critic) if twin else (),
         )
 
-    def critic_target(self, learner: Learner, batch: jnp.ndarray, key: jax.Array | None):
+    def critic_target(
+        self, learner: Learner, batch: jnp.ndarray, key: jax.Array | None
+    ) -> jnp.ndarray:
         """y = r + gamma (1 - terminal) Q'(s', a'), a' the target actor's action (smoothed) and
         Q' the smaller target critic with twin critics."""
         agent, apply = self.agent, self.networks.critic_apply
@@ -100,7 +102,9 @@ class GradientStep:
         terminal = batch[:, TERMINAL]
         return batch[:, REWARD] + agent.discount_factor * (1.0 - terminal) * next_value
 
-    def fit_critic(self, critic: Params, state: optax.OptState, batch, target):
+    def fit_critic(
+        self, critic: Params, state: optax.OptState, batch: jnp.ndarray, target: jnp.ndarray
+    ) -> tuple[Params, optax.OptState, jnp.ndarray]:
         """One optimizer step of a critic towards the target; returns it, its state, the loss."""
         observation, action = batch[:, OBSERVATION], batch[:, ACTION]
 
@@ -112,7 +116,9 @@ class GradientStep:
         step, state = self.critic_optimizer.update(gradient, state, critic)
         return optax.apply_updates(critic, step), state, value
 
-    def fit_actor(self, learner: Learner, critic: Params, batch, anchor: Params | None):
+    def fit_actor(
+        self, learner: Learner, critic: Params, batch: jnp.ndarray, anchor: Params | None
+    ) -> tuple[Params, optax.OptState, jnp.ndarray, jnp.ndarray]:
         """One optimizer step of the actor on -mean(Q1(s, pi(s))) (plus the trust region)."""
         agent = self.agent
         actor_apply = self.networks.actor_apply
