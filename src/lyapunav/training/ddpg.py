@@ -176,6 +176,11 @@ class DDPG:
             self.noisy_action,
             self.action_difference,
         )
+        #: ``update(learner, batch, anchor=None, key=None, update_actor=True)``: one gradient step
+        #: on a mini-batch (critic, actor, soft target update; the anchor's trust region with
+        #: ``agent.anchor_weight``), returning the new learner and (critic loss, actor loss,
+        #: mean Q(s, pi(s)))
+        self.update = self.gradient_step
         self._init_population = jax.jit(jax.vmap(self.init))
         self._fresh_networks = jax.jit(jax.vmap(self.fresh_networks))
         self.run = jax.jit(self._run, static_argnums=1, donate_argnums=0)
@@ -287,25 +292,6 @@ class DDPG:
         return state._replace(
             learner=learner, best_actor=actor, best_critic=critic, snapshots=snapshots
         )
-
-    # -- one gradient step --------------------------------------------------------------------
-    def update(
-        self,
-        learner: Learner,
-        batch: jnp.ndarray,
-        anchor: Params | None = None,
-        key: jax.Array | None = None,
-        update_actor: jnp.ndarray | bool = True,
-    ) -> tuple[Learner, jnp.ndarray]:
-        """One gradient step on a mini-batch: critic, actor, then soft target update
-        (:class:`lyapunav.training.update.GradientStep`, with TD3's options).
-
-        With ``agent.anchor_weight`` w > 0 the actor's loss gains w mean((pi(s) - pi_a(s))^2),
-        pi_a the ``anchor`` actor (a trust region around it; the difference is the angle between
-        the directions for the ``direction`` encoding). Returns the new learner and
-        (critic loss, actor loss, mean Q(s, pi(s))).
-        """
-        return self.gradient_step(learner, batch, anchor, key, update_actor)
 
     # -- one agent step -----------------------------------------------------------------------
     def stored_reward(self, reward: jnp.ndarray) -> jnp.ndarray:
