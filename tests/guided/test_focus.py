@@ -193,35 +193,68 @@ def analysis():
 
 @pytest.fixture(scope="module")
 def swept():
-    """The same at three headings: the focus heading is the worst heading of each start."""
+    """The same at three headings."""
     return analyze(MLPPolicy.random(3), SMALL, grid_step=0.5, horizon=60, headings=3)
 
 
-@pytest.mark.parametrize("which", ["analysis", "swept"])
-def test_focus_starts_are_the_violating_and_the_colliding_feasible_starts(which, request):
-    result = request.getfixturevalue(which)
-    collided = result.outcome == OUTCOMES.index("collision")
-    expected = result.violating | (collided & ~result.infeasible)
+def lost(outcome: np.ndarray) -> np.ndarray:
+    """The starts that do not navigate: collision or none."""
+    return (outcome == OUTCOMES.index("collision")) | (outcome == OUTCOMES.index("none"))
+
+
+def test_focus_starts_are_the_violating_and_the_feasible_starts_that_do_not_navigate(analysis):
+    # one start that keeps Eq. 19 and navigated is made to hover (outcome none) instead
+    kept = ~analysis.violating & ~analysis.infeasible & ~lost(analysis.outcome)
+    row, column = np.argwhere(kept)[0]
+    outcome = analysis.outcome.copy()
+    outcome[row, column] = OUTCOMES.index("none")
+    analysis = dataclasses.replace(analysis, outcome=outcome)
+    collided = analysis.outcome == OUTCOMES.index("collision")
+    hovered = analysis.outcome == OUTCOMES.index("none")
+    expected = analysis.violating | (lost(analysis.outcome) & ~analysis.infeasible)
     # the test means something: each kind of start is there
-    assert (result.violating & ~collided).any()
-    assert (collided & ~result.violating & ~result.infeasible).any()
-    assert (result.infeasible & collided).any()
-    mask = focus_mask(result)
-    assert mask.shape == result.infeasible.shape and mask.dtype == bool
+    assert (analysis.violating & ~collided).any()
+    assert (collided & ~analysis.violating & ~analysis.infeasible).any()
+    assert (hovered & ~analysis.violating & ~analysis.infeasible).any()
+    assert (analysis.infeasible & collided).any()
+    mask = focus_mask(analysis)
+    assert mask.shape == analysis.infeasible.shape and mask.dtype == bool
     assert np.array_equal(mask, expected)
-    assert not (mask & result.infeasible).any()
-    points = focus_points(result)
+    assert not (mask & analysis.infeasible).any()
+    points = focus_points(analysis)
     assert points.dtype == np.float32 and points.shape == (int(expected.sum()), 3)
     rows, columns = np.nonzero(expected)
-    wanted = np.stack(
-        [result.x[columns], result.y[rows], result.start_heading[rows, columns]], axis=-1
-    ).astype(np.float32)
-    assert {tuple(p) for p in points.tolist()} == {tuple(p) for p in wanted.tolist()}
+    wanted = np.stack([analysis.x[columns], analysis.y[rows]], axis=-1).astype(np.float32)
+    assert {tuple(p) for p in points[:, :2].tolist()} == {tuple(p) for p in wanted.tolist()}
+    assert np.all(points[:, 2] == np.float32(0.7))
     assert np.all(feasible(points))
-    if which == "swept":
-        assert len(set(points[:, 2].tolist())) > 1  # not one heading for all
-    else:
-        assert np.all(points[:, 2] == np.float32(0.7))
+
+
+def test_a_sweeps_focus_starts_are_every_failing_start_at_its_heading(swept):
+    sweep = swept.headings
+    feasible_start = ~swept.infeasible[None]
+    expected = sweep.violating | (lost(sweep.outcome) & feasible_start)
+    # a position that fails at one heading and not at another: the sweep adds starts
+    assert (expected.any(axis=0) & ~expected.all(axis=0)).any()
+    points = focus_points(swept)
+    index, rows, columns = np.nonzero(expected)
+    wanted = np.stack([swept.x[columns], swept.y[rows], sweep.theta[index]], axis=-1)
+    assert points.shape == (int(expected.sum()), 3)
+    assert np.array_equal(points, wanted.astype(np.float32))
+    assert np.array_equal(focus_mask(swept), expected.any(axis=0))
+    assert np.all(feasible(points))
+
+
+def test_extra_focus_starts_follow_the_analysis(analysis):
+    extra = np.array([[2.25, 1.75, 0.4], [3.6, 2.1, -2.0]])
+    points = focus_points(analysis, extra)
+    count = int(focus_mask(analysis).sum())
+    assert points.shape == (count + 2, 3)
+    assert np.array_equal(points[:count], focus_points(analysis))
+    assert np.array_equal(points[count:], extra.astype(np.float32))
+    focus = focus_from_analysis(analysis, 0.5, extra=extra)
+    assert int(focus.count) == count + 2
+    assert np.array_equal(np.asarray(focus.points[: count + 2]), points)
 
 
 def test_focus_from_analysis(analysis):

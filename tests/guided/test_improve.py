@@ -3,24 +3,30 @@ improve a deliberately undertrained one; improve.json and OUT/best hold what the
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from helpers import GRID_STEP, HORIZON, SEEDS, SMALL, TRACKING, same_weights, undertrained
 from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import LyapunavError, PresetError
-from lyapunav.guided.focus import capacity_for, focus_mask
+from lyapunav.guided.focus import capacity_for, focus_mask, focus_points
 from lyapunav.guided.improve import (
-    ANCHOR_WEIGHT,
     ANCHORED_NOISE_START,
     CANDIDATE_KINDS,
+    Judged,
+    Judging,
     improve,
+    judge,
     retraining_runs,
 )
+from lyapunav.guided.schedule import Schedule
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
 
 #: The module's fixtures are expensive: its tests run on one worker (conftest.py).
@@ -59,6 +65,12 @@ def violating(folder: Path) -> int:
     return int(load_analysis(folder).statistics["violating"])
 
 
+def metrics_of(entry: dict) -> StabilityMetrics:
+    """The measures of an agent as improve.json lists them."""
+    names = [field.name for field in dataclasses.fields(StabilityMetrics)]
+    return StabilityMetrics(**{name: entry[name] for name in names})
+
+
 def key(entry: dict) -> tuple[bool, int, int]:
     """The order improve keeps the best by: meeting the navigation objectives (goal or exit
     from 90% of the feasible starts), then fewest violating, then most goal-or-exit starts."""
@@ -66,11 +78,12 @@ def key(entry: dict) -> tuple[bool, int, int]:
     return not meets, entry["violating"], -entry["navigating"]
 
 
-def test_improve_reduces_the_violating_starts_of_an_undertrained_agent(improved):
+def test_improve_finds_a_better_agent_than_an_undertrained_one(improved):
     result, out, document, _ = improved
-    before = violating(out / "round-1" / "analysis")  # the start agent on the judging grid
-    assert before > 0
-    assert document["best"]["violating"] < before
+    # the start agent on the judging grid: it neither navigates nor keeps Eq. 19 everywhere
+    start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
+    assert start["violating"] > 0 and key(start)[0]
+    assert key(document["best"]) < key(start)
     assert result.best.metrics.violating == document["best"]["violating"]
     assert result.best.name != "start"
 
@@ -81,17 +94,21 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     assert document["format"] == "lyapunav-improve"
     assert document["settings"]["rounds"] == ROUNDS
     assert document["settings"]["steps_per_round"] == STEPS
-    assert document["settings"]["seeds_per_round"] == SEEDS
     assert document["judging"] == {
         "grid_step": GRID_STEP,
         "horizon": HORIZON,
         "conventions": "strict",
+        "headings": None,
+        "counterexample_budget": 0,
     }
+    assert document["settings"]["schedule"]["seeds"] == SEEDS
+    assert document["stop"] == f"{ROUNDS} rounds" and not document["done"]
     rounds = document["rounds"]
     assert [entry["round"] for entry in rounds] == list(range(1, ROUNDS + 1))
     start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
     best = {"name": "start", **start}
     capacity = 1  # the focus's room never shrinks: later rounds reuse the compiled trainers
+    stalled = 0
     for entry in rounds:
         number = entry["round"]
         folder = out / f"round-{number}"
@@ -100,13 +117,17 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         assert focused_on.statistics["violating"] == best["violating"]
         assert entry["focus_starts"] == int(focus_mask(focused_on).sum()) > 0
         capacity = max(capacity, capacity_for(entry["focus_starts"]))
+        # the schedule's plan for what it continued, with the seeds fixed; round r retrains
+        # seeds r * SEEDS onwards, the first ceil(share) of them within the trust region
+        plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled)
+        assert entry["plan"] == plan.to_dict()
         seeds = {number * SEEDS + index for index in range(SEEDS)}
-        # the first half of the seeds (rounded up) retrain within the trust region, the rest free
-        first = sorted(seeds)[: (SEEDS + 1) // 2]
-        assert entry["runs"] == [
-            {"name": "anchored", "anchor_weight": ANCHOR_WEIGHT, "seeds": first},
+        first = sorted(seeds)[: math.ceil(SEEDS * plan.anchored_share)]
+        runs = [
+            {"name": "anchored", "anchor_weight": plan.anchor_weight, "seeds": first},
             {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
         ]
+        assert entry["runs"] == [run for run in runs if run["seeds"]]
         run_of = {f"seed-{n}": run["name"] for run in entry["runs"] for n in run["seeds"]}
         for run in entry["runs"]:  # each run trained with its own anchor weight and noise
             preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
@@ -126,10 +147,13 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
             assert Path(candidate["path"]) == folder / f"training-{run_of[seed]}" / seed / kind
             assert candidate["navigating"] == candidate["goal"] + candidate["exit"]
         # the round keeps the better of what it continued and its candidates (earlier on a tie)
+        continued = best
         for candidate in entry["candidates"]:
             if key(candidate) < key(best):
                 best = candidate
         assert entry["best"] == best["name"]
+        assert entry["improved"] == (best is not continued)
+        stalled = 0 if entry["improved"] else stalled + 1
     assert document["best"]["name"] == best["name"] == result.best.name
     assert document["best"]["violating"] == best["violating"]
     assert any(line.startswith("start: ") for line in lines)
@@ -165,7 +189,13 @@ def test_improve_refuses_bad_options_before_writing(start, tmp_path):
         ({"focus_share": 1.5}, "--focus-share"),
         ({"focus_share": float("nan")}, "--focus-share"),
         ({"seed": -1}, "--seed"),
-        ({"seed": 2**32 - 2}, "--seed: round 3 would train seed"),
+        ({"seed": 2**32 - 2}, "--seed: round 10 could train seed"),
+        ({"goal_share": 0.0}, "--goal-share"),
+        ({"goal_share": 1.5}, "--goal-share"),
+        ({"headings": 0}, "--headings: K must be a positive"),
+        ({"counterexamples": -1}, "--counterexamples"),
+        ({"minutes": -1.0}, "--minutes"),
+        ({"patience": 0}, "--patience"),
         ({"anchor_weight": float("inf")}, "--anchor-weight"),
         ({"anchor_weight": float("nan")}, "--anchor-weight"),
         ({"anchored_share": float("nan")}, "--anchored-share"),
@@ -232,6 +262,8 @@ def test_cli_improve(start, tmp_path, capsys):
         (["--anchor-weight", "-1"], "--anchor-weight"),
         (["--set", "agent.anchor_weight=5.0"], "--anchor-weight"),
         (["--anchored-share", "1.5"], "--anchored-share"),
+        (["--headings", "x"], "--headings"),
+        (["--minutes", "0"], "--minutes"),
         (["--grid-step", "0"], "--grid-step must be > 0"),
         (["--horizon", "0"], "--horizon must be"),
         (["--track-grid-step", "0"], "--track-grid-step"),
@@ -254,3 +286,63 @@ def test_a_share_of_each_rounds_seeds_retrains_within_the_trust_region():
     assert retraining_runs(0, 4, 100.0, 1.0) == [("anchored", 100.0, [0, 1, 2, 3])]
     assert retraining_runs(0, 4, 100.0, 0.0) == [("free", 0.0, [0, 1, 2, 3])]
     assert retraining_runs(0, 4, 0.0, 1.0) == [("free", 0.0, [0, 1, 2, 3])]
+
+
+# -- the heading sweep and the counterexample search -------------------------------------------
+
+
+def test_improve_judges_and_focuses_on_the_heading_sweep(start, tmp_path):
+    out = tmp_path / "headings"
+    options = {"grid_step": GRID_STEP, "horizon": HORIZON, "tracking": TRACKING}
+    result = improve(start, out=out, rounds=1, steps=STEPS, seeds=SEEDS, headings=2,
+                     counterexamples=64, **options)  # fmt: skip
+    document = json.loads((out / "improve.json").read_text())
+    assert document["judging"]["headings"] == pytest.approx([0.0, math.pi])
+    assert document["judging"]["counterexample_budget"] == 64
+    focused_on = load_analysis(out / "round-1" / "analysis")
+    assert focused_on.headings is not None and focused_on.headings.count == 2
+    # every failing (position, heading) start, at its heading, is a focus start
+    entry = document["rounds"][0]
+    points = focus_points(focused_on)
+    assert entry["focus_starts"] == points.shape[0] > int(focus_mask(focused_on).sum())
+    assert set(np.unique(points[:, 2]).tolist()) == {0.0, np.float32(math.pi)}
+    for run in entry["runs"]:
+        config = json.loads((out / "round-1" / f"training-{run['name']}" / "run.json").read_text())
+        assert config["focus"]["starts"] == points.shape[0]
+    # the navigation shares are over every feasible (position, heading) start
+    best = document["best"]
+    judged = load_analysis(out / "best" / "analysis")
+    assert judged.headings.count == 2
+    assert best["feasible"] == 2 * int((~judged.infeasible).sum())
+    assert best["goal"] == judged.headings.outcomes()["goal"]
+    assert best["violating"] == int(judged.headings.violating.any(axis=0).sum())
+    assert result.best.name == best["name"]
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory) -> Judged:
+    """The shipped agent judged on the paper's 0.5 m grid at theta0 = 0: stable, navigating."""
+    agent = load_agent(Path(__file__).resolve().parents[2] / "agents" / "stable-direction")
+    return judge("shipped", agent, 0.5, 200, tmp_path_factory.mktemp("shipped"))
+
+
+def test_a_done_agent_must_also_pass_the_counterexample_search(shipped):
+    assert shipped.analysis.stable and shipped.done(0.99) and shipped.counterexamples is None
+    lines: list[str] = []
+    over_headings = Judging(0.5, 200, headings=(0.0, math.pi), counterexamples=4096)
+    searched = over_headings.searched(shipped, lines.append)
+    points = searched.counterexamples
+    assert points is not None and points.shape[1] == 3
+    # over (x, y, theta) the search finds starts that break Eq. 19 (README: at other headings
+    # the agent collides within a few steps); such an agent is not done, and they are listed
+    assert searched.found_counterexamples and not searched.done(0.99)
+    assert searched.to_dict()["counterexamples"] == points.tolist()
+    assert len(set(np.round(points[:, 2], 3).tolist())) > 1  # the heading was searched too
+    assert lines and lines[0].startswith("shipped: ")
+    # searched once only; no search without a budget, or for an agent not done on the grid
+    assert over_headings.searched(searched, lines.append) is searched
+    assert Judging(0.5, 200).searched(shipped, lines.append) is shipped
+    unstable = dataclasses.replace(shipped, analysis=dataclasses.replace(
+        shipped.analysis, value_end=shipped.analysis.value_start - 1.0))  # fmt: skip
+    assert not unstable.analysis.stable
+    assert over_headings.searched(unstable, lines.append) is unstable

@@ -335,6 +335,7 @@ def test_continued_run_records_its_origin(start, continued):
         "share": 0.5,
         "requested_share": 0.5,
         "starts": count,
+        "extra_starts": 0,
         "capacity": capacity_for(count),
         "grid_step": 0.5,
     }

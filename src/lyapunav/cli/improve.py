@@ -9,8 +9,18 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lyapunav.analysis.headings import parse_headings
 from lyapunav.cli.common import ConventionsOption, Display, QuietOption
-from lyapunav.guided.improve import checked_judging, improve
+from lyapunav.guided.focus import DEFAULT_SHARE
+from lyapunav.guided.improve import (
+    DEFAULT_GOAL_SHARE,
+    DEFAULT_ROUNDS,
+    DEFAULT_STEPS,
+    FALSIFY_BUDGET,
+    checked_judging,
+    improve,
+)
+from lyapunav.guided.schedule import DEFAULT_PATIENCE
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.training.presets import parse_override
 from lyapunav.training.xla import use_fast_cpu_settings
@@ -20,33 +30,66 @@ console = Console(stderr=True)
 
 def improve_command(
     agent: Annotated[Path, typer.Argument(help="The agent to improve (folder or agent.json).")],
-    rounds: Annotated[int, typer.Option("--rounds", "-r", help="Rounds at most.")] = 3,
-    steps: Annotated[
-        int, typer.Option("--steps", help="Agent steps of retraining per seed and round.")
-    ] = 50_000,
-    focus_share: Annotated[
-        float,
-        typer.Option("--focus-share", help="Share of episodes started in the violation zones."),
-    ] = 0.5,
-    seeds: Annotated[int, typer.Option("--seeds", help="Agents retrained per round.")] = 2,
-    seed: Annotated[int, typer.Option("--seed", help="Seeds of round r: seed + r * seeds...")] = 0,
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Result folder (must not exist or be empty).")
     ] = Path("improved"),
+    rounds: Annotated[int, typer.Option("--rounds", "-r", help="Rounds at most.")] = DEFAULT_ROUNDS,
+    minutes: Annotated[
+        float | None,
+        typer.Option("--minutes", help="Wall-time budget: no round starts that would end later."),
+    ] = None,
+    patience: Annotated[
+        int, typer.Option("--patience", help="Stop after this many rounds without improvement.")
+    ] = DEFAULT_PATIENCE,
+    steps: Annotated[
+        int, typer.Option("--steps", help="Agent steps of retraining per seed and round.")
+    ] = DEFAULT_STEPS,
+    focus_share: Annotated[
+        float,
+        typer.Option("--focus-share", help="Share of episodes started in the violation zones."),
+    ] = DEFAULT_SHARE,
+    seeds: Annotated[
+        int | None,
+        typer.Option("--seeds", help="Agents retrained per round (default: scheduled)."),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="First seed of the retraining.")] = 0,
     grid_step: Annotated[float, typer.Option(help="Grid of the judging analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19 in the judging analysis.")] = 200,
+    headings: Annotated[
+        str | None,
+        typer.Option(
+            "--headings",
+            help="Judge at K start headings (or a list, rad), with a counterexample search "
+            "over (x, y, theta) before stopping.",
+        ),
+    ] = None,
+    counterexamples: Annotated[
+        int | None,
+        typer.Option(
+            "--counterexamples",
+            help="Rollouts of the counterexample search a done agent must pass "
+            f"(default: {FALSIFY_BUDGET:,} with --headings, else none).",
+        ),
+    ] = None,
+    goal_share: Annotated[
+        float,
+        typer.Option("--goal-share", help="Goal-or-exit share of the starts to be done."),
+    ] = DEFAULT_GOAL_SHARE,
     conventions: ConventionsOption = "strict",
     anchor_weight: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--anchor-weight",
-            help="Weight of the trust region around the best-stable agent (0: none).",
+            help="Weight of the trust region around the best-stable agent (0: none; "
+            "default: scheduled).",
         ),
-    ] = 100.0,
+    ] = None,
     anchored_share: Annotated[
-        float,
-        typer.Option("--anchored-share", help="Share of the seeds in the trust region."),
-    ] = 0.5,
+        float | None,
+        typer.Option(
+            "--anchored-share", help="Share of the seeds in the trust region (default: scheduled)."
+        ),
+    ] = None,
     track_every: Annotated[
         int,
         typer.Option("--track-every", help="Track the stability every K episodes (0: off)."),
@@ -64,10 +107,13 @@ def improve_command(
     ] = None,
     quiet: QuietOption = False,
 ) -> None:
-    """Analyze AGENT, retrain it where it is not stable or collides, keep the best; repeat.
+    """Analyze AGENT, retrain it where it is not stable or does not navigate, keep the best; repeat.
 
-    Stops when the agent is stable and reaches the goal or exits from at least 90% of the
-    feasible starts, or after --rounds rounds. The best agent is OUT/best.
+    The rounds are scheduled from what each measured (agents per round, the trust region, when
+    to stop); --seeds, --anchor-weight and --anchored-share fix them instead. Stops when the agent
+    is stable and reaches the goal or exits from --goal-share of the feasible starts (and passes
+    the counterexample search), after --patience rounds without improvement, within --minutes, or
+    after --rounds rounds. The best agent is OUT/best.
     """
 
     use_fast_cpu_settings()
@@ -76,6 +122,7 @@ def improve_command(
     # --grid-step and --horizon first, so that a bad one is not blamed on the tracking options
     # that default to them
     grid_step, horizon = checked_judging(grid_step, horizon)
+    sweep = None if headings is None else parse_headings(headings)
     with Display(quiet) as display:
         result = improve(
             agent,
@@ -91,6 +138,11 @@ def improve_command(
             overrides=overrides,
             anchor_weight=anchor_weight,
             anchored_share=anchored_share,
+            patience=patience,
+            minutes=minutes,
+            goal_share=goal_share,
+            headings=sweep,
+            counterexamples=counterexamples,
             tracking=TrackingSpec(
                 track_every, grid_step if track_grid_step is None else track_grid_step, horizon
             ),
@@ -103,7 +155,7 @@ def improve_command(
     navigation = "meets" if best.navigates else "does not meet"
     Console().print(
         f"best: {best.name} ({verdict}; {navigation} the navigation objectives), "
-        f"saved to {result.agent_dir} ({result.elapsed_s:.0f} s)",
+        f"saved to {result.agent_dir} ({result.elapsed_s:.0f} s; stopped: {result.stop})",
         soft_wrap=True,
     )
 

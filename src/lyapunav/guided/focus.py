@@ -5,7 +5,10 @@ direct further training. The focus is a start sampler of the trainer
 (:mod:`lyapunav.training.starts`, :func:`focus_sampler`): :func:`training_start` draws the start,
 and a :class:`StartFocus` is its state, data in the training state: the *focus starts* of an
 analysis, the counted grid starts that break Eq. 19 (the violation zones) and the feasible starts
-whose rollout collided, and the share of episodes that start from them. The other episodes start
+from which it does not navigate (its rollout collided, or ended neither at the goal nor by the
+exit), at their start heading (with a heading sweep, every (position, heading) start that does
+so, at its heading), with any further starts (the counterexamples of a search), and the share of
+episodes that start from them. The other episodes start
 from the scenario's start distribution (:func:`lyapunav.env.navigation.sample_start`).
 
 **Decision (where in a focus cell).** A focused episode starts at a uniform point of the grid
@@ -106,17 +109,34 @@ def focus_at(
     )
 
 
+def failing(analysis: Any) -> np.ndarray:
+    """bool, the shape of the outcome grids (with a sweep (K, ny, nx)): the starts that break
+    Eq. 19 and the feasible starts that do not navigate (collision or none)."""
+    grids = analysis if analysis.headings is None else analysis.headings
+    lost = np.isin(grids.outcome, [OUTCOMES.index("collision"), OUTCOMES.index("none")])
+    return np.asarray(grids.violating | (~analysis.infeasible & lost))
+
+
 def focus_mask(analysis: Any) -> np.ndarray:
-    """(ny, nx) bool: the counted starts that break Eq. 19 and the feasible starts that collided."""
-    collided = ~analysis.infeasible & (analysis.outcome == OUTCOMES.index("collision"))
-    return np.asarray(analysis.violating | collided)
+    """(ny, nx) bool: the positions with a focus start (at some heading of a sweep)."""
+    mask = failing(analysis)
+    return mask if analysis.headings is None else mask.any(axis=0)
 
 
-def focus_points(analysis: Any) -> np.ndarray:
-    """(count, 3) float32: the focus starts of an analysis as (x, y, theta0)."""
-    rows, columns = np.nonzero(focus_mask(analysis))
-    heading = np.asarray(analysis.start_heading)[rows, columns]
-    return np.stack([analysis.x[columns], analysis.y[rows], heading], axis=-1).astype(np.float32)
+def focus_points(analysis: Any, extra: np.ndarray | None = None) -> np.ndarray:
+    """(count, 3) float32: the focus starts of an analysis as (x, y, theta0), at their heading
+    (every failing heading of a sweep), then the ``extra`` starts (count, 3)."""
+    mask = failing(analysis)
+    if analysis.headings is None:
+        rows, columns = np.nonzero(mask)
+        heading = np.asarray(analysis.start_heading)[rows, columns]
+    else:
+        index, rows, columns = np.nonzero(mask)
+        heading = np.asarray(analysis.headings.theta)[index]
+    points = np.stack([analysis.x[columns], analysis.y[rows], heading], axis=-1)
+    if extra is not None:
+        points = np.concatenate([points, np.asarray(extra, np.float64).reshape(-1, 3)])
+    return points.astype(np.float32)
 
 
 def check_share(share: float) -> float:
@@ -127,17 +147,21 @@ def check_share(share: float) -> float:
 
 
 def focus_from_analysis(
-    analysis: Any, share: float = DEFAULT_SHARE, capacity: int = 1
+    analysis: Any,
+    share: float = DEFAULT_SHARE,
+    capacity: int = 1,
+    extra: np.ndarray | None = None,
 ) -> StartFocus:
     """The focus of an analysis (:class:`~lyapunav.analysis.result.LyapunovAnalysis`) at
-    ``share``, with room for at least ``capacity`` focus starts (:func:`capacity_for` of the
-    larger of the two), so that successive retrainings can share one compiled program.
+    ``share``, with the ``extra`` starts (count, 3) too (:func:`focus_points`), with room for at
+    least ``capacity`` focus starts (:func:`capacity_for` of the larger of the two), so that
+    successive retrainings can share one compiled program.
 
-    Without focus starts (a stable agent that never collides), every episode starts from the
+    Without focus starts (a stable agent that always navigates), every episode starts from the
     scenario's start distribution.
     """
     step = float(analysis.parameters["grid_step"])
-    points = focus_points(analysis)
+    points = focus_points(analysis, extra)
     rows = capacity_for(max(points.shape[0], int(capacity)))
     return focus_at(analysis.scenario, points, share, step / 2, rows)
 

@@ -74,21 +74,26 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from lyapunav.agent import Agent, load_agent, save_agent
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.compare import NAVIGATION_THRESHOLD
 from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS, Conventions
+from lyapunav.analysis.falsify import falsify
 from lyapunav.analysis.grid import check_grid_workload
+from lyapunav.analysis.headings import checked_headings
 from lyapunav.analysis.options import AnalysisOptions, checked_grid_step
-from lyapunav.errors import PresetError, located
+from lyapunav.errors import AnalysisError, PresetError, located
 from lyapunav.files import atomic_write, require_empty_folder, to_json
-from lyapunav.guided.focus import DEFAULT_SHARE, capacity_for, check_share, focus_mask
+from lyapunav.guided.focus import DEFAULT_SHARE, capacity_for, check_share, focus_points
 from lyapunav.guided.runs import train_from
+from lyapunav.guided.schedule import DEFAULT_PATIENCE, Schedule
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec, best_stable, rank
 from lyapunav.scenario import Scenario
 from lyapunav.training.launch import check_memory, check_networks_fit
@@ -96,16 +101,16 @@ from lyapunav.training.presets import Preset
 from lyapunav.trajectories import checked_horizon
 
 FORMAT = "lyapunav-improve"
-FORMAT_VERSION = 1
-DEFAULT_ROUNDS = 3
+FORMAT_VERSION = 2
+#: The most rounds (the schedule usually stops before: see :mod:`lyapunav.guided.schedule`).
+DEFAULT_ROUNDS = 10
 DEFAULT_STEPS = 50_000
-DEFAULT_SEEDS = 2
+#: The share of the feasible starts from which a done agent reaches the goal or exits.
+DEFAULT_GOAL_SHARE = 0.99
+#: The counterexample search's budget (rollouts) of the stopping rule with a heading sweep.
+FALSIFY_BUDGET = 20_000
 #: Episodes between the tracked snapshots of a retraining (on the judging grid by default).
 TRACK_EVERY = 5
-#: The trust region of the retraining (``agent.anchor_weight``, see the Decisions).
-ANCHOR_WEIGHT = 100.0
-#: The share of each round's seeds that retrain within the trust region (rounded up).
-ANCHORED_SHARE = 0.5
 #: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
 ANCHORED_NOISE_START = "stationary"
 #: Steps after the judging horizon at which retraining episodes are cut.
@@ -120,22 +125,34 @@ Log = Callable[[str], None]
 
 @dataclass(frozen=True)
 class Judged:
-    """An agent and its analysis on the judging grid."""
+    """An agent and its analysis on the judging grid (with the sweep, if any), and the starts of
+    the counterexample search's finds (None: not searched)."""
 
     name: str
     agent: Agent
     analysis: Any  # LyapunovAnalysis
     metrics: StabilityMetrics
+    counterexamples: np.ndarray | None = None  # (count, 3): x, y, theta
 
     @property
     def navigates(self) -> bool:
-        share = self.metrics.share(self.metrics.navigating)
-        return share is not None and share >= NAVIGATION_THRESHOLD
+        return self.reaches(NAVIGATION_THRESHOLD)
+
+    def reaches(self, share: float) -> bool:
+        """Whether it reaches the goal or exits from at least ``share`` of the feasible starts
+        (every heading of a sweep)."""
+        reached = self.metrics.share(self.metrics.navigating)
+        return reached is not None and reached >= share
 
     @property
-    def done(self) -> bool:
-        """Stable and meeting the navigation objectives: nothing left to improve."""
-        return self.analysis.stable and self.navigates
+    def found_counterexamples(self) -> bool:
+        return self.counterexamples is not None and self.counterexamples.shape[0] > 0
+
+    def done(self, goal_share: float = DEFAULT_GOAL_SHARE) -> bool:
+        """Stable (at every heading of a sweep), reaching the goal or exiting from
+        ``goal_share`` of the feasible starts, and without a counterexample found: nothing left
+        to improve."""
+        return self.analysis.stable and self.reaches(goal_share) and not self.found_counterexamples
 
     def better_than(self, other: Judged) -> bool:
         """The best-stable order (:func:`lyapunav.guided.tracking.better`): meeting the
@@ -144,6 +161,7 @@ class Judged:
 
     def to_dict(self) -> dict[str, Any]:
         statistics = self.analysis.statistics
+        searched = self.counterexamples
         return {
             "name": self.name,
             "path": None if self.agent.path is None else str(self.agent.path),
@@ -152,21 +170,95 @@ class Judged:
             "violating_area_m2": statistics["violating_area_m2"],
             "zones": statistics["zones"],
             **self.metrics.to_dict(),
+            "counterexamples": None if searched is None else searched.tolist(),
         }
 
 
 @dataclass(frozen=True)
 class ImproveResult:
-    """What :func:`improve` reached."""
+    """What :func:`improve` reached, and why it stopped."""
 
     folder: Path
     best: Judged
     rounds: list[dict[str, Any]]
     elapsed_s: float
+    stop: str = ""
 
     @property
     def agent_dir(self) -> Path:
         return self.folder / "best"
+
+
+@dataclass(frozen=True)
+class Judging:
+    """How improve judges an agent: the analysis (grid, horizon, conventions, heading sweep)
+    and the budget of the counterexample search that a done agent must also pass."""
+
+    grid_step: float
+    horizon: int
+    conventions: Conventions = DEFAULT_CONVENTIONS
+    headings: tuple[float, ...] | None = None
+    counterexamples: int = 0
+
+    @property
+    def heading_count(self) -> int:
+        return 1 if self.headings is None else len(self.headings)
+
+    def judge(self, name: str, agent: Agent, folder: Path) -> Judged:
+        """Analyze an agent, save the analysis in ``folder``."""
+        analysis = analyze(
+            agent,
+            grid_step=self.grid_step,
+            horizon=self.horizon,
+            conventions=self.conventions,
+            headings=None if self.headings is None else list(self.headings),
+            progress=False,
+        )
+        analysis.save(folder)
+        episodes, steps = agent.metadata.get("episodes", 0), agent.metadata.get("steps", 0)
+        return Judged(name, agent, analysis, StabilityMetrics.of(analysis, episodes, steps))
+
+    def searched(self, judged: Judged, say: Log) -> Judged:
+        """``judged`` with the counterexample search's finds, if it is done on the grid and not
+        yet searched (over (x, y, theta) with a sweep, else at theta0 = 0)."""
+        if self.counterexamples <= 0 or judged.counterexamples is not None:
+            return judged
+        if not (judged.analysis.stable and judged.navigates):
+            return judged
+        found = falsify(
+            judged.agent,
+            horizon=self.horizon,
+            budget=self.counterexamples,
+            theta=None if self.headings is not None else 0.0,
+            analysis=judged.analysis,
+            conventions=self.conventions,
+        )
+        points = np.asarray([item.start for item in found.counterexamples], np.float64)
+        say(f"{judged.name}: {found.statement()}")
+        return replace(judged, counterexamples=points.reshape(-1, 3))
+
+    def candidates(self, runs: list[Any], name: str, folder: Path) -> list[Judged]:
+        """Every new candidate of a round's retraining runs, judged."""
+        return [
+            self.judge(
+                f"{name}/seed-{status.seed}/{kind}",
+                load_agent(result.agent_dir(status.seed, kind)),
+                folder / "candidates" / f"seed-{status.seed}-{kind}",
+            )
+            for result in runs
+            for status in result.agents
+            for kind in CANDIDATE_KINDS
+            if _new_candidate(status, kind)
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "grid_step": self.grid_step,
+            "horizon": self.horizon,
+            "conventions": self.conventions,
+            "headings": None if self.headings is None else list(self.headings),
+            "counterexample_budget": self.counterexamples,
+        }
 
 
 def judge(
@@ -179,50 +271,57 @@ def judge(
 ) -> Judged:
     """Analyze an agent on the judging grid, under ``conventions`` (SPEC.md: ``strict`` or
     ``paper``), and save the analysis in ``folder``."""
-    analysis = analyze(
-        agent, grid_step=grid_step, horizon=horizon, conventions=conventions, progress=False
-    )
-    analysis.save(folder)
-    episodes, steps = agent.metadata.get("episodes", 0), agent.metadata.get("steps", 0)
-    return Judged(name, agent, analysis, StabilityMetrics.of(analysis, episodes, steps))
+    return Judging(grid_step, horizon, conventions).judge(name, agent, folder)
 
 
-def _check(rounds: int, steps: int, seeds: int, seed: int) -> None:
-    for option, value in (("--rounds", rounds), ("--steps", steps), ("--seeds", seeds)):
+def _checked_sweep(headings: Any) -> tuple[float, ...] | None:
+    """The judging sweep's headings (theta0 = 0 first), checked; None: no sweep."""
+    try:
+        theta = checked_headings(headings, 0.0)
+    except AnalysisError as error:
+        raise PresetError(f"--headings: {str(error).removeprefix('headings: ')}") from None
+    return None if theta is None else tuple(float(value) for value in theta)
+
+
+def _checked_budget(counterexamples: Any, headings: Any) -> int:
+    """The counterexample search's budget: as given, else :data:`FALSIFY_BUDGET` with a sweep."""
+    if counterexamples is None:
+        return FALSIFY_BUDGET if headings is not None else 0
+    if isinstance(counterexamples, bool) or not isinstance(counterexamples, int):
+        problem = f"must be a whole number of rollouts (got {counterexamples!r})"
+        raise PresetError(located("--counterexamples", None, problem))
+    if counterexamples < 0:
+        problem = f"must be 0 (no search) or more (got {counterexamples})"
+        raise PresetError(located("--counterexamples", None, problem))
+    return counterexamples
+
+
+def _check(rounds: int, steps: int, seed: int, schedule: Schedule, goal_share: Any) -> None:
+    for option, value in (("--rounds", rounds), ("--steps", steps)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise PresetError(located("--seed", None, f"must be a whole number >= 0 (got {seed!r})"))
-    last = seed + (rounds + 1) * seeds - 1  # round r trains seeds seed + r * seeds onwards
+    last = seed + (rounds + 1) * schedule.most_seeds - 1  # the last seed a round could train
     if last >= 2**32:
-        problem = f"round {rounds} would train seed {last:,}, beyond 2**32 - 1"
+        problem = f"round {rounds} could train seed {last:,}, beyond 2**32 - 1"
         raise PresetError(located("--seed", None, problem))
-
-
-def _check_trust_region(overrides, anchor_weight: float, anchored_share: float) -> None:
-    if "agent.anchor_weight" in (overrides or {}):
-        problem = "is set by --anchor-weight (the free seeds have none)"
-        raise PresetError(located("--set agent.anchor_weight", None, problem))
-    for option, value in (("--anchor-weight", anchor_weight), ("--anchored-share", anchored_share)):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise PresetError(located(option, None, f"must be a number (got {value!r})"))
-    if not 0 <= anchor_weight < math.inf:
-        problem = f"must be 0 (off) or a finite positive weight (got {anchor_weight!r})"
-        raise PresetError(located("--anchor-weight", None, problem))
-    if not 0 <= anchored_share <= 1:
-        problem = f"must be between 0 and 1 (got {anchored_share!r})"
-        raise PresetError(located("--anchored-share", None, problem))
+    if isinstance(goal_share, bool) or not isinstance(goal_share, int | float):
+        raise PresetError(located("--goal-share", None, f"must be a number (got {goal_share!r})"))
+    if not 0 < goal_share <= 1:
+        problem = f"must be a share in (0, 1] (got {goal_share!r})"
+        raise PresetError(located("--goal-share", None, problem))
 
 
 def checked_judging(
-    grid_step: Any, horizon: Any, scenario: Scenario | None = None
+    grid_step: Any, horizon: Any, scenario: Scenario | None = None, headings: int = 1
 ) -> tuple[float, int]:
     """``--grid-step`` and ``--horizon`` of the judging analysis, named so in the messages; with
-    the scenario, also against its area and the limits of the analysis."""
+    the scenario, also against its area and the limits of the analysis (at ``headings``)."""
     step = checked_grid_step(grid_step, scenario, "--grid-step")
     horizon = checked_horizon(horizon, "--horizon")
     if scenario is not None:
-        check_grid_workload(scenario, step, 1, horizon, name="--grid-step")
+        check_grid_workload(scenario, step, headings, horizon, name="--grid-step")
     return step, horizon
 
 
@@ -233,7 +332,9 @@ def _check_tracking(tracking: TrackingSpec, scenario: Scenario) -> None:
         check_grid_workload(scenario, step, 1, tracking.horizon, name="--track-grid-step")
 
 
-def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str, seeds: int) -> None:
+def _check_retraining(
+    agent: Agent, overrides: dict[str, Any], source: str, schedule: Schedule
+) -> None:
     """The retraining's preset (the agent's, with the overrides) must resolve before a file is
     written, since the first retraining starts only after the first analysis is saved."""
     if "preset" not in agent.metadata:
@@ -241,7 +342,7 @@ def _check_retraining(agent: Agent, overrides: dict[str, Any], source: str, seed
     preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
     preset = preset.with_overrides(overrides)
     check_networks_fit(agent, preset, source)
-    check_memory(seeds, preset)
+    check_memory(schedule.most_seeds, preset)
 
 
 def improve(
@@ -251,64 +352,94 @@ def improve(
     rounds: int = DEFAULT_ROUNDS,
     steps: int = DEFAULT_STEPS,
     focus_share: float = DEFAULT_SHARE,
-    seeds: int = DEFAULT_SEEDS,
+    seeds: int | None = None,
     seed: int = 0,
     grid_step: float = 0.1,
     horizon: int = 200,
     conventions: Conventions = DEFAULT_CONVENTIONS,
     overrides: dict[str, Any] | None = None,
-    anchor_weight: float = ANCHOR_WEIGHT,
-    anchored_share: float = ANCHORED_SHARE,
+    anchor_weight: float | None = None,
+    anchored_share: float | None = None,
+    patience: int = DEFAULT_PATIENCE,
+    minutes: float | None = None,
+    goal_share: float = DEFAULT_GOAL_SHARE,
+    headings: int | Sequence[float] | None = None,
+    counterexamples: int | None = None,
     tracking: TrackingSpec | None = None,
     progress: Callable | None = None,
     log: Log | None = None,
 ) -> ImproveResult:
-    """Alternate analysis and focused retraining until the agent is stable and navigates, or
-    ``rounds`` rounds pass; keep the best agent (see the module docstring).
+    """Alternate analysis and focused retraining until the agent is done (stable, reaching the
+    goal or exiting from ``goal_share`` of the feasible starts, and, when searched, without
+    counterexamples), or the schedule stops; keep the best agent (see the module docstring).
 
-    ``steps``: agent steps per seed and round; ``seeds``: agents retrained per round (round r
-    uses seeds ``seed + r * seeds`` onwards); ``overrides``: preset keys for the retraining
-    (the agent's own preset otherwise); ``anchor_weight``: the trust region of a share
-    ``anchored_share`` of the seeds (:func:`retraining_runs`; 0: every seed free);
-    ``grid_step``, ``horizon`` and ``conventions`` (``strict`` or ``paper``, SPEC.md): the
-    judging analysis; the stability tracked during the retraining stays ``strict``.
+    ``steps``: agent steps per seed and round; ``seeds``, ``anchor_weight`` (the trust region,
+    0: every seed free) and ``anchored_share``: fixed for every round when given, else scheduled
+    round by round (:mod:`lyapunav.guided.schedule`), as are the stops: ``patience`` rounds in a
+    row without improvement, a budget of ``minutes``, at most ``rounds`` rounds. Round r's seeds
+    follow those of the rounds before it, from ``seed`` plus the first round's seed count.
+    ``overrides``: preset keys for the retraining (the agent's own preset otherwise);
+    ``grid_step``, ``horizon``, ``conventions`` (``strict`` or ``paper``, SPEC.md) and
+    ``headings`` (a heading sweep: a count K or a list): the judging analysis; the stability
+    tracked during the retraining stays ``strict`` at theta0 = 0. ``counterexamples``: the
+    budget of the counterexample search (:func:`lyapunav.falsify`, over the heading too with a
+    sweep) that an agent must also pass to be done; default :data:`FALSIFY_BUDGET` with a sweep,
+    else 0 (no search).
     """
     began = time.perf_counter()
-    _check(rounds, steps, seeds, seed)
-    _check_trust_region(overrides, anchor_weight, anchored_share)
+    schedule = Schedule(seeds, anchor_weight, anchored_share, patience, minutes)
+    _check(rounds, steps, seed, schedule, goal_share)
+    if "agent.anchor_weight" in (overrides or {}):
+        problem = "is set by --anchor-weight or the schedule (the free seeds have none)"
+        raise PresetError(located("--set agent.anchor_weight", None, problem))
     check_share(focus_share)
     grid_step, horizon = checked_judging(grid_step, horizon)
-    conventions = AnalysisOptions(conventions=conventions).conventions
+    judging = Judging(
+        grid_step,
+        horizon,
+        AnalysisOptions(conventions=conventions).conventions,
+        _checked_sweep(headings),
+        _checked_budget(counterexamples, headings),
+    )
     if tracking is None:  # every TRACK_EVERY episodes on the judging grid
         tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
     out = Path(out)
     require_empty_folder(out, PresetError, "already exists and is not empty")
     start = agent if isinstance(agent, Agent) else load_agent(agent)
-    checked_judging(grid_step, horizon, start.scenario)
+    checked_judging(grid_step, horizon, start.scenario, judging.heading_count)
     _check_tracking(tracking, start.scenario)
     source = str(start.path / "agent.json") if start.path else "the agent"
-    retraining = {
-        **retraining_overrides(horizon, steps, anchored=True),
-        **(overrides or {}),
-        "training.max_total_steps": steps,
-        "agent.anchor_weight": anchor_weight,
-    }
-    _check_retraining(start, retraining, source, seeds)
+    _check_retraining(start, _retraining(horizon, steps, overrides, 1.0), source, schedule)
     say = log or (lambda message: None)
-    best = judge("start", start, grid_step, horizon, out / "round-1" / "analysis", conventions)
+    best = judging.judge("start", start, out / "round-1" / "analysis")
     say(_line(best))
     history: list[dict[str, Any]] = []
     capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
+    stalled, longest, next_seed = 0, 0.0, seed
+    stop = f"{rounds} rounds"
     for round_number in range(1, rounds + 1):
         folder = out / f"round-{round_number}"
         if round_number > 1:
             best.analysis.save(folder / "analysis")  # the analysis this round focuses on
-        if best.done:
+        best = judging.searched(best, say)
+        if best.done(goal_share):
+            stop = f"{best.name} is done"
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
+        reason = schedule.stop_reason(stalled, time.perf_counter() - began, longest)
+        if reason is not None:
+            stop = reason
+            say(f"round {round_number}: stopped: {reason}")
+            break
         started = time.perf_counter()
-        plan = retraining_runs(seed + round_number * seeds, seeds, anchor_weight, anchored_share)
-        capacity = max(capacity, capacity_for(int(focus_mask(best.analysis).sum())))
+        plan = schedule.plan(best.metrics, stalled)
+        if round_number == 1:  # with a fixed count, round r retrains seeds seed + r * seeds...
+            next_seed = seed + plan.seeds
+        runs_plan = retraining_runs(next_seed, plan.seeds, plan.anchor_weight, plan.anchored_share)
+        next_seed += plan.seeds
+        extra = best.counterexamples if best.found_counterexamples else None
+        focus_starts = int(focus_points(best.analysis, extra).shape[0])
+        capacity = max(capacity, capacity_for(focus_starts))
         runs = [
             train_from(
                 best.agent,
@@ -316,53 +447,55 @@ def improve(
                 focus=best.analysis,
                 focus_share=focus_share,
                 focus_capacity=capacity,
-                overrides={
-                    **retraining_overrides(horizon, steps, anchored=weight > 0),
-                    **(overrides or {}),
-                    "training.max_total_steps": steps,
-                    "agent.anchor_weight": weight,
-                },
+                focus_extra=extra,
+                overrides=_retraining(horizon, steps, overrides, weight),
                 seeds=run_seeds,
                 tracking=tracking,
                 tensorboard=False,
                 progress=progress,
             )
-            for kind, weight, run_seeds in plan
+            for kind, weight, run_seeds in runs_plan
         ]
         trained = time.perf_counter() - started
-        round_name = f"round-{round_number}"
-        candidates = _candidates(runs, round_name, folder, grid_step, horizon, conventions)
+        candidates = judging.candidates(runs, f"round-{round_number}", folder)
         chosen = best
         for candidate in candidates:
             say(_line(candidate))
             if candidate.better_than(chosen):
                 chosen = candidate
+        stalled = 0 if chosen is not best else stalled + 1
+        round_s = time.perf_counter() - started
+        longest = max(longest, round_s)
         history.append(
             {
                 "round": round_number,
                 "continued": best.name,
-                "focus_starts": int(focus_mask(best.analysis).sum()),
+                "plan": plan.to_dict(),
+                "focus_starts": focus_starts,
+                "counterexample_starts": 0 if extra is None else int(extra.shape[0]),
                 "runs": [
                     {"name": name, "anchor_weight": weight, "seeds": numbers}
-                    for name, weight, numbers in plan
+                    for name, weight, numbers in runs_plan
                 ],
                 "candidates": [candidate.to_dict() for candidate in candidates],
                 "best": chosen.name,
+                "improved": chosen is not best,
                 "training_s": trained,
-                "round_s": time.perf_counter() - started,
+                "round_s": round_s,
             }
         )
         best = chosen
         say(f"round {round_number}: best so far {best.name}")
+    else:
+        best = judging.searched(best, say)
     elapsed = time.perf_counter() - began
     settings = {
         "rounds": rounds,
         "steps_per_round": steps,
         "focus_share": focus_share,
-        "seeds_per_round": seeds,
         "seed": seed,
-        "anchor_weight": anchor_weight,
-        "anchored_share": anchored_share,
+        "schedule": schedule.to_dict(),
+        "goal_share": goal_share,
         "overrides": {**retraining_overrides(horizon, steps), **(overrides or {})},
         "anchored_overrides": {
             **retraining_overrides(horizon, steps, anchored=True),
@@ -370,12 +503,25 @@ def improve(
         },
         "tracking": tracking.to_dict(),
     }
-    _save(out, best, history, elapsed, settings)
-    return ImproveResult(out, best, history, elapsed)
+    _save(out, best, history, elapsed, settings, judging, stop, goal_share)
+    return ImproveResult(out, best, history, elapsed, stop)
+
+
+def _retraining(
+    horizon: int, steps: int, overrides: dict[str, Any] | None, anchor_weight: float
+) -> dict[str, Any]:
+    """The preset overrides of one retraining run (:func:`retraining_overrides`, then the
+    user's, then the round's budget and trust region)."""
+    return {
+        **retraining_overrides(horizon, steps, anchored=anchor_weight > 0),
+        **(overrides or {}),
+        "training.max_total_steps": steps,
+        "agent.anchor_weight": anchor_weight,
+    }
 
 
 def retraining_runs(
-    first: int, seeds: int, anchor_weight: float, anchored_share: float = ANCHORED_SHARE
+    first: int, seeds: int, anchor_weight: float, anchored_share: float = 0.5
 ) -> list[tuple[str, float, list[int]]]:
     """The retraining runs of a round: (name, anchor weight, seeds). The first ``anchored_share``
     of the seeds, rounded up, retrain within the trust region around the best-stable agent, the
@@ -397,31 +543,6 @@ def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> di
     if anchored:
         overrides["agent.noise.episode_start"] = ANCHORED_NOISE_START
     return overrides
-
-
-def _candidates(
-    runs: list[Any],
-    name: str,
-    folder: Path,
-    grid_step: float,
-    horizon: int,
-    conventions: Conventions,
-) -> list[Judged]:
-    """Every new candidate of a round's retraining runs, judged on the judging grid."""
-    return [
-        judge(
-            f"{name}/seed-{status.seed}/{kind}",
-            load_agent(result.agent_dir(status.seed, kind)),
-            grid_step,
-            horizon,
-            folder / "candidates" / f"seed-{status.seed}-{kind}",
-            conventions,
-        )
-        for result in runs
-        for status in result.agents
-        for kind in CANDIDATE_KINDS
-        if _new_candidate(status, kind)
-    ]
 
 
 def _new_candidate(status: Any, kind: str) -> bool:
@@ -447,7 +568,16 @@ def _percent(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
-def _save(out: Path, best: Judged, history, elapsed: float, settings: dict[str, Any]) -> None:
+def _save(
+    out: Path,
+    best: Judged,
+    history: list[dict[str, Any]],
+    elapsed: float,
+    settings: dict[str, Any],
+    judging: Judging,
+    stop: str,
+    goal_share: float,
+) -> None:
     metadata = {
         key: value
         for key, value in best.agent.metadata.items()
@@ -468,15 +598,13 @@ def _save(out: Path, best: Judged, history, elapsed: float, settings: dict[str, 
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "settings": settings,
-        "judging": {
-            "grid_step": best.analysis.parameters["grid_step"],
-            "horizon": best.analysis.parameters["horizon"],
-            "conventions": best.analysis.conventions,
-        },
+        "judging": judging.to_dict(),
         "rounds": history,
         "best": best.to_dict(),
         "stable": best.analysis.stable,
         "navigates": best.navigates,
+        "done": best.done(goal_share),
+        "stop": stop,
         "elapsed_s": elapsed,
     }
     atomic_write(out / "improve.json", to_json(document))

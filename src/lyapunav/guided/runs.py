@@ -17,6 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from lyapunav.agent import Agent, load_agent
 from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.errors import CheckpointError, PresetError, located
@@ -86,6 +88,7 @@ def train_from(
     focus: Any = None,
     focus_share: float = DEFAULT_SHARE,
     focus_capacity: int = 1,
+    focus_extra: np.ndarray | None = None,
     preset: Preset | str | Path | None = None,
     overrides: dict[str, Any] | None = None,
     seeds: int | Sequence[int] = 1,
@@ -104,7 +107,9 @@ def train_from(
     ``focus_share`` of the episodes then starts in the cells of its violation zones and of its
     collision starts (:mod:`lyapunav.guided.focus`), the rest from the scenario's start
     distribution; ``focus_capacity``: room for at least that many focus starts (retrainings
-    with the same room share one compiled trainer). The agent's own stability is tracked at
+    with the same room share one compiled trainer); ``focus_extra``: further focus starts
+    (count, 3) = (x, y, theta), such as the counterexamples of a search, each in a cell of the
+    analysis' grid step. The agent's own stability is tracked at
     episode 0, so ``best-stable`` is never worse than the agent.
     """
     agent = agent if isinstance(agent, Agent) else load_agent(agent)
@@ -112,13 +117,14 @@ def train_from(
     if focus is not None:
         analysis, where = _analysis(focus)
         _check_same_scenario(analysis.scenario, agent.scenario, where)
-        start_focus = focus_from_analysis(analysis, focus_share, focus_capacity)
+        start_focus = focus_from_analysis(analysis, focus_share, focus_capacity, focus_extra)
         starts = focus_sampler(start_focus)
         origin["focus"] = {
             "analysis": where,
             "share": float(start_focus.share),
             "requested_share": float(focus_share),
             "starts": int(start_focus.count),
+            "extra_starts": 0 if focus_extra is None else int(np.shape(focus_extra)[0]),
             "capacity": int(start_focus.points.shape[0]),
             "grid_step": float(analysis.parameters["grid_step"]),
         }

@@ -168,9 +168,13 @@ class StabilityMetrics:
 
     @classmethod
     def of(cls, analysis: Any, episode: int, total_steps: int) -> StabilityMetrics:
-        """The metrics of an analysis (:class:`~lyapunav.analysis.result.LyapunovAnalysis`)."""
+        """The metrics of an analysis (:class:`~lyapunav.analysis.result.LyapunovAnalysis`);
+        with a heading sweep, the violating positions (at some heading) and the navigation
+        outcomes of every feasible (position, heading) start."""
         statistics = analysis.statistics
         outcomes = statistics["outcomes_all_feasible"]
+        if getattr(analysis, "headings", None) is not None:
+            outcomes = analysis.headings.outcomes()
         return cls(
             episode=int(episode),
             total_steps=int(total_steps),

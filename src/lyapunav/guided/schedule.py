@@ -1,0 +1,140 @@
+"""What each round of :func:`lyapunav.guided.improve.improve` retrains, from what it measured.
+
+With only ``lyapunav improve AGENT --out DIR`` the rounds are scheduled from the best agent's
+judging analysis and from whether the previous rounds improved it: how many agents a round
+retrains, which share of them within the trust region around the best-stable agent, with which
+weight, and when to stop. An option given explicitly (``seeds``, ``anchor_weight``,
+``anchored_share``) holds for every round instead.
+
+**Decisions (schedule).** From the measurements of :mod:`lyapunav.guided.improve`'s Decisions
+and the hand-made chain that made ``agents/stable-direction``:
+
+- *coarse*, while the best agent does not meet the navigation objectives or breaks Eq. 19 at
+  more than :data:`REFINE_SHARE` of the counted starts: 2 agents, the first within the trust
+  region at weight 100, the other free (a trust region around a poor agent learns too slowly;
+  a free retraining of a good agent makes it worse at once);
+- *refine*, otherwise: 4 agents, all within the trust region, at weight 30 (the chain went from
+  29 violating starts to 15, 5 and 0 so; weights 100 and 10 stalled there);
+- a round that did not improve the best agent moves the weight to the next of
+  :data:`STALL_WEIGHTS` of its phase (its stall count, modulo), so that a stalled search tries
+  the other trust regions before it stops;
+- stop when the best agent is done (stable, and reaching the goal or exiting from ``goal_share``
+  of the feasible starts), after ``patience`` rounds in a row that did not improve it, when the
+  next round would not fit in the time budget (estimated from the longest round so far), or after
+  ``rounds`` rounds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from lyapunav.errors import PresetError, located
+from lyapunav.guided.tracking import StabilityMetrics, required_navigating
+
+#: The violating share of the counted starts at or below which a navigating agent is refined.
+REFINE_SHARE = 0.01
+#: The weights a phase tries, in order, as its rounds stall (the first is the phase's own).
+STALL_WEIGHTS = {"coarse": (100.0, 30.0), "refine": (30.0, 100.0, 10.0)}
+#: Agents per round, and the share of them within the trust region, per phase.
+PHASE_SEEDS = {"coarse": 2, "refine": 4}
+PHASE_ANCHORED_SHARE = {"coarse": 0.5, "refine": 1.0}
+#: Rounds in a row without improvement after which the schedule stops.
+DEFAULT_PATIENCE = 3
+
+
+@dataclass(frozen=True)
+class RoundPlan:
+    """What one round retrains."""
+
+    phase: str  # "coarse" or "refine" (the schedule's phases)
+    seeds: int
+    anchor_weight: float
+    anchored_share: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The schedule of the rounds; a field that is not None is fixed for every round."""
+
+    seeds: int | None = None
+    anchor_weight: float | None = None
+    anchored_share: float | None = None
+    patience: int = DEFAULT_PATIENCE
+    minutes: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_count("--seeds", self.seeds)
+        _check_count("--patience", self.patience)
+        if self.anchor_weight is not None:
+            _check_number("--anchor-weight", self.anchor_weight)
+            if not 0 <= self.anchor_weight < math.inf:
+                problem = f"must be 0 (off) or a finite weight (got {self.anchor_weight!r})"
+                raise PresetError(located("--anchor-weight", None, problem))
+        if self.anchored_share is not None:
+            _check_number("--anchored-share", self.anchored_share)
+            if not 0 <= self.anchored_share <= 1:
+                problem = f"must be between 0 and 1 (got {self.anchored_share!r})"
+                raise PresetError(located("--anchored-share", None, problem))
+        if self.minutes is not None:
+            _check_number("--minutes", self.minutes)
+            if not 0 < self.minutes < math.inf:
+                problem = f"must be a positive number of minutes (got {self.minutes!r})"
+                raise PresetError(located("--minutes", None, problem))
+
+    @property
+    def most_seeds(self) -> int:
+        """The most agents a round can retrain (for the memory check before the first round)."""
+        return self.seeds if self.seeds is not None else max(PHASE_SEEDS.values())
+
+    def plan(self, best: StabilityMetrics, stalled: int) -> RoundPlan:
+        """The next round's plan for the best agent so far, after ``stalled`` rounds in a row
+        that did not improve it (the module's Decisions)."""
+        phase = phase_of(best)
+        weights = STALL_WEIGHTS[phase]
+        weight = weights[stalled % len(weights)]
+        if self.anchor_weight is not None:
+            weight = self.anchor_weight
+        return RoundPlan(
+            phase=phase,
+            seeds=self.seeds if self.seeds is not None else PHASE_SEEDS[phase],
+            anchor_weight=weight,
+            anchored_share=self.anchored_share
+            if self.anchored_share is not None
+            else PHASE_ANCHORED_SHARE[phase],
+        )
+
+    def stop_reason(self, stalled: int, elapsed_s: float, longest_round_s: float) -> str | None:
+        """Why the rounds stop before the next one (None: go on): the patience or the time."""
+        if stalled >= self.patience:
+            return f"{stalled} rounds in a row without improvement"
+        if self.minutes is not None and elapsed_s + longest_round_s > 60 * self.minutes:
+            return f"the next round would end after the {self.minutes:g} minutes"
+        return None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def phase_of(best: StabilityMetrics) -> str:
+    """``refine`` for an agent that meets the navigation objectives and breaks Eq. 19 at no more
+    than :data:`REFINE_SHARE` of the counted starts, else ``coarse``."""
+    navigates = best.feasible > 0 and best.navigating >= required_navigating(best.feasible)
+    few = best.counted > 0 and best.violating <= REFINE_SHARE * best.counted
+    return "refine" if navigates and few else "coarse"
+
+
+def _check_number(option: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise PresetError(located(option, None, f"must be a number (got {value!r})"))
+
+
+def _check_count(option: str, value: Any) -> None:
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
