@@ -1,8 +1,11 @@
 """Stability-guided training against unguided training, same seeds, same budget.
 
-For each seed: train an agent for ``--initial-steps`` steps, then ``lyapunav improve`` it
-(``--rounds`` rounds of ``--steps`` steps for ``--improve-seeds`` agents each, focused on the
-violation zones and collision starts of the 0.1 m analysis). The unguided reference is the same
+For each seed: train an agent for ``--initial-steps`` steps, then ``lyapunav improve`` it with
+its schedule (rounds of ``--steps`` steps per agent, focused on the violation zones and the starts
+that do not navigate of the 0.1 m analysis) within ``--minutes`` of wall time per seed, initial
+training included (issue 16's target: stable, strict, with >= 99% goal from 6 of 8 seeds within
+20 minutes each). ``--improve-seeds``, ``--anchor-weight``, ``--anchored-share`` and ``--rounds``
+fix what the schedule would choose. The unguided reference is the same
 seed's run continued without guidance for the same number of environment steps as the guided
 agent used in all (initial + every retraining agent of every round that ran). Both are judged on
 the paper's grid (0.1 m, n = 200): the verdict, the violating area, the goal / exit / collision
@@ -10,7 +13,7 @@ shares of the feasible starts, and the wall time. The preset is ``direction`` (`
 direction encoding of the steering, :mod:`lyapunav.networks`); ``--preset wide`` runs the paper's
 tanh x pi actor. Run, for example::
 
-    python benchmarks/guided_training.py --seeds 0,1 --rounds 4 --out guided
+    python benchmarks/guided_training.py --seeds 0,1,2,3,4,5,6,7 --out guided
 
 The result table is printed and written to ``<out>/guided.json``.
 """
@@ -24,8 +27,11 @@ import sys
 import time
 from pathlib import Path
 
-from lyapunav.training.presets import parse_override
+from lyapunav.training.presets import DEFAULT_PRESET, parse_override
 from lyapunav.training.xla import use_fast_cpu_settings
+
+#: The goal share of a stable guided agent, per seed (issue 16's target: 6 of 8 seeds).
+GOAL_TARGET = 0.99
 
 
 def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float) -> dict:
@@ -36,22 +42,42 @@ def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float
     return {**judged.to_dict(), "environment_steps": steps, "wall_s": wall}
 
 
-def trust_region(args: argparse.Namespace) -> dict:
-    """improve's trust-region arguments that were given (its defaults otherwise)."""
-    given = {"anchor_weight": args.anchor_weight, "anchored_share": args.anchored_share}
-    return {name: value for name, value in given.items() if value is not None}
+def given(args: argparse.Namespace) -> dict:
+    """improve's arguments that were given (its defaults and its schedule otherwise)."""
+    options = {
+        "anchor_weight": args.anchor_weight,
+        "anchored_share": args.anchored_share,
+        "seeds": args.improve_seeds,
+        "rounds": args.rounds,
+        "headings": args.headings,
+    }
+    return {name: value for name, value in options.items() if value is not None}
+
+
+def retraining_steps(rounds: list[dict], steps: int) -> int:
+    """The agent steps of every retraining agent of every round that ran."""
+    return sum(steps * len(run["seeds"]) for entry in rounds for run in entry["runs"])
+
+
+def done(row: dict) -> bool:
+    """Issue 16's target per seed: stable (strict, exact start classes) with >= 99% goal."""
+    return row["verdict"] == "stable" and (row["goal_share"] or 0) >= GOAL_TARGET
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="direction")
+    parser.add_argument("--preset", default=DEFAULT_PRESET)
     parser.add_argument("--set", action="append", default=[], dest="settings")
     parser.add_argument("--seeds", default="0,1", help="comma-separated seeds")
     parser.add_argument("--initial-steps", type=int, default=150_000)
     parser.add_argument("--start-kind", default="best-stable", help="last, best or best-stable")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=None, help="improve's default")
     parser.add_argument("--steps", type=int, default=50_000, help="per agent and round")
-    parser.add_argument("--improve-seeds", type=int, default=2)
+    parser.add_argument("--improve-seeds", type=int, default=None, help="default: scheduled")
+    parser.add_argument(
+        "--minutes", type=float, default=20.0, help="wall time per seed, initial training included"
+    )
+    parser.add_argument("--headings", type=int, default=None, help="improve --headings K")
     parser.add_argument("--focus-share", type=float, default=0.5)
     parser.add_argument("--anchor-weight", type=float, default=None, help="improve's default")
     parser.add_argument("--anchored-share", type=float, default=None, help="improve's default")
@@ -84,17 +110,16 @@ def main(argv: list[str] | None = None) -> int:
         guided = improve(
             start,
             out=out / f"seed-{seed}" / "improved",
-            rounds=args.rounds,
             steps=args.steps,
             focus_share=args.focus_share,
-            seeds=args.improve_seeds,
             seed=1000 * (seed + 1),
+            minutes=max(args.minutes - initial_wall / 60, 1e-3),
             overrides=dict(parse_override(text) for text in args.improve_set),
-            **trust_region(args),
+            **given(args),
             log=print,
         )
         guided_wall = initial_wall + time.perf_counter() - began
-        budget = args.initial_steps + len(guided.rounds) * args.steps * args.improve_seeds
+        budget = args.initial_steps + retraining_steps(guided.rounds, args.steps)
         # the unguided reference: the same run continued, without focus, to the same budget
         unguided_dir = out / f"seed-{seed}" / "unguided"
         shutil.copytree(initial.run_dir, unguided_dir)
@@ -117,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                 "name": f"seed {seed} guided ({guided.best.name})",
                 "environment_steps": budget,
                 "wall_s": guided_wall,
+                "rounds": len(guided.rounds),
+                "stop": guided.stop,
             }
         )
         for kind in ("last", "best-stable"):
@@ -130,13 +157,20 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
     print_table(rows)
-    (out / "guided.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=2))
+    guided_rows = [row for row in rows if " guided (" in row["name"]]
+    reached = sum(done(row) and row["wall_s"] <= 60 * args.minutes for row in guided_rows)
+    print(
+        f"guided: stable with >= {GOAL_TARGET:.0%} goal within {args.minutes:g} min from "
+        f"{reached} of {len(guided_rows)} seeds"
+    )
+    document = {"args": vars(args), "rows": rows, "seeds_at_target": reached}
+    (out / "guided.json").write_text(json.dumps(document, indent=2))
     return 0
 
 
 def print_table(rows: list[dict]) -> None:
     header = ("agent", "verdict", "violating", "area m2", "goal", "exit", "collision", "steps")
-    print(" | ".join(header) + " | wall s")
+    print(" | ".join(header) + " | wall s | rounds")
     for row in rows:
         cells = [
             row["name"],
@@ -147,6 +181,7 @@ def print_table(rows: list[dict]) -> None:
             f"{100 * (row['collision_share'] or 0):.1f}%",
             f"{row['environment_steps']:,}",
             f"{row['wall_s']:.0f}",
+            str(row.get("rounds", "-")),
         ]
         print(" | ".join(cells))
 

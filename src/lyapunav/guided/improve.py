@@ -3,19 +3,25 @@
 The paper suggests directing further training to the zones where the Lyapunov function does not
 decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 
-1. analyzes the current agent on the judging grid (default the paper's, 0.1 m, n = 200);
-2. stops if it is stable and meets the navigation objectives (goal or exit from at least 90% of
-   the feasible starts, :data:`lyapunav.analysis.compare.NAVIGATION_THRESHOLD`);
+1. analyzes the current agent on the judging grid (default the paper's, 0.1 m, n = 200; with
+   ``headings``, the heading sweep: a position violates when it breaks Eq. 19 at some heading,
+   and the navigation outcomes are over every (position, heading) start);
+2. stops if it is *done*: stable, reaching the goal or exiting from ``goal_share`` (99%) of the
+   feasible starts, and, when a counterexample search is asked for (by default with a sweep, over
+   (x, y, theta), :func:`lyapunav.analysis.falsify.falsify`), with none found; or if the schedule
+   (:mod:`lyapunav.guided.schedule`) stops: rounds in a row without improvement, the time budget,
+   the most rounds;
 3. otherwise retrains it (:func:`lyapunav.guided.runs.train_from`), a share of the episodes
-   starting in the violation zones and at the collision starts of that analysis, for ``steps``
-   agent steps per seed, several seeds at once: half of them (``anchored_share``, rounded up)
-   within a trust region around the best-stable agent (``agent.anchor_weight``), the others
-   freely; every seed's stability is tracked every 5 episodes on the judging grid itself
-   (:data:`TRACK_EVERY`);
-4. analyzes each seed's ``best-stable`` and ``last`` agent on the judging grid and keeps the
-   best agent seen so far in the order of :mod:`lyapunav.guided.tracking` (one that meets the
-   navigation objectives first, then the fewest violating starts, then the most goal-or-exit
-   starts), the agent it started from included.
+   starting at the *focus starts* of that analysis (the starts that break Eq. 19 and the feasible
+   starts that do not navigate, at their headings, and the counterexamples found),
+   for ``steps`` agent steps per seed, as many seeds as the schedule plans: a share of them
+   (rounded up) within a trust region around the best-stable agent (``agent.anchor_weight``),
+   the others freely; every seed's stability is tracked every 5 episodes on the judging grid
+   itself, at theta0 = 0 (:data:`TRACK_EVERY`);
+4. judges each seed's ``best-stable`` and ``last`` agent and keeps the best agent seen so far in
+   the order of :mod:`lyapunav.guided.tracking` (one that meets the navigation objectives first,
+   then the fewest violating starts, then the most goal-or-exit starts), the agent it started
+   from included.
 
 The next round continues the best agent.
 
