@@ -1,5 +1,6 @@
 """TD3's three changes to DDPG as preset options (lyapunav.training.update): twin critics with
-the smaller target, target policy smoothing, and the delayed actor and target updates."""
+the smaller target, target policy smoothing, and the delayed actor and target updates; and
+several gradient steps per environment step."""
 
 from __future__ import annotations
 
@@ -124,19 +125,22 @@ def test_a_delayed_step_updates_the_critic_only():
 
 
 def test_training_with_every_td3_option():
-    """A population of the direction encoding trains with all three: the actor takes every
-    second gradient step; the actions taken are directions in [-pi, pi)."""
+    """A population of the direction encoding trains with all three and 2 gradient steps per
+    environment step: the actor takes every second gradient step; the actions taken are
+    directions in [-pi, pi)."""
     td3 = trainer(
         **{
             "agent.twin_critics": True,
             "agent.target_policy_noise": 0.2,
             "agent.policy_delay": 2,
+            "agent.gradient_steps": 2,
             "inputs.action_encoding": "direction",
         }
     )
     state, log = td3.run(td3.init_population([0, 1]), 300)
     steps = np.asarray(state.record.gradient_steps)
-    assert np.all(steps > 100) and bool(np.all(np.asarray(log.learned)[-1]))
+    assert np.all(steps > 200) and bool(np.all(np.asarray(log.learned)[-1]))
+    np.testing.assert_array_equal(steps, 2 * np.asarray(log.learned).sum(axis=0))
     assert np.all(np.isfinite(np.asarray(log.critic_loss)[np.asarray(log.learned)]))
     adam = lambda optimizer_state: np.asarray(optimizer_state[1].count)  # noqa: E731
     np.testing.assert_array_equal(adam(state.learner.critic_optimizer), steps)

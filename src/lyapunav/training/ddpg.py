@@ -348,6 +348,28 @@ class DDPG:
             return wrap_angle(action - other)
         return action - other
 
+    def fit(
+        self, learner: Learner, buffer: Any, state: TrainState, key: jax.Array, learn: jnp.ndarray
+    ) -> tuple[Learner, jnp.ndarray]:
+        """``agent.gradient_steps`` gradient steps where ``learn``, each on its own mini-batch
+        (the first drawn with ``key`` itself); the losses are the last step's."""
+        agent = self.preset.agent
+        anchor = state.snapshots.best_actor if agent.anchor_weight > 0 else None
+        delay = agent.policy_delay
+        losses = jnp.zeros(3)
+        for index in range(agent.gradient_steps):
+            batch_key = key if index == 0 else jax.random.fold_in(key, 1 + index)
+            count = state.record.gradient_steps + index
+            updated, losses = self.update(
+                learner,
+                buffer_sample(buffer, batch_key, agent.mini_batch_size),
+                anchor,
+                jax.random.fold_in(batch_key, 1) if agent.target_policy_noise > 0 else None,
+                count % delay == 0 if delay > 1 else True,
+            )
+            learner = tree_where(learn, updated, learner)
+        return learner, losses
+
     def step(self, state: TrainState) -> tuple[TrainState, StepLog]:
         """One agent step of one agent (see the module docstring); a no-op once it has stopped."""
         agent = self.preset.agent
@@ -374,21 +396,14 @@ class DDPG:
 
         warm_start = min(agent.warm_start_steps, agent.experience_buffer_length)
         learn = active & (buffer.size >= max(agent.mini_batch_size, warm_start))
-        delay = agent.policy_delay
-        updated, losses = self.update(
-            learner,
-            buffer_sample(buffer, batch_key, agent.mini_batch_size),
-            state.snapshots.best_actor if agent.anchor_weight > 0 else None,
-            jax.random.fold_in(batch_key, 1) if agent.target_policy_noise > 0 else None,
-            state.record.gradient_steps % delay == 0 if delay > 1 else True,
-        )
-        learner = tree_where(learn, updated, learner)
+        learner, losses = self.fit(learner, buffer, state, batch_key, learn)
 
         done = result.terminated | result.truncated
         episode_return = episode.total_reward + result.reward
         reached_goal = episode.reached_goal | result.info.goal
         record, improved = self._finish_episode(state.record, state.limits, done, episode_return)
-        record = record._replace(gradient_steps=record.gradient_steps + learn.astype(jnp.int32))
+        learned = agent.gradient_steps * learn.astype(jnp.int32)
+        record = record._replace(gradient_steps=record.gradient_steps + learned)
 
         start_env, start_observation = self.env.reset_to(
             self.training_start(state.starts, reset_key)

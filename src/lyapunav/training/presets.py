@@ -103,6 +103,9 @@ class AgentSpec(_Strict):
     target_noise_clip: NonNegative = 0.5
     #: ... and the actor and the targets updated on every policy_delay-th gradient step only.
     policy_delay: Count = 1
+    #: Gradient steps per environment step, each on its own mini-batch (Stable-Baselines3's
+    #: gradient_steps; 1 in the paper, MATLAB's NumStepsToLookAhead being another thing).
+    gradient_steps: Count = 1
 
     @model_validator(mode="after")
     def _stationary_noise_exists(self) -> AgentSpec:
