@@ -62,6 +62,29 @@ def test_direction_preset_is_wide_with_the_direction_encoding_and_shorter_episod
     } == {key: v for key, v in same.items() if key not in ("name", "description")}
 
 
+#: What td3 changes in direction (the measured departures of its file).
+TD3_DEPARTURES = {
+    "agent.twin_critics": True,
+    "agent.target_policy_noise": 0.2,
+    "agent.target_noise_clip": 0.5,
+    "agent.policy_delay": 2,
+    "agent.discount_factor": 0.995,
+    "agent.noise.episode_start": "stationary",
+    "training.starts": "area",
+    "training.max_total_steps": 300_000,
+}
+
+
+def test_td3_preset_is_direction_with_its_measured_departures():
+    td3, direction = Preset.shipped("td3"), Preset.shipped("direction")
+    same = direction.with_overrides(TD3_DEPARTURES).to_dict()
+    ours = {key: v for key, v in td3.to_dict().items() if key not in ("name", "description")}
+    assert ours == {key: v for key, v in same.items() if key not in ("name", "description")}
+    assert td3.agent.discount_factor == Preset.shipped("paper").agent.discount_factor  # Table 3
+    assert td3.training.max_total_steps <= 300_000  # issue 16's budget
+    assert td3.warnings() == []
+
+
 def test_overrides_with_dotted_keys():
     preset = Preset.shipped("paper").with_overrides(
         {"actor.learn_rate": 1e-3, "inputs.observation_scaling": "area"}

@@ -2,14 +2,17 @@
 the training options (Table 4), as validated TOML files.
 
 Field names are MATLAB's option names in snake case (``TargetSmoothFactor`` ->
-``target_smooth_factor``), so a preset reads like the paper's tables. Two presets ship:
+``target_smooth_factor``), so a preset reads like the paper's tables. Five presets ship
+(:data:`SHIPPED`), each file's comments giving each departure from the paper and its reason:
 
 - ``paper``: Tables 1-4 verbatim, the learn rate of 1 included. That is the printed value, almost
   surely not what trained the paper's agents: Adam with a step of 1 does not learn. Loading a
   preset whose learn rate is that large warns (:data:`LARGE_LEARN_RATE`).
 - ``tuned``: learn rates, noise, reward scaling and input scaling chosen by measurement
-  (``benchmarks/preset_outcomes.py``) so that agents learn this task; the file's comments give
-  each departure from the paper and its reason.
+  (``benchmarks/preset_outcomes.py``) so that agents learn this task; ``wide``: tuned with a
+  64-unit critic;
+- ``direction`` (the default, :data:`DEFAULT_PRESET`): wide with an actor that outputs a
+  direction; ``td3``: direction with TD3's changes, starts over the area and a discount of 0.995.
 
 Any field can be overridden with a dotted key (``actor.learn_rate=1e-3``); values are TOML values.
 """
@@ -32,7 +35,7 @@ NonNegative = Annotated[float, Field(ge=0)]
 Fraction = Annotated[float, Field(ge=0, le=1)]
 Count = Annotated[int, Field(ge=1)]
 
-SHIPPED = ("paper", "tuned", "wide", "direction")
+SHIPPED = ("paper", "tuned", "wide", "direction", "td3")
 #: The preset of ``lyapunav train`` and :func:`lyapunav.train` when none is given: the one that
 #: navigates from most seeds (README, Training; measured with benchmarks/preset_outcomes.py).
 DEFAULT_PRESET = "direction"
