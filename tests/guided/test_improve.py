@@ -309,6 +309,7 @@ def test_improve_judges_and_focuses_on_the_heading_sweep(start, tmp_path):
     for run in entry["runs"]:
         config = json.loads((out / "round-1" / f"training-{run['name']}" / "run.json").read_text())
         assert config["focus"]["starts"] == points.shape[0]
+        assert config["tracking"]["headings"] == pytest.approx([0.0, math.pi])  # the sweep's
     # the navigation shares are over every feasible (position, heading) start
     best = document["best"]
     judged = load_analysis(out / "best" / "analysis")

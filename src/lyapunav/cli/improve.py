@@ -17,6 +17,7 @@ from lyapunav.guided.improve import (
     DEFAULT_ROUNDS,
     DEFAULT_STEPS,
     FALSIFY_BUDGET,
+    TRACK_EVERY,
     checked_judging,
     improve,
 )
@@ -91,9 +92,13 @@ def improve_command(
         ),
     ] = None,
     track_every: Annotated[
-        int,
-        typer.Option("--track-every", help="Track the stability every K episodes (0: off)."),
-    ] = 5,
+        int | None,
+        typer.Option(
+            "--track-every",
+            help="Track the stability every K episodes (0: off; default 5, with --headings K "
+            "5 K / 2).",
+        ),
+    ] = None,
     track_grid_step: Annotated[
         float | None,
         typer.Option(
@@ -143,9 +148,7 @@ def improve_command(
             goal_share=goal_share,
             headings=sweep,
             counterexamples=counterexamples,
-            tracking=TrackingSpec(
-                track_every, grid_step if track_grid_step is None else track_grid_step, horizon
-            ),
+            tracking=_tracking(track_every, track_grid_step, grid_step, horizon),
             progress=display,
             log=display.log,
         )
@@ -158,6 +161,16 @@ def improve_command(
         f"saved to {result.agent_dir} ({result.elapsed_s:.0f} s; stopped: {result.stop})",
         soft_wrap=True,
     )
+
+
+def _tracking(
+    every: int | None, step: float | None, grid_step: float, horizon: int
+) -> TrackingSpec | None:
+    """The tracking options given (None: improve's default, on the judging grid)."""
+    if every is None and step is None:
+        return None
+    every = TRACK_EVERY if every is None else every
+    return TrackingSpec(every, grid_step if step is None else step, horizon)
 
 
 def _table(result) -> Table:

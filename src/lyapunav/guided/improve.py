@@ -17,7 +17,8 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    for ``steps`` agent steps per seed, as many seeds as the schedule plans: a share of them
    (rounded up) within a trust region around the best-stable agent (``agent.anchor_weight``),
    the others freely; every seed's stability is tracked every 5 episodes on the judging grid
-   itself, at theta0 = 0 (:data:`TRACK_EVERY`);
+   itself (:data:`TRACK_EVERY`; with a sweep of K headings, at those headings, every 5 K / 2
+   episodes: a snapshot then costs K analyses);
 4. judges each seed's ``best-stable`` and ``last`` agent and keeps the best agent seen so far in
    the order of :mod:`lyapunav.guided.tracking` (one that meets the navigation objectives first,
    then the fewest violating starts, then the most goal-or-exit starts), the agent it started
@@ -387,10 +388,10 @@ def improve(
     ``overrides``: preset keys for the retraining (the agent's own preset otherwise);
     ``grid_step``, ``horizon``, ``conventions`` (``strict`` or ``paper``, SPEC.md) and
     ``headings`` (a heading sweep: a count K or a list): the judging analysis; the stability
-    tracked during the retraining stays ``strict`` at theta0 = 0. ``counterexamples``: the
-    budget of the counterexample search (:func:`lyapunav.falsify`, over the heading too with a
-    sweep) that an agent must also pass to be done; default :data:`FALSIFY_BUDGET` with a sweep,
-    else 0 (no search).
+    tracked during the retraining stays ``strict``, at the judging headings.
+    ``counterexamples``: the budget of the counterexample search (:func:`lyapunav.falsify`, over
+    the heading too with a sweep) that an agent must also pass to be done; default
+    :data:`FALSIFY_BUDGET` with a sweep, else 0 (no search).
     """
     began = time.perf_counter()
     schedule = Schedule(seeds, anchor_weight, anchored_share, patience, minutes)
@@ -407,8 +408,10 @@ def improve(
         _checked_sweep(headings),
         _checked_budget(counterexamples, headings),
     )
-    if tracking is None:  # every TRACK_EVERY episodes on the judging grid
-        tracking = TrackingSpec(TRACK_EVERY, grid_step, horizon)
+    if tracking is None:  # on the judging grid (less often with a sweep)
+        every = TRACK_EVERY * max(1, judging.heading_count // 2)
+        tracking = TrackingSpec(every, grid_step, horizon)
+    tracking = replace(tracking, headings=judging.headings)  # at the judging headings
     out = Path(out)
     require_empty_folder(out, PresetError, "already exists and is not empty")
     start = agent if isinstance(agent, Agent) else load_agent(agent)

@@ -73,11 +73,13 @@ BEST_STABLE = "best-stable"
 
 @dataclass(frozen=True)
 class TrackingSpec:
-    """How often and how finely the stability is tracked; ``every = 0`` switches it off."""
+    """How often and how finely the stability is tracked; ``every = 0`` switches it off;
+    ``headings``: the start headings of a heading sweep (None: theta0 = 0 only)."""
 
     every: int = DEFAULT_EVERY
     grid_step: float = DEFAULT_GRID_STEP
     horizon: int = DEFAULT_HORIZON
+    headings: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 0:
@@ -100,13 +102,21 @@ class TrackingSpec:
         return self.every > 0
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        data = asdict(self)
+        data["headings"] = None if self.headings is None else list(self.headings)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> TrackingSpec:
         if data is None:  # a run written before tracking existed
             return cls(every=0)
-        return cls(int(data["every"]), float(data["grid_step"]), int(data["horizon"]))
+        headings = data.get("headings")  # absent in runs written before the sweep
+        return cls(
+            int(data["every"]),
+            float(data["grid_step"]),
+            int(data["horizon"]),
+            None if headings is None else tuple(float(value) for value in headings),
+        )
 
 
 @dataclass(frozen=True)
@@ -237,9 +247,16 @@ class TrackedActor:
 
 
 def analyze_snapshot(policy: Any, scenario: Scenario, spec: TrackingSpec) -> Any:
-    """The tracking analysis: :func:`lyapunov.analyze` on the tracking grid."""
-
-    return analyze(policy, scenario, grid_step=spec.grid_step, horizon=spec.horizon, progress=False)
+    """The tracking analysis: :func:`lyapunov.analyze` on the tracking grid (with its sweep)."""
+    headings = None if spec.headings is None else list(spec.headings)
+    return analyze(
+        policy,
+        scenario,
+        grid_step=spec.grid_step,
+        horizon=spec.horizon,
+        headings=headings,
+        progress=False,
+    )
 
 
 def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> StabilityMetrics | None:
