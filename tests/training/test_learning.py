@@ -1,12 +1,14 @@
 """The learning test: the default preset learns to navigate the paper's map, from every seed.
 
 Two seeds train together, as ``lyapunav train --seeds 2`` does, with the default preset
-(``direction``) on the paper's scenario, for 60,000 environment steps each (40% of the
+(``td3``) on the paper's scenario, for 100,000 environment steps each (a third of the
 preset's budget). Each seed's ``last`` agent is then judged as ``benchmarks/preset_outcomes.py``
 judges presets, on a 0.5 m grid at n = 200 (strict conventions, the outcome of how each rollout
 ended, SPEC.md): it must end at the goal from at least 85% of the feasible starts. An untrained
-agent ends there from almost none. Measured on this tree: 92.7% for both seeds (and 82% and 87%
-after 40,000 steps), within 2 minutes on one core of the 2-core machine.
+agent ends there from almost none. Measured on this tree: 85.9% and 89.4% (79.4% and 75.7%
+after 60,000 steps; ``direction``, the previous default, reached 92.7% for both at 60,000: TD3's
+delayed actor and the starts over the whole area learn the paper's starts more slowly, and
+navigate better in the end, see the README).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.training.presets import DEFAULT_PRESET, Preset
 
 SEEDS = 2
-STEPS = 60_000
+STEPS = 100_000
 THRESHOLD = 0.85
 
 
@@ -33,7 +35,7 @@ def goal_share(agent, scenario) -> float:
 
 @pytest.mark.slow
 def test_the_default_preset_navigates_the_papers_map_from_every_seed(tmp_path):
-    assert Preset.resolve(None).name == DEFAULT_PRESET == "direction"
+    assert Preset.resolve(None).name == DEFAULT_PRESET == "td3"
     scenario = lyapunav.Scenario.paper()
     result = runs.train(
         None,  # the default preset

@@ -11,8 +11,9 @@ Field names are MATLAB's option names in snake case (``TargetSmoothFactor`` ->
 - ``tuned``: learn rates, noise, reward scaling and input scaling chosen by measurement
   (``benchmarks/preset_outcomes.py``) so that agents learn this task; ``wide``: tuned with a
   64-unit critic;
-- ``direction`` (the default, :data:`DEFAULT_PRESET`): wide with an actor that outputs a
-  direction; ``td3``: direction with TD3's changes, starts over the area and a discount of 0.995.
+- ``direction``: wide with an actor that outputs a direction; ``td3`` (the default,
+  :data:`DEFAULT_PRESET`): direction with TD3's changes, starts over the area and a discount of
+  0.995.
 
 Any field can be overridden with a dotted key (``actor.learn_rate=1e-3``); values are TOML values.
 """
@@ -38,7 +39,7 @@ Count = Annotated[int, Field(ge=1)]
 SHIPPED = ("paper", "tuned", "wide", "direction", "td3")
 #: The preset of ``lyapunav train`` and :func:`lyapunav.train` when none is given: the one that
 #: navigates from most seeds (README, Training; measured with benchmarks/preset_outcomes.py).
-DEFAULT_PRESET = "direction"
+DEFAULT_PRESET = "td3"
 #: A learn rate at or above this is the paper's printed value or close to it: warn.
 LARGE_LEARN_RATE = 0.1
 
