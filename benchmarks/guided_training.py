@@ -36,7 +36,7 @@ GOAL_TARGET = 0.99
 
 def judged_row(name: str, agent_dir: Path, folder: Path, steps: int, wall: float) -> dict:
     from lyapunav import load_agent
-    from lyapunav.guided.improve import judge
+    from lyapunav.guided.judging import judge
 
     judged = judge(name, load_agent(agent_dir), 0.1, 200, folder)
     return {**judged.to_dict(), "environment_steps": steps, "wall_s": wall}

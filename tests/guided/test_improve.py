@@ -17,15 +17,8 @@ from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import LyapunavError, PresetError
 from lyapunav.guided.focus import capacity_for, focus_mask, focus_points
-from lyapunav.guided.improve import (
-    ANCHORED_NOISE_START,
-    CANDIDATE_KINDS,
-    Judged,
-    Judging,
-    improve,
-    judge,
-    retraining_runs,
-)
+from lyapunav.guided.improve import ANCHORED_NOISE_START, improve, retraining_runs
+from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
 from lyapunav.guided.schedule import Schedule
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
 

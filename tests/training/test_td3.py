@@ -13,8 +13,16 @@ import pytest
 
 from lyapunav import Scenario
 from lyapunav.training.ddpg import DDPG
+from lyapunav.training.population import member
 from lyapunav.training.presets import Preset
-from lyapunav.training.replay import ACTION, NEXT_OBSERVATION, OBSERVATION, REWARD, TERMINAL
+from lyapunav.training.replay import (
+    ACTION,
+    NEXT_OBSERVATION,
+    OBSERVATION,
+    REWARD,
+    TERMINAL,
+    buffer_sample,
+)
 
 SMALL = {
     "agent.experience_buffer_length": 2000,
@@ -125,22 +133,20 @@ def test_a_delayed_step_updates_the_critic_only():
 
 
 def test_training_with_every_td3_option():
-    """A population of the direction encoding trains with all three and 2 gradient steps per
-    environment step: the actor takes every second gradient step; the actions taken are
-    directions in [-pi, pi)."""
+    """A population of the direction encoding trains with all three: the actor takes every
+    second gradient step; the actions taken are directions in [-pi, pi)."""
     td3 = trainer(
         **{
             "agent.twin_critics": True,
             "agent.target_policy_noise": 0.2,
             "agent.policy_delay": 2,
-            "agent.gradient_steps": 2,
             "inputs.action_encoding": "direction",
         }
     )
     state, log = td3.run(td3.init_population([0, 1]), 300)
     steps = np.asarray(state.record.gradient_steps)
-    assert np.all(steps > 200) and bool(np.all(np.asarray(log.learned)[-1]))
-    np.testing.assert_array_equal(steps, 2 * np.asarray(log.learned).sum(axis=0))
+    assert np.all(steps > 100) and bool(np.all(np.asarray(log.learned)[-1]))
+    np.testing.assert_array_equal(steps, np.asarray(log.learned).sum(axis=0))
     assert np.all(np.isfinite(np.asarray(log.critic_loss)[np.asarray(log.learned)]))
     adam = lambda optimizer_state: np.asarray(optimizer_state[1].count)  # noqa: E731
     np.testing.assert_array_equal(adam(state.learner.critic_optimizer), steps)
@@ -150,3 +156,31 @@ def test_training_with_every_td3_option():
     assert td3.networks.action_encoding == "direction"
     taken = np.asarray(state.buffer.data)[:, : int(state.buffer.size[0]), ACTION]
     assert np.all(taken >= -math.pi) and np.all(taken < math.pi)
+
+
+def test_several_gradient_steps_per_environment_step(twin):
+    """``agent.gradient_steps = 2``: two gradient steps, each on its own mini-batch (the first
+    drawn with the step's key itself, as with one), where the agent learns; none elsewhere."""
+    ddpg, _ = twin
+    one = member(ddpg.init_population([0]), 0)
+    rows = one.buffer.data.shape[0]
+    data = jax.random.uniform(jax.random.key(3), one.buffer.data.shape, minval=0.5, maxval=10.0)
+    buffer = one.buffer._replace(
+        data=data.at[:, TERMINAL].set(0.0), size=jnp.asarray(rows, jnp.int32)
+    )
+    double = trainer(**{"agent.twin_critics": True, "agent.gradient_steps": 2})
+    key = jax.random.key(5)
+    fit = jax.jit(double.fit)
+    learner, losses = fit(one.learner, buffer, one, key, jnp.asarray(True))
+    expected = one.learner
+    update = jax.jit(ddpg.update)
+    for batch_key in (key, jax.random.fold_in(key, 2)):
+        expected, expected_losses = update(expected, buffer_sample(buffer, batch_key, 16))
+    close = jax.tree_util.tree_map(
+        lambda a, b: np.allclose(a, b, rtol=1e-5, atol=1e-7), learner, expected
+    )
+    assert all(jax.tree_util.tree_leaves(close))
+    np.testing.assert_allclose(np.asarray(losses), np.asarray(expected_losses), rtol=1e-5)
+    assert int(learner.critic_optimizer[1].count) == int(one.learner.critic_optimizer[1].count) + 2
+    kept, _ = fit(one.learner, buffer, one, key, jnp.asarray(False))
+    assert leaves_equal(kept, one.learner)
