@@ -105,7 +105,7 @@ from lyapunav.guided.judging import (
     line,
 )
 from lyapunav.guided.runs import train_from
-from lyapunav.guided.schedule import DEFAULT_PATIENCE, Schedule
+from lyapunav.guided.schedule import DEFAULT_PATIENCE, Schedule, check_count
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.scenario import Scenario
 from lyapunav.training.launch import check_memory, check_networks_fit
@@ -154,9 +154,8 @@ class ImproveResult:
 
 
 def _check(rounds: int, steps: int, seed: int, schedule: Schedule, goal_share: Any) -> None:
-    for option, value in (("--rounds", rounds), ("--steps", steps)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise PresetError(located(option, None, f"must be at least 1 (got {value!r})"))
+    check_count("--rounds", rounds)
+    check_count("--steps", steps)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise PresetError(located("--seed", None, f"must be a whole number >= 0 (got {seed!r})"))
     last = seed + (rounds + 1) * schedule.most_seeds - 1  # the last seed a round could train

@@ -68,8 +68,8 @@ class Schedule:
     minutes: float | None = None
 
     def __post_init__(self) -> None:
-        _check_count("--seeds", self.seeds)
-        _check_count("--patience", self.patience)
+        check_count("--seeds", self.seeds)
+        check_count("--patience", self.patience)
         if self.anchor_weight is not None:
             _check_number("--anchor-weight", self.anchor_weight)
             if not 0 <= self.anchor_weight < math.inf:
@@ -133,7 +133,8 @@ def _check_number(option: str, value: Any) -> None:
         raise PresetError(located(option, None, f"must be a number (got {value!r})"))
 
 
-def _check_count(option: str, value: Any) -> None:
+def check_count(option: str, value: Any) -> None:
+    """A count option (None: not given) must be a whole number of at least 1."""
     if value is None:
         return
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
