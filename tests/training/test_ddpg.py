@@ -20,7 +20,7 @@ from lyapunav.training.optimizers import (
     soft_update,
 )
 from lyapunav.training.presets import NetworkTrainingSpec, NoiseSpec, Preset
-from lyapunav.training.record import moving_average
+from lyapunav.training.record import MemberSettings, member_settings_of, moving_average
 from lyapunav.training.replay import (
     ACTION,
     OBSERVATION,
@@ -376,20 +376,22 @@ def _anchor_case(trainer):
 
 
 def test_anchor_weight_zero_leaves_the_update_unchanged(trainer):
+    """The weight is data: an agent with weight 0 in a program with the trust region's term
+    (the free agents of an improve round) learns exactly as without the term."""
     learner, batch, anchor = _anchor_case(trainer)
     update = jax.jit(trainer.update)  # one program, not ~200 eager ones
     plain, plain_losses = update(learner, batch)
-    with_anchor, losses = update(learner, batch, anchor)
+    with_anchor, losses = update(learner, batch, (anchor, jnp.float32(0.0)))
     assert leaves_equal(plain, with_anchor)
     np.testing.assert_array_equal(np.asarray(plain_losses), np.asarray(losses))
 
 
 def test_anchor_adds_its_penalty_to_the_actor_loss(trainer):
     weight = 7.0
-    anchored = DDPG(small_preset(**{"agent.anchor_weight": weight}), trainer.scenario)
     learner, batch, anchor = _anchor_case(trainer)
-    critic, plain = jax.jit(trainer.update)(learner, batch)
-    new, losses = jax.jit(anchored.update)(learner, batch, anchor)
+    update = jax.jit(trainer.update)
+    critic, plain = update(learner, batch)
+    new, losses = update(learner, batch, (anchor, jnp.float32(weight)))
     # The critic step does not depend on the anchor: the same critic, the same Q.
     assert leaves_equal(new.critic, critic.critic)
     apply = trainer.networks.actor_apply
@@ -403,7 +405,6 @@ def test_anchor_adds_its_penalty_to_the_actor_loss(trainer):
 
 def test_anchor_pulls_the_actor_towards_the_anchor(trainer):
     """Gradient steps on the penalty alone (a strong weight) bring pi towards pi_a."""
-    anchored = DDPG(small_preset(**{"agent.anchor_weight": 1e4}), trainer.scenario)
     learner, batch, anchor = _anchor_case(trainer)
     apply = trainer.networks.actor_apply
     observation = batch[:, OBSERVATION]
@@ -412,9 +413,9 @@ def test_anchor_pulls_the_actor_towards_the_anchor(trainer):
         return float(jnp.mean((apply(actor, observation) - apply(anchor, observation)) ** 2))
 
     before = gap(learner.actor)
-    update = jax.jit(anchored.update)  # one program for the 50 steps, not 50 eager ones
+    update = jax.jit(trainer.update)  # one program for the 50 steps, not 50 eager ones
     for _ in range(50):
-        learner, _ = update(learner, batch, anchor)
+        learner, _ = update(learner, batch, (anchor, jnp.float32(1e4)))
     assert gap(learner.actor) < 0.5 * before
 
 
@@ -424,6 +425,35 @@ def test_training_without_tracking_anchors_to_the_agent_it_started_from(trainer)
     start = agent(trainer.init_population([9, 9]).learner, 0)
     state = trainer.start_from(state, start.actor, start.critic)
     assert leaves_equal(agent(state.snapshots.best_actor, 1), start.actor)
+
+
+def test_one_program_trains_anchored_and_free_agents(trainer):
+    """The trust region's weight and where the noise starts are data: one program with the
+    trust region's term trains, side by side, an agent with weight 0 and noise from its mean as
+    the plain program does, and one within the trust region as if it trained alone."""
+    scenario = trainer.scenario
+    anchored_preset = small_preset(
+        **{"agent.anchor_weight": 50.0, "agent.noise.episode_start": "stationary"}
+    )
+    shared = DDPG(small_preset(), scenario, trust_region=True)
+    member = MemberSettings(jnp.array([0.0, 50.0]), jnp.array([False, True]))
+    mixed, _ = advance(shared, shared.init_population([0, 1], member=member))
+    plain, _ = advance(trainer, trainer.init_population([0, 1]))
+    for mine, other in zip(jax.tree.leaves(agent(mixed, 0)), jax.tree.leaves(agent(plain, 0))):
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(other), rtol=1e-5, atol=1e-6)
+    both = shared.init_population([0, 1], member=member_settings_of(anchored_preset.agent))
+    anchored, _ = advance(shared, both)
+    assert leaves_equal(agent(mixed, 1), agent(anchored, 1))
+    assert not leaves_equal(agent(mixed.learner, 1).actor, agent(plain.learner, 1).actor)
+    assert not leaves_equal(agent(mixed.noise, 1), agent(plain.noise, 1))
+    # the runs of an improve round (each continues an agent) share one trainer
+    from lyapunav.training.run import trainer_for
+    from lyapunav.training.starts import scenario_start
+
+    free_run = trainer_for(small_preset(), scenario, scenario_start, trust_region=True)
+    assert trainer_for(anchored_preset, scenario, scenario_start, True) is free_run
+    assert trainer_for(anchored_preset, scenario, scenario_start) is free_run
+    assert trainer_for(small_preset(), scenario, scenario_start) is not free_run
 
 
 # -- the direction encoding (inputs.action_encoding) -------------------------------------------

@@ -40,6 +40,9 @@ STATE_JSON = "state.json"
 #: The tensor names of the state's fields that the file names otherwise (the format's names for
 #: the start sampler's state and the weight snapshots).
 TENSOR_PREFIXES = {"starts": "focus", "snapshots": "tracking"}
+#: The tensors that a run sets from its run.json after restoring (the member settings): those of
+#: an earlier version's checkpoint, which has none, start as zeros.
+RESET_ON_RESTORE = "member/"
 
 
 def _tensor_name(path: tuple[Any, ...]) -> str:
@@ -65,6 +68,9 @@ def restore_state(tensors: dict[str, np.ndarray], template: TrainState, source: 
     """The inverse of :func:`state_tensors`, checked against a template of the expected shapes."""
     leaves = []
     for name, expected in _named(template):
+        if name not in tensors and name.startswith(RESET_ON_RESTORE):
+            leaves.append(jax.numpy.zeros(expected.shape, expected.dtype))  # set from run.json
+            continue
         if name not in tensors:
             raise CheckpointError(located(source, None, f"tensor '{name}' missing"))
         array = tensors[name]

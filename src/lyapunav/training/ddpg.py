@@ -68,7 +68,15 @@ from lyapunav.training.noise import OUNoise, episode_start_noise, ou_noise_step
 from lyapunav.training.optimizers import optimizer
 from lyapunav.training.population import stacked, tree_where
 from lyapunav.training.presets import Preset
-from lyapunav.training.record import Limits, Record, limits_of, moving_average, stop_reason
+from lyapunav.training.record import (
+    Limits,
+    MemberSettings,
+    Record,
+    limits_of,
+    member_settings_of,
+    moving_average,
+    stop_reason,
+)
 from lyapunav.training.replay import (
     ReplayBuffer,
     buffer_add,
@@ -103,6 +111,7 @@ class TrainState(NamedTuple):
     episode: Episode
     record: Record
     limits: Limits
+    member: MemberSettings  # the trust region's weight, where the noise starts (data)
     starts: Any  # the start sampler's state (lyapunav.training.starts)
     snapshots: Snapshots  # the weights kept for the host (lyapunav.training.snapshots)
     key: jnp.ndarray  # uint32 (2,), raw PRNG key data
@@ -151,8 +160,13 @@ class DDPG:
         preset: Preset,
         scenario: Scenario | str | None = None,
         starts: StartDraw = scenario_start,
+        trust_region: bool | None = None,
     ):
         self.preset = preset
+        #: whether the program has the trust region's term (default: ``agent.anchor_weight`` >
+        #: 0); its weight is data (:class:`~lyapunav.training.record.MemberSettings`), so agents
+        #: with and without it (weight 0) run one program
+        self.trust_region = preset.agent.anchor_weight > 0 if trust_region is None else trust_region
         self.scenario = Scenario.resolve(scenario)
         self.networks = preset_networks(preset, self.scenario)
         self.scaling = self.networks.scaling
@@ -204,12 +218,18 @@ class DDPG:
         return self.networks.init(jax.random.fold_in(key, TWIN_CRITIC_STREAM))[1]
 
     def init(
-        self, seed: jnp.ndarray, starts: Any = (), networks: tuple[Params, Params] | None = None
+        self,
+        seed: jnp.ndarray,
+        starts: Any = (),
+        networks: tuple[Params, Params] | None = None,
+        member: MemberSettings | None = None,
     ) -> TrainState:
         """A fresh agent for ``seed``: Glorot networks (``networks``, from
         :meth:`fresh_networks`, if given), targets equal to them, an empty buffer; its episodes
-        start where the start sampler draws them with the state ``starts``."""
+        start where the start sampler draws them with the state ``starts``; ``member``: its
+        settings that are data (default: the trainer's preset's)."""
         _, reset_key, key = jax.random.split(jax.random.key(seed), 3)
+        member = member_settings_of(self.preset.agent) if member is None else member
         actor, critic = self.fresh_networks(seed) if networks is None else networks
         learner = self.learner(actor, critic, self.fresh_twin_critic(jax.random.key(seed)))
         env_state, observation = self.env.reset_to(self.training_start(starts, reset_key))
@@ -221,7 +241,7 @@ class DDPG:
             best_actor=actor,
             best_critic=critic,
             buffer=empty_buffer(self.preset.agent.experience_buffer_length),
-            noise=self._first_noise(reset_key),
+            noise=self._first_noise(reset_key, member.stationary_noise_start),
             episode=Episode(env_state, observation, jnp.zeros(()), jnp.zeros((), bool)),
             record=Record(
                 total_steps=zero,
@@ -233,17 +253,18 @@ class DDPG:
                 stop_reason=stop_reason(zero, zero, jnp.asarray(False), limits),
             ),
             limits=limits,
+            member=member,
             starts=starts,
             snapshots=fresh_snapshots(actor, critic),
             key=jax.random.key_data(key),
         )
 
-    def _first_noise(self, key: jax.Array) -> OUNoise:
+    def _first_noise(self, key: jax.Array, stationary: jnp.ndarray) -> OUNoise:
         """The noise of the first episode: the preset's sigma, the value of an episode start."""
         spec, sample_time = self.preset.agent.noise, self.preset.agent.sample_time
         sigma = jnp.asarray(spec.variance, jnp.float32)
         mean = OUNoise(jnp.asarray(spec.mean, jnp.float32), sigma)
-        return OUNoise(episode_start_noise(mean, key, spec, sample_time), sigma)
+        return OUNoise(episode_start_noise(mean, key, spec, sample_time, stationary), sigma)
 
     def training_start(self, starts: Any, key: jax.Array) -> jnp.ndarray:
         """A new episode's start, drawn by the start sampler with its state ``starts``: over
@@ -266,12 +287,19 @@ class DDPG:
         """The preset's limits for one agent (Table 4)."""
         return limits_of(self.preset.training)
 
-    def init_population(self, seeds: Sequence[int], starts: Any = ()) -> TrainState:
+    def init_population(
+        self, seeds: Sequence[int], starts: Any = (), member: MemberSettings | None = None
+    ) -> TrainState:
         """Independent agents, one per seed, stacked along a leading axis; ``starts``: the start
-        sampler's state, the same for all."""
+        sampler's state, the same for all; ``member``: the settings that are data (default: the
+        preset's), the same for all or one per seed (a leading axis)."""
         seeds = jnp.asarray(np.asarray(seeds, np.uint32))
         networks = self._fresh_networks(seeds)
-        return self._init_population(seeds, stacked(starts, seeds.shape[0]), networks)
+        size = seeds.shape[0]
+        member = member_settings_of(self.preset.agent) if member is None else member
+        if jnp.ndim(member.anchor_weight) == 0:
+            member = stacked(member, size)
+        return self._init_population(seeds, stacked(starts, size), networks, member)
 
     def start_from(self, state: TrainState, actor: Params, critic: Params) -> TrainState:
         """The population continuing one trained agent: every member starts from ``actor`` and
@@ -354,7 +382,8 @@ class DDPG:
         """``agent.gradient_steps`` gradient steps where ``learn``, each on its own mini-batch
         (the first drawn with ``key`` itself); the losses are the last step's."""
         agent = self.preset.agent
-        anchor = state.snapshots.best_actor if agent.anchor_weight > 0 else None
+        anchor = (state.snapshots.best_actor, state.member.anchor_weight)
+        anchor = anchor if self.trust_region else None
         delay = agent.policy_delay
         losses = jnp.zeros(3)
         for index in range(agent.gradient_steps):
@@ -413,7 +442,9 @@ class DDPG:
             Episode(start_env, start_observation, jnp.zeros(()), jnp.zeros((), bool)),
             Episode(result.state, result.observation, episode_return, reached_goal),
         )
-        start_noise = episode_start_noise(noise, reset_key, agent.noise, agent.sample_time)
+        start_noise = episode_start_noise(
+            noise, reset_key, agent.noise, agent.sample_time, state.member.stationary_noise_start
+        )
         noise = noise._replace(value=jnp.where(done, start_noise, noise.value))
         new_state = TrainState(
             learner=learner,
@@ -424,6 +455,7 @@ class DDPG:
             episode=next_episode,
             record=record,
             limits=state.limits,
+            member=state.member,
             starts=state.starts,
             snapshots=take_snapshot(
                 state.snapshots, learner.actor, learner.critic, record, active & done

@@ -96,7 +96,7 @@ def train(
     _check_options(run.seeds, chunk_steps, checkpoint_every)
     check_memory(len(run.seeds), run.preset)
     _fresh_folder(run.run_dir)
-    run.begin(run.trainer.init_population(run.seeds, run.starts.state))
+    run.begin(run.init_population())
     return _start(run, tensorboard, progress)
 
 
@@ -146,7 +146,7 @@ def train_from(
     _check_options(run.seeds, chunk_steps, checkpoint_every)
     check_memory(len(run.seeds), run.preset)
     _fresh_folder(run.run_dir)
-    state = run.trainer.init_population(run.seeds, run.starts.state)
+    state = run.init_population()
     run.begin(run.trainer.start_from(state, agent.actor_params, agent.critic_params), True)
     return _start(run, tensorboard, progress)
 

@@ -44,12 +44,20 @@ def ou_stationary_std(spec: NoiseSpec, sigma: ArrayLike, sample_time: float) -> 
 
 
 def episode_start_noise(
-    noise: OUNoise, key: jax.Array, spec: NoiseSpec, sample_time: float
+    noise: OUNoise,
+    key: jax.Array,
+    spec: NoiseSpec,
+    sample_time: float,
+    stationary: ArrayLike | None = None,
 ) -> jax.Array:
     """The noise's value at an episode start (``noise.episode_start``): its mean, as in MATLAB,
-    or a draw from its stationary distribution at the current sigma."""
-    if spec.episode_start == "mean":
-        return jnp.full_like(noise.value, spec.mean)
+    or a draw from its stationary distribution at the current sigma. ``stationary`` (a boolean,
+    data): which of the two, in place of the spec's, so that agents of one compiled program can
+    differ in it."""
+    mean = jnp.full_like(noise.value, spec.mean)
+    if stationary is None and spec.episode_start == "mean":
+        return mean
     # folded, so that the reset key's own draw (the episode's start state) is not reused
     gaussian = jax.random.normal(jax.random.fold_in(key, 1), noise.value.shape, noise.value.dtype)
-    return spec.mean + ou_stationary_std(spec, noise.sigma, sample_time) * gaussian
+    drawn = spec.mean + ou_stationary_std(spec, noise.sigma, sample_time) * gaussian
+    return drawn if stationary is None else jnp.where(stationary, drawn, mean)

@@ -1,8 +1,10 @@
 """An agent's training record (Table 4): its counters, the score-averaging window, its limits
-and why it stopped.
+and why it stopped; and the preset settings that are data, not part of the compiled program.
 
 The limits are data in the training state, not compiled constants, so that a run can be resumed
-with higher limits and the agents of one population can have their own.
+with higher limits and the agents of one population can have their own. So are the trust
+region's weight and where each episode's noise starts (:class:`MemberSettings`): the anchored
+and the free agents of an ``improve`` round run one compiled program.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from lyapunav.training.presets import TrainingSpec
+from lyapunav.training.presets import AgentSpec, TrainingSpec
 
 #: Why an agent stopped training (``Record.stop_reason``); 0 while it trains.
 STOP_REASONS = {
@@ -58,6 +60,26 @@ def limits_of(training: TrainingSpec) -> Limits:
         jnp.asarray(training.max_episodes, jnp.int32),
         jnp.asarray(training.max_total_steps, jnp.int32),
         jnp.asarray(training.stop_training_value, jnp.float32),
+    )
+
+
+class MemberSettings(NamedTuple):
+    """Preset settings of one agent that are data in its training state (:data:`MEMBER_FIELDS`)."""
+
+    anchor_weight: jnp.ndarray  # float32, agent.anchor_weight (the trust region's weight)
+    stationary_noise_start: jnp.ndarray  # bool, agent.noise.episode_start == "stationary"
+
+
+#: The preset fields that :class:`MemberSettings` holds (with the limits, :data:`LIMIT_FIELDS`
+#: of :mod:`lyapunav.training.run`, not part of the compiled program).
+MEMBER_FIELDS = (("agent", "anchor_weight"), ("agent", "noise", "episode_start"))
+
+
+def member_settings_of(agent: AgentSpec) -> MemberSettings:
+    """One agent's :class:`MemberSettings` from a preset's agent options."""
+    return MemberSettings(
+        jnp.asarray(agent.anchor_weight, jnp.float32),
+        jnp.asarray(agent.noise.episode_start == "stationary"),
     )
 
 

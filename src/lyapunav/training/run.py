@@ -50,7 +50,13 @@ from lyapunav.training.hooks import ChunkHook, LogEntry
 from lyapunav.training.logs import ProgressLogs, host_logs
 from lyapunav.training.population import member
 from lyapunav.training.presets import Preset
-from lyapunav.training.record import STOP_REASONS, limits_of, stop_reason
+from lyapunav.training.record import (
+    MEMBER_FIELDS,
+    STOP_REASONS,
+    limits_of,
+    member_settings_of,
+    stop_reason,
+)
 from lyapunav.training.starts import StartDraw, StartSampler
 
 RUN_FORMAT = "lyapunav-run"
@@ -140,14 +146,24 @@ class TrainResult:
 ProgressCallback = Callable[[Progress], None]
 
 
-def trainer_for(preset: Preset, scenario: Scenario, starts: StartDraw) -> DDPG:
+def trainer_for(
+    preset: Preset, scenario: Scenario, starts: StartDraw, trust_region: bool = False
+) -> DDPG:
     """A trainer per configuration, kept, so that its compiled chunks are reused in a process.
 
-    Runs that differ only in their limits share one; the run sets its own limits in the state.
+    Runs that differ only in their limits and their member settings (:data:`MEMBER_FIELDS`: the
+    trust region's weight, where the noise starts) share one; the run sets its own in the state.
+    The program has the trust region's term when ``trust_region`` or the preset's weight is > 0.
     """
     program = preset.to_dict()
     for name in LIMIT_FIELDS:
         del program["training"][name]
+    for *parents, name in MEMBER_FIELDS:
+        table = program
+        for parent in parents:
+            table = table[parent]
+        del table[name]
+    program["trust_region"] = trust_region or preset.agent.anchor_weight > 0
     return _cached_trainer(
         json.dumps(program, sort_keys=True), json.dumps(scenario.to_dict()), starts
     )
@@ -156,7 +172,10 @@ def trainer_for(preset: Preset, scenario: Scenario, starts: StartDraw) -> DDPG:
 @functools.lru_cache(maxsize=8)
 def _cached_trainer(program_json: str, scenario_json: str, starts: StartDraw) -> DDPG:
     scenario = Scenario.from_dict(json.loads(scenario_json))
-    return DDPG(Preset.from_dict(json.loads(program_json)), scenario, starts)
+    program = json.loads(program_json)
+    trust_region = program.pop("trust_region")
+    preset = Preset.from_dict(program)  # the member settings' defaults: the state holds them
+    return DDPG(preset, scenario, starts, trust_region)
 
 
 # -- the run ------------------------------------------------------------------------------------
@@ -191,7 +210,10 @@ class TrainingRun:
         self.starts = StartSampler() if starts is None else starts
         self.hooks = tuple(hooks)
         self.origin = origin or {}
-        self.trainer = trainer_for(preset, scenario, self.starts.draw)
+        #: a run that continues an agent has the trust region's term, with its weight as data
+        #: (0 without one): the anchored and the free runs of an improve round share the program
+        continues = "initial_agent" in self.origin
+        self.trainer = trainer_for(preset, scenario, self.starts.draw, continues)
         self.state: TrainState | None = None
         self.chunks = 0
         self.elapsed = 0.0
@@ -228,6 +250,11 @@ class TrainingRun:
         return ProgressLogs(self.run_dir, self.seeds, tensorboard, columns, resume_steps, episodes)
 
     # -- state --------------------------------------------------------------------------------
+    def init_population(self) -> TrainState:
+        """Fresh agents for the run's seeds, with its start sampler and member settings."""
+        member = member_settings_of(self.preset.agent)
+        return self.trainer.init_population(self.seeds, self.starts.state, member)
+
     def begin(self, state: TrainState, continues_agent: bool = False) -> None:
         """Set a new run's state: the preset's limits, then what the hooks ask of it."""
         state = self.with_preset_limits(state)
@@ -236,15 +263,19 @@ class TrainingRun:
         self.state = state
 
     def with_preset_limits(self, state: TrainState) -> TrainState:
-        """The preset's limits (raised on resume): agents stopped by a limit may train again."""
+        """The preset's limits (raised on resume; agents stopped by a limit may train again) and
+        member settings."""
         limits = jax.vmap(lambda _: limits_of(self.preset.training))(state.record.episodes)
+        member = jax.vmap(lambda _: member_settings_of(self.preset.agent))(state.record.episodes)
         record = state.record
         limited = (record.stop_reason == 2) | (record.stop_reason == 3)
         fresh = jax.vmap(stop_reason)(
             record.episodes, record.total_steps, jax.numpy.zeros_like(limited), limits
         )
         reason = jax.numpy.where(limited, fresh, record.stop_reason)
-        return state._replace(record=record._replace(stop_reason=reason), limits=limits)
+        return state._replace(
+            record=record._replace(stop_reason=reason), limits=limits, member=member
+        )
 
     # -- checkpoints --------------------------------------------------------------------------
     def save_checkpoint(self) -> None:
@@ -262,9 +293,7 @@ class TrainingRun:
 
     def load_checkpoint(self) -> None:
         """Load the current checkpoint; it must exist, match its checksum and this run."""
-        template = jax.eval_shape(
-            lambda: self.trainer.init_population(self.seeds, self.starts.state)
-        )
+        template = jax.eval_shape(self.init_population)
         state, document, source = read_checkpoint(self.run_dir, template)
         self.state = self.with_preset_limits(state)
         self.chunks = int(document.get("chunks", 0))

@@ -36,6 +36,8 @@ from lyapunav.training.presets import AgentSpec
 from lyapunav.training.replay import ACTION, NEXT_OBSERVATION, OBSERVATION, REWARD, TERMINAL
 
 Params = Any
+#: The trust region's anchor: (the actor to stay near, the weight of the distance to it).
+Anchor = tuple[Params, jnp.ndarray | float]
 
 
 class Learner(NamedTuple):
@@ -117,22 +119,21 @@ class GradientStep:
         return optax.apply_updates(critic, step), state, value
 
     def fit_actor(
-        self, learner: Learner, critic: Params, batch: jnp.ndarray, anchor: Params | None
+        self, learner: Learner, critic: Params, batch: jnp.ndarray, anchor: Anchor | None
     ) -> tuple[Params, optax.OptState, jnp.ndarray, jnp.ndarray]:
-        """One optimizer step of the actor on -mean(Q1(s, pi(s))) (plus the trust region)."""
-        agent = self.agent
+        """One optimizer step of the actor on -mean(Q1(s, pi(s))), plus, with an ``anchor``
+        (its actor, its weight w), the trust region w mean(d(pi(s), pi_anchor(s))^2)."""
         actor_apply = self.networks.actor_apply
         observation = batch[:, OBSERVATION]
-        anchored = agent.anchor_weight > 0 and anchor is not None
-        anchor_action = actor_apply(anchor, observation) if anchored else None
+        anchor_action = None if anchor is None else actor_apply(anchor[0], observation)
 
         def loss(actor):
             action = actor_apply(actor, observation)
             q_value = jnp.mean(self.networks.critic_apply(critic, observation, action))
             total = -q_value
-            if anchored:
+            if anchor is not None:
                 gap = self.difference(action, anchor_action)
-                total = total + agent.anchor_weight * jnp.mean(gap**2)
+                total = total + anchor[1] * jnp.mean(gap**2)
             return total, q_value
 
         (value, q_value), gradient = jax.value_and_grad(loss, has_aux=True)(learner.actor)
@@ -143,7 +144,7 @@ class GradientStep:
         self,
         learner: Learner,
         batch: jnp.ndarray,
-        anchor: Params | None = None,
+        anchor: Anchor | None = None,
         key: jax.Array | None = None,
         update_actor: jnp.ndarray | bool = True,
     ) -> tuple[Learner, jnp.ndarray]:
