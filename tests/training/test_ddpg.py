@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -439,8 +440,8 @@ def test_one_program_trains_anchored_and_free_agents(trainer):
     member = MemberSettings(jnp.array([0.0, 50.0]), jnp.array([False, True]))
     mixed, _ = advance(shared, shared.init_population([0, 1], member=member))
     plain, _ = advance(trainer, trainer.init_population([0, 1]))
-    for mine, other in zip(jax.tree.leaves(agent(mixed, 0)), jax.tree.leaves(agent(plain, 0))):
-        np.testing.assert_allclose(np.asarray(mine), np.asarray(other), rtol=1e-5, atol=1e-6)
+    close = functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-6)
+    jax.tree.map(close, agent(mixed, 0), agent(plain, 0))
     both = shared.init_population([0, 1], member=member_settings_of(anchored_preset.agent))
     anchored, _ = advance(shared, both)
     assert leaves_equal(agent(mixed, 1), agent(anchored, 1))
