@@ -9,9 +9,9 @@ fix what the schedule would choose. The unguided reference is the same
 seed's run continued without guidance for the same number of environment steps as the guided
 agent used in all (initial + every retraining agent of every round that ran). Both are judged on
 the paper's grid (0.1 m, n = 200): the verdict, the violating area, the goal / exit / collision
-shares of the feasible starts, and the wall time. The preset is ``direction`` (``wide`` with the
-direction encoding of the steering, :mod:`lyapunav.networks`); ``--preset wide`` runs the paper's
-tanh x pi actor. Run, for example::
+shares of the feasible starts, and the wall time. The preset is the default (``td3``);
+``--preset wide`` runs the paper's tanh x pi actor. Each round's agents (anchored and free) train
+as one run, in one compiled program. Run, for example::
 
     python benchmarks/guided_training.py --seeds 0,1,2,3,4,5,6,7 --out guided
 

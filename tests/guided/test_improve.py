@@ -121,13 +121,28 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
             {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
         ]
         assert entry["runs"] == [run for run in runs if run["seeds"]]
-        run_of = {f"seed-{n}": run["name"] for run in entry["runs"] for n in run["seeds"]}
-        for run in entry["runs"]:  # each run trained with its own anchor weight and noise
-            preset = json.loads((folder / f"training-{run['name']}" / "run.json").read_text())
-            assert preset["preset"]["agent"]["anchor_weight"] == run["anchor_weight"]
-            assert preset["focus"]["capacity"] == capacity >= entry["focus_starts"]
-            episode_start = "mean" if run["name"] == "free" else ANCHORED_NOISE_START
-            assert preset["preset"]["agent"]["noise"] == {**noise, "episode_start": episode_start}
+        # one retraining run (one program) for the round's seeds, each with its own anchor
+        # weight and noise (run.json's members; the preset: the free seeds')
+        config = json.loads((folder / "training" / "run.json").read_text())
+        assert config["seeds"] == sorted(seeds)
+        assert config["preset"]["agent"]["anchor_weight"] == 0.0
+        assert config["preset"]["agent"]["noise"] == noise
+        assert config["focus"]["capacity"] == capacity >= entry["focus_starts"]
+        anchored = {
+            str(anchored_seed): {
+                "agent.anchor_weight": plan.anchor_weight,
+                "agent.noise.episode_start": ANCHORED_NOISE_START,
+            }
+            for anchored_seed in first
+        }
+        assert config.get("members", {}) == anchored
+        for run in entry["runs"]:  # each seed's agents record the preset it trained with
+            for run_seed in run["seeds"]:
+                trained = load_agent(folder / "training" / f"seed-{run_seed}" / "last")
+                preset = trained.metadata["preset"]["agent"]
+                assert preset["anchor_weight"] == run["anchor_weight"]
+                episode_start = "mean" if run["name"] == "free" else ANCHORED_NOISE_START
+                assert preset["noise"] == {**noise, "episode_start": episode_start}
         names = [candidate["name"] for candidate in entry["candidates"]]
         assert len(names) == len(set(names))
         for seed in seeds:  # every seed's last agent is a candidate
@@ -137,7 +152,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
             assert int(seed.removeprefix("seed-")) in seeds and kind in CANDIDATE_KINDS
             judged = folder / "candidates" / f"{seed}-{kind}"
             assert violating(judged) == candidate["violating"]
-            assert Path(candidate["path"]) == folder / f"training-{run_of[seed]}" / seed / kind
+            assert Path(candidate["path"]) == folder / "training" / seed / kind
             assert candidate["navigating"] == candidate["goal"] + candidate["exit"]
         # the round keeps the better of what it continued and its candidates (earlier on a tie)
         continued = best
@@ -299,10 +314,9 @@ def test_improve_judges_and_focuses_on_the_heading_sweep(start, tmp_path):
     points = focus_points(focused_on)
     assert entry["focus_starts"] == points.shape[0] > int(focus_mask(focused_on).sum())
     assert set(np.unique(points[:, 2]).tolist()) == {0.0, np.float32(math.pi)}
-    for run in entry["runs"]:
-        config = json.loads((out / "round-1" / f"training-{run['name']}" / "run.json").read_text())
-        assert config["focus"]["starts"] == points.shape[0]
-        assert config["tracking"]["headings"] == pytest.approx([0.0, math.pi])  # the sweep's
+    config = json.loads((out / "round-1" / "training" / "run.json").read_text())
+    assert config["focus"]["starts"] == points.shape[0]
+    assert config["tracking"]["headings"] == pytest.approx([0.0, math.pi])  # the sweep's
     # the navigation shares are over every feasible (position, heading) start
     best = document["best"]
     judged = load_analysis(out / "best" / "analysis")

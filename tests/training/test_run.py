@@ -367,3 +367,83 @@ def test_a_population_beyond_the_memory_is_refused_with_the_estimate():
     launch.check_memory(10, preset, memory=2**31)  # 0.4 GiB of buffers, 1.2 GiB held
     with pytest.raises(PresetError, match=r"--seeds: 20 agents .* about 2\.5 GiB \(0\.8 GiB"):
         launch.check_memory(20, preset, memory=2**31)
+
+
+# -- seeds of one run that differ in their member settings (run.json members) ----------------
+
+ANCHORED = {"agent.anchor_weight": 5.0, "agent.noise.episode_start": "stationary"}
+
+
+def continued(out, agent_dir, **options):
+    """Seeds 0 and 1 continue an agent in one run, seed 1 within a trust region of its own."""
+    options = {"seeds": 2, "chunk_steps": 100, "checkpoint_every": 0, **options}
+    return launch.train_from(agent_dir, out=out, members={1: ANCHORED}, **options)
+
+
+def test_seeds_of_one_run_train_with_their_own_member_settings(tmp_path, finished):
+    _, reference = finished
+    start = reference / "seed-0" / "last"
+    whole = continued(tmp_path / "whole", start, tensorboard=False)
+    config = json.loads((whole.run_dir / "run.json").read_text())
+    assert config["members"] == {"1": ANCHORED}
+    assert config["preset"]["agent"]["anchor_weight"] == 0.0
+    presets = [whole.load(seed).metadata["preset"]["agent"] for seed in (0, 1)]
+    assert [preset["anchor_weight"] for preset in presets] == [0.0, 5.0]
+    assert [preset["noise"]["episode_start"] for preset in presets] == ["mean", "stationary"]
+    # interrupted after two chunks and resumed: the same weights as the whole run
+    out, chunks = tmp_path / "interrupted", []
+
+    def interrupt_after_two_chunks(report):
+        chunks.append(report)
+        if len(chunks) == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(TrainingInterrupted):
+        continued(out, start, tensorboard=False, progress=interrupt_after_two_chunks)
+    launch.resume(out, tensorboard=False)
+    for seed in (0, 1):
+        ours, theirs = weights(out / f"seed-{seed}" / "last"), weights(whole.agent_dir(seed))
+        assert all(np.array_equal(ours[name], theirs[name]) for name in ours)
+
+
+@pytest.mark.parametrize(
+    ("members", "message"),
+    [
+        (
+            {1: {"agent.discount_factor": 0.9}},
+            "only agent.anchor_weight, agent.noise.episode_start",
+        ),
+        ({7: ANCHORED}, "seed 7 is not one of the run's seeds"),
+        ({1: {"agent.noise.episode_start": "never"}}, "episode_start"),
+    ],
+)
+def test_member_settings_other_than_the_data_fields_are_refused(
+    tmp_path, finished, members, message
+):
+    _, reference = finished
+    with pytest.raises(PresetError, match=message) as error:
+        launch.train_from(
+            reference / "seed-0" / "last", out=tmp_path / "x", seeds=2, members=members
+        )
+    assert "\n" not in str(error.value) and not (tmp_path / "x").exists()
+
+
+def test_a_checkpoint_without_member_settings_resumes_with_the_run_json_ones(tmp_path, finished):
+    """Checkpoints of earlier versions hold no member tensors: the run sets them from run.json."""
+    import hashlib
+
+    _, reference = finished
+    out = copy_run(reference, tmp_path / "old", "run.json", "checkpoint", "seed-0", "seed-1")
+    folder = checkpoint_folder(out)
+    tensors = safetensors.numpy.load_file(folder / "state.safetensors")
+    assert {name for name in tensors if name.startswith("member/")} == {
+        "member/anchor_weight", "member/stationary_noise_start"}  # fmt: skip
+    data = safetensors.numpy.save(
+        {name: array for name, array in tensors.items() if not name.startswith("member/")}
+    )
+    (folder / "state.safetensors").write_bytes(data)
+    document = json.loads((folder / "state.json").read_text())
+    document["tensors"]["sha256"] = hashlib.sha256(data).hexdigest()
+    (folder / "state.json").write_text(json.dumps(document))
+    result = launch.resume(out, overrides={"training.max_total_steps": 500}, tensorboard=False)
+    assert [agent.total_steps for agent in result.agents] == [500, 500]

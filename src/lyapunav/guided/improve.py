@@ -69,8 +69,8 @@ reaches the goal from 99.3% of the feasible starts (``agents/stable-direction``)
 The result folder::
 
     <out>/round-<r>/analysis/       the analysis the round focused on (of the agent it continued)
-    <out>/round-<r>/training-anchored/   the retraining run within the trust region
-    <out>/round-<r>/training-free/       the retraining run without (lyapunav.guided.runs)
+    <out>/round-<r>/training/       the round's retraining run, its anchored and free seeds
+                                    in one program (lyapunav.guided.runs; run.json members)
     <out>/round-<r>/candidates/<seed-k-kind>/    the candidates' analyses
     <out>/best/agent.*              the best agent, with the history in its metadata
     <out>/best/analysis/            its analysis on the judging grid
@@ -267,7 +267,10 @@ def improve(
     checked_judging(grid_step, horizon, start.scenario, judging.heading_count)
     _check_tracking(tracking, start.scenario)
     source = str(start.path / "agent.json") if start.path else "the agent"
-    _check_retraining(start, _retraining(horizon, steps, overrides, 1.0), source, schedule)
+    anchored = members_of([("anchored", 1.0, [0])], overrides)[0]  # the seeds within it
+    _check_retraining(
+        start, {**_retraining(horizon, steps, overrides), **anchored}, source, schedule
+    )
     say = log or (lambda message: None)
     best = judging.judge("start", start, out / "round-1" / "analysis")
     say(line(best))
@@ -298,24 +301,22 @@ def improve(
         extra = best.counterexamples if best.found_counterexamples else None
         focus_starts = int(focus_points(best.analysis, extra).shape[0])
         capacity = max(capacity, capacity_for(focus_starts))
-        runs = [
-            train_from(
-                best.agent,
-                out=folder / f"training-{kind}",
-                focus=best.analysis,
-                focus_share=focus_share,
-                focus_capacity=capacity,
-                focus_extra=extra,
-                overrides=_retraining(horizon, steps, overrides, weight),
-                seeds=run_seeds,
-                tracking=tracking,
-                tensorboard=False,
-                progress=progress,
-            )
-            for kind, weight, run_seeds in runs_plan
-        ]
+        retraining = train_from(
+            best.agent,
+            out=folder / "training",
+            focus=best.analysis,
+            focus_share=focus_share,
+            focus_capacity=capacity,
+            focus_extra=extra,
+            overrides=_retraining(horizon, steps, overrides),
+            seeds=[number for _, _, numbers in runs_plan for number in numbers],
+            tracking=tracking,
+            members=members_of(runs_plan, overrides),
+            tensorboard=False,
+            progress=progress,
+        )
         trained = time.perf_counter() - started
-        candidates = judging.candidates(runs, f"round-{round_number}", folder)
+        candidates = judging.candidates([retraining], f"round-{round_number}", folder)
         chosen = best
         for candidate in candidates:
             say(line(candidate))
@@ -365,16 +366,29 @@ def improve(
     return ImproveResult(out, best, history, elapsed, stop)
 
 
-def _retraining(
-    horizon: int, steps: int, overrides: dict[str, Any] | None, anchor_weight: float
-) -> dict[str, Any]:
-    """The preset overrides of one retraining run (:func:`retraining_overrides`, then the
-    user's, then the round's budget and trust region)."""
+def _retraining(horizon: int, steps: int, overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """The preset overrides of a round's retraining run (:func:`retraining_overrides`, then the
+    user's, then the round's budget), those of its free seeds."""
     return {
-        **retraining_overrides(horizon, steps, anchored=anchor_weight > 0),
+        **retraining_overrides(horizon, steps),
         **(overrides or {}),
         "training.max_total_steps": steps,
-        "agent.anchor_weight": anchor_weight,
+        "agent.anchor_weight": 0.0,
+    }
+
+
+def members_of(
+    runs_plan: list[tuple[str, float, list[int]]], overrides: dict[str, Any] | None = None
+) -> dict[int, dict[str, Any]]:
+    """The seeds of a round's retraining that train within the trust region, and how: its
+    weight, and the noise of each episode from :data:`ANCHORED_NOISE_START` (unless the user's
+    ``overrides`` say where); run.json's members."""
+    start = (overrides or {}).get("agent.noise.episode_start", ANCHORED_NOISE_START)
+    return {
+        number: {"agent.anchor_weight": weight, "agent.noise.episode_start": start}
+        for _, weight, numbers in runs_plan
+        if weight > 0
+        for number in numbers
     }
 
 

@@ -13,7 +13,7 @@ and the tracking's ``best-stable`` one (:data:`AGENT_KINDS`); run.json records t
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +96,7 @@ def train_from(
     chunk_steps: int = DEFAULT_CHUNK_STEPS,
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
     tracking: TrackingSpec | None = None,
+    members: Mapping[int, Mapping[str, Any]] | None = None,
     tensorboard: bool = True,
     progress: ProgressCallback | None = None,
 ) -> TrainResult:
@@ -110,7 +111,8 @@ def train_from(
     with the same room share one compiled trainer); ``focus_extra``: further focus starts
     (count, 3) = (x, y, theta), such as the counterexamples of a search, each in a cell of the
     analysis' grid step. The agent's own stability is tracked at
-    episode 0, so ``best-stable`` is never worse than the agent.
+    episode 0, so ``best-stable`` is never worse than the agent. ``members``: per seed, the
+    settings in which its agent differs (:func:`lyapunav.training.launch.train_from`).
     """
     agent = agent if isinstance(agent, Agent) else load_agent(agent)
     starts, origin = StartSampler(), {}
@@ -140,6 +142,7 @@ def train_from(
         starts=starts,
         hooks=[StabilityTracking(tracking)],
         origin=origin,
+        members=members,
         tensorboard=tensorboard,
         progress=progress,
     )

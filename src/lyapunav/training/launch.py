@@ -16,7 +16,7 @@ import contextlib
 import os
 import shutil
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +113,7 @@ def train_from(
     starts: StartSampler | None = None,
     hooks: Sequence[ChunkHook] = (),
     origin: dict[str, Any] | None = None,
+    members: Mapping[int, Mapping[str, Any]] | None = None,
     tensorboard: bool = True,
     progress: ProgressCallback | None = None,
 ) -> TrainResult:
@@ -121,7 +122,9 @@ def train_from(
     Every seed's agent starts from the agent's actor and critic (targets equal to them, fresh Adam
     states, an empty replay buffer, the preset's initial noise). run.json and the saved agents
     record the agent (``initial_agent``), then the entries of ``origin`` (what the caller
-    derived the start sampler from, say).
+    derived the start sampler from, say). ``members``: per seed, overrides of the fields that
+    may differ between the seeds of one program (:data:`~lyapunav.training.run.MEMBER_KEYS`:
+    the trust region's weight, where the noise starts), recorded in run.json.
     """
     agent = agent if isinstance(agent, Agent) else load_agent(agent)
     source = agent.path / "agent.json" if agent.path else "--from"
@@ -141,6 +144,7 @@ def train_from(
         starts,
         hooks,
         {"initial_agent": _agent_origin(agent), **(origin or {})},
+        members,
     )
     check_networks_fit(agent, resolved, source)
     _check_options(run.seeds, chunk_steps, checkpoint_every)
@@ -210,6 +214,7 @@ def open_run(
         scenario = Scenario.from_dict(config["scenario"], source=f"{run_dir / RUN_FILE}: scenario")
         seeds, chunk_steps = config["seeds"], int(config["chunk_steps"])
         checkpoint_every = int(config["checkpoint_every"])
+        members = {int(seed): dict(given) for seed, given in config.get("members", {}).items()}
         starts, hooks = setup(config)
         settings = {key for hook in hooks for key in hook.settings()}
         origin = {
@@ -227,7 +232,16 @@ def open_run(
     if overrides:
         preset = preset.with_overrides(overrides)
     return TrainingRun(
-        run_dir, preset, scenario, seeds, chunk_steps, checkpoint_every, starts, hooks, origin
+        run_dir,
+        preset,
+        scenario,
+        seeds,
+        chunk_steps,
+        checkpoint_every,
+        starts,
+        hooks,
+        origin,
+        members,
     )
 
 
@@ -267,7 +281,7 @@ def restart(
     if "initial_agent" not in run.origin:
         return train(scenario=run.scenario, **options)
     origin = {key: value for key, value in run.origin.items() if key != "initial_agent"}
-    return train_from(initial_agent(run), origin=origin, **options)
+    return train_from(initial_agent(run), origin=origin, members=run.members, **options)
 
 
 def physical_memory() -> int | None:

@@ -42,6 +42,7 @@ import jax
 import numpy as np
 
 from lyapunav.agent import Agent, load_agent, package_versions, save_agent
+from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, to_json
 from lyapunav.scenario import Scenario
 from lyapunav.training.checkpoints import FORMAT_VERSION, read_checkpoint, write_checkpoint
@@ -53,6 +54,7 @@ from lyapunav.training.presets import Preset
 from lyapunav.training.record import (
     MEMBER_FIELDS,
     STOP_REASONS,
+    MemberSettings,
     limits_of,
     member_settings_of,
     stop_reason,
@@ -71,6 +73,7 @@ RUN_ENTRIES = (
     "seeds",
     "chunk_steps",
     "checkpoint_every",
+    "members",
     "versions",
 )
 #: The agents the trainer saves per seed: at the end, at the best moving average.
@@ -80,6 +83,29 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Preset fields that are data in the state (:class:`lyapunav.training.record.Limits`), not part
 #: of the compiled program.
 LIMIT_FIELDS = ("max_episodes", "max_total_steps", "stop_training_value")
+#: The preset fields that may differ between the seeds of one run (run.json's ``members``):
+#: those held as data (:class:`~lyapunav.training.record.MemberSettings`).
+MEMBER_KEYS = tuple(".".join(path) for path in MEMBER_FIELDS)
+
+
+def member_presets(
+    preset: Preset, seeds: Sequence[int], members: Mapping[int, Mapping[str, Any]]
+) -> dict[int, Preset]:
+    """Each seed's preset: ``preset`` with that seed's entry of ``members`` (overrides of
+    :data:`MEMBER_KEYS` only) applied."""
+    presets = {}
+    for seed in members:
+        if seed not in seeds:
+            problem = f"seed {seed} is not one of the run's seeds {list(seeds)}"
+            raise PresetError(located("members", None, problem))
+        for key in members[seed]:
+            if key not in MEMBER_KEYS:
+                problem = f"only {', '.join(MEMBER_KEYS)} may differ between seeds"
+                raise PresetError(located(f"members: seed {seed}", key, problem))
+    for seed in seeds:
+        given = members.get(seed)
+        presets[seed] = preset.with_overrides(dict(given)) if given else preset
+    return presets
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -200,9 +226,12 @@ class TrainingRun:
         starts: StartSampler | None = None,
         hooks: Sequence[ChunkHook] = (),
         origin: dict[str, Any] | None = None,
+        members: Mapping[int, Mapping[str, Any]] | None = None,
     ):
         self.run_dir = run_dir
         self.preset = preset
+        #: per seed, the overrides of :data:`MEMBER_KEYS` that its agent trains with
+        self.members = {int(seed): dict(given) for seed, given in (members or {}).items()}
         self.scenario = scenario
         self.seeds = [int(seed) for seed in seeds]
         self.chunk_steps = int(chunk_steps)
@@ -210,9 +239,12 @@ class TrainingRun:
         self.starts = StartSampler() if starts is None else starts
         self.hooks = tuple(hooks)
         self.origin = origin or {}
+        self.presets = member_presets(preset, self.seeds, self.members)
         #: a run that continues an agent has the trust region's term, with its weight as data
-        #: (0 without one): the anchored and the free runs of an improve round share the program
-        continues = "initial_agent" in self.origin
+        #: (0 without one): the anchored and the free agents of an improve round share one
+        #: program, and one run
+        anchored = any(one.agent.anchor_weight > 0 for one in self.presets.values())
+        continues = "initial_agent" in self.origin or anchored
         self.trainer = trainer_for(preset, scenario, self.starts.draw, continues)
         self.state: TrainState | None = None
         self.chunks = 0
@@ -230,6 +262,11 @@ class TrainingRun:
             "seeds": self.seeds,
             "chunk_steps": self.chunk_steps,
             "checkpoint_every": self.checkpoint_every,
+            **(
+                {"members": {str(seed): self.members[seed] for seed in self.members}}
+                if self.members
+                else {}
+            ),
             **settings,
             **self.origin,
             "versions": package_versions(),
@@ -252,8 +289,12 @@ class TrainingRun:
     # -- state --------------------------------------------------------------------------------
     def init_population(self) -> TrainState:
         """Fresh agents for the run's seeds, with its start sampler and member settings."""
-        member = member_settings_of(self.preset.agent)
-        return self.trainer.init_population(self.seeds, self.starts.state, member)
+        return self.trainer.init_population(self.seeds, self.starts.state, self.member_settings())
+
+    def member_settings(self) -> MemberSettings:
+        """Each seed's :class:`~lyapunav.training.record.MemberSettings`, stacked."""
+        settings = [member_settings_of(self.presets[seed].agent) for seed in self.seeds]
+        return jax.tree_util.tree_map(lambda *leaves: jax.numpy.stack(leaves), *settings)
 
     def begin(self, state: TrainState, continues_agent: bool = False) -> None:
         """Set a new run's state: the preset's limits, then what the hooks ask of it."""
@@ -266,7 +307,7 @@ class TrainingRun:
         """The preset's limits (raised on resume; agents stopped by a limit may train again) and
         member settings."""
         limits = jax.vmap(lambda _: limits_of(self.preset.training))(state.record.episodes)
-        member = jax.vmap(lambda _: member_settings_of(self.preset.agent))(state.record.episodes)
+        settings = self.member_settings()
         record = state.record
         limited = (record.stop_reason == 2) | (record.stop_reason == 3)
         fresh = jax.vmap(stop_reason)(
@@ -274,7 +315,7 @@ class TrainingRun:
         )
         reason = jax.numpy.where(limited, fresh, record.stop_reason)
         return state._replace(
-            record=record._replace(stop_reason=reason), limits=limits, member=member
+            record=record._replace(stop_reason=reason), limits=limits, member=settings
         )
 
     # -- checkpoints --------------------------------------------------------------------------
@@ -322,7 +363,7 @@ class TrainingRun:
         return {
             "scenario": self.scenario,
             "networks": self.trainer.networks,
-            "preset": self.preset.to_dict(),
+            "preset": self.presets[seed].to_dict(),
             "seed": seed,
             "episodes": int(record.episodes[index]),
             "steps": int(record.total_steps[index]),
