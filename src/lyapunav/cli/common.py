@@ -17,6 +17,10 @@ from rich.progress import BarColumn, Progress, TextColumn
 from lyapunav.errors import AnalysisError
 from lyapunav.policies import CompiledPolicy, load_policy
 from lyapunav.scenario import Scenario
+from lyapunav.training.presets import SHIPPED
+
+#: The help of the --preset options: the shipped presets by name, or a file.
+PRESET_HELP = ", ".join(f"'{name}'" for name in SHIPPED) + " or a preset TOML file."
 
 #: The console of progress displays and messages: stderr, so that stdout carries only results.
 console = Console(stderr=True)

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from lyapunav.cli.common import ConventionsOption, Display, QuietOption
+from lyapunav.cli.common import PRESET_HELP, ConventionsOption, Display, QuietOption
 from lyapunav.cli.compare import comparison_table
 from lyapunav.report.study import compare_agents, load_agents
 from lyapunav.reproduce import reproduce
@@ -33,9 +33,7 @@ def reproduce_command(
     quick: Annotated[
         bool, typer.Option("--quick", help="Cap training so that the run takes minutes.")
     ] = False,
-    preset: Annotated[
-        str, typer.Option(help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file.")
-    ] = "tuned",
+    preset: Annotated[str, typer.Option(help=PRESET_HELP)] = "tuned",
     seeds: Annotated[str, typer.Option(help="The seeds of the agents, A,B.")] = "0,1",
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Study folder (must not exist or be empty).")

@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.cli.common import Display, QuietOption, console
+from lyapunav.cli.common import PRESET_HELP, Display, QuietOption, console
 from lyapunav.errors import PresetError, located
 from lyapunav.guided import runs
 from lyapunav.guided.tracking import TrackingSpec, best_stable
@@ -128,7 +128,7 @@ def train(
         typer.Option(
             "--preset",
             "-p",
-            help="'tuned', 'wide', 'direction', 'paper' or a preset TOML file.",
+            help=PRESET_HELP,
             show_default=f"{DEFAULT_PRESET}; with --from, the agent's own",
         ),
     ] = None,
