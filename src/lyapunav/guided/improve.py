@@ -16,7 +16,9 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    starts that do not navigate, at their headings, and the counterexamples found),
    for ``steps`` agent steps per seed, as many seeds as the schedule plans: a share of them
    (rounded up) within a trust region around the best-stable agent (``agent.anchor_weight``),
-   the others freely; every seed's stability is tracked every 5 episodes on the judging grid
+   the others freely, all in one run and one compiled program (the trust region's weight and
+   the noise's episode start are data per seed: run.json's ``members``); every seed's stability
+   is tracked every 5 episodes on the judging grid
    itself (:data:`TRACK_EVERY`; with a sweep of K headings, at those headings, every 5 K / 2
    episodes: a snapshot then costs K analyses);
 4. judges each seed's ``best-stable`` and ``last`` agent and keeps the best agent seen so far in
