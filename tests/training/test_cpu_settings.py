@@ -52,3 +52,64 @@ def test_a_user_setting_wins(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
     assert not xla.use_fast_cpu_settings()
     assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=true"
+
+
+# -- --device: the platform, chosen before JAX's first computation ---------------------------
+
+
+@pytest.fixture
+def _platform_kept(monkeypatch):
+    """select_device sets JAX_PLATFORMS and JAX's config: both as they were afterwards."""
+    import jax
+
+    monkeypatch.setenv("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", ""))
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    before = jax.config.jax_platforms
+    yield
+    jax.config.update("jax_platforms", before)
+
+
+def _has_cuda() -> bool:
+    import jax
+
+    try:
+        return bool(jax.devices("cuda"))
+    except RuntimeError:
+        return False
+
+
+@pytest.mark.usefixtures("_platform_kept")
+def test_device_cpu_selects_the_cpu_and_its_flags():
+    xla.select_device("cpu")
+    assert os.environ["JAX_PLATFORMS"] == "cpu"
+    assert xla.use_fast_cpu_settings()
+    xla.select_device(None)  # what JAX finds: nothing changed
+    assert os.environ["JAX_PLATFORMS"] == "cpu"
+
+
+@pytest.mark.usefixtures("_platform_kept")
+def test_device_gpu_sets_nothing_cpu_specific(monkeypatch):
+    import jax
+
+    monkeypatch.setattr(jax, "devices", lambda platform=None: ["a GPU"])  # as if JAX found one
+    xla.select_device("gpu")
+    assert os.environ["JAX_PLATFORMS"] == "cuda"
+    assert not xla.use_fast_cpu_settings() and "XLA_FLAGS" not in os.environ
+
+
+@pytest.mark.skipif(_has_cuda(), reason="this machine has a GPU")
+@pytest.mark.usefixtures("_platform_kept")
+def test_device_gpu_without_one_is_one_line_naming_the_option(tmp_path, capsys):
+    from lyapunav.cli import main
+    from lyapunav.errors import PresetError
+
+    with pytest.raises(PresetError, match=r"^--device: gpu: JAX finds no cuda device"):
+        xla.select_device("gpu")
+    with pytest.raises(PresetError, match=r"^--device: 'tpu' is not one of cpu, gpu$"):
+        xla.select_device("tpu")
+    out = tmp_path / "analysis"
+    for command in (["analyze", "steer-to-target"], ["train", "--steps", "10"]):
+        assert main([*command, "--device", "gpu", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--device: gpu" in err[0] and "lyapunav[cuda]" in err[0]
+        assert not out.exists()

@@ -20,6 +20,7 @@ from lyapunav.analysis.store import is_analysis_folder
 from lyapunav.cli.common import (
     AgentArgument,
     ConventionsOption,
+    DeviceOption,
     ScenarioOption,
     option_error,
     policy_and_scenario,
@@ -33,6 +34,7 @@ from lyapunav.plots import (
     trajectory_values_figure,
     write_analysis_figures,
 )
+from lyapunav.training.xla import select_device
 from lyapunav.trajectories import Trajectories, checked_steps, simulate, trajectory_starts
 
 console = Console()
@@ -288,8 +290,10 @@ def analyze_command(
         typer.Option(help="Rollouts for a counterexample search seeded from the grid."),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the random starts and the search.")] = 0,
+    device: DeviceOption = None,
 ) -> None:
     """The Lyapunov analysis (Sec. 2.3, Eq. 19); see ANALYZE_HELP."""
+    select_device(device)
 
     suffix = f".{figure_format.lower().lstrip('.')}"
     if suffix not in FIGURE_FORMATS:
@@ -368,8 +372,10 @@ def simulate_command(
         typer.Option(help="Also draw reward and L along the trajectories (Figure 8) here."),
     ] = None,
     scenario: ScenarioOption = None,
+    device: DeviceOption = None,
 ) -> None:
     """Closed-loop trajectories from given starts; see SIMULATE_HELP."""
+    select_device(device)
 
     if not start:
         raise option_error("--start", "give at least one start X,Y,THETA")

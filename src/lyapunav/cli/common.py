@@ -50,6 +50,15 @@ ConventionsOption = Annotated[
     ),
 ]
 
+DeviceOption = Annotated[
+    str | None,
+    typer.Option(
+        "--device",
+        help="cpu or gpu (default: what JAX finds, a GPU first; gpu needs pip install "
+        "'lyapunav[cuda]').",
+    ),
+]
+
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 
 

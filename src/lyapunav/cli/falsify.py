@@ -16,6 +16,7 @@ from lyapunav.cli.analyze import analysis_options, counterexample_table
 from lyapunav.cli.common import (
     AgentArgument,
     ConventionsOption,
+    DeviceOption,
     ScenarioOption,
     option_error,
     policy_and_scenario,
@@ -23,6 +24,7 @@ from lyapunav.cli.common import (
 from lyapunav.files import atomic_write, to_json
 from lyapunav.plots import save_figure
 from lyapunav.plots.trajectories import trajectories_figure
+from lyapunav.training.xla import select_device
 
 console = Console()
 
@@ -52,8 +54,10 @@ def falsify_command(
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Folder for falsify.json and figures.")
     ] = None,
+    device: DeviceOption = None,
 ) -> None:
     """Search (x, y, theta) for starts with L > 0 and Delta_n L >= 0 that a grid can miss."""
+    select_device(device)
 
     if out is not None and out.exists() and not out.is_dir():
         raise option_error("--out", f"{out} exists and is not a folder")

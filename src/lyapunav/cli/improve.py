@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from lyapunav.analysis.headings import parse_headings
-from lyapunav.cli.common import ConventionsOption, Display, QuietOption
+from lyapunav.cli.common import ConventionsOption, DeviceOption, Display, QuietOption
 from lyapunav.guided.focus import DEFAULT_SHARE
 from lyapunav.guided.improve import (
     DEFAULT_GOAL_SHARE,
@@ -24,7 +24,7 @@ from lyapunav.guided.improve import (
 from lyapunav.guided.schedule import DEFAULT_PATIENCE
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.training.presets import parse_override
-from lyapunav.training.xla import use_fast_cpu_settings
+from lyapunav.training.xla import select_device, use_fast_cpu_settings
 
 console = Console(stderr=True)
 
@@ -110,6 +110,7 @@ def improve_command(
         list[str] | None,
         typer.Option("--set", help="Override a preset field of the retraining: --set k=v."),
     ] = None,
+    device: DeviceOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Analyze AGENT, retrain it where it is not stable or does not navigate, keep the best; repeat.
@@ -121,6 +122,7 @@ def improve_command(
     after --rounds rounds. The best agent is OUT/best.
     """
 
+    select_device(device)  # before JAX's first computation
     use_fast_cpu_settings()
 
     overrides = dict(parse_override(text) for text in settings or [])

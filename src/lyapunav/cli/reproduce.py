@@ -8,11 +8,11 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from lyapunav.cli.common import PRESET_HELP, ConventionsOption, Display, QuietOption
+from lyapunav.cli.common import PRESET_HELP, ConventionsOption, DeviceOption, Display, QuietOption
 from lyapunav.cli.compare import comparison_table
 from lyapunav.report.study import compare_agents, load_agents
 from lyapunav.reproduce import reproduce
-from lyapunav.training.xla import use_fast_cpu_settings
+from lyapunav.training.xla import select_device, use_fast_cpu_settings
 
 console = Console(stderr=True)
 
@@ -45,11 +45,13 @@ def reproduce_command(
     grid_step: Annotated[float, typer.Option(help="Grid of the analysis, m.")] = 0.1,
     horizon: Annotated[int, typer.Option(help="n of Eq. 19.")] = 200,
     conventions: ConventionsOption = "strict",
+    device: DeviceOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Train two agents on the paper's map, simulate, analyze, compare and write the report."""
     chosen_seeds = _seeds(seeds)
 
+    select_device(device)  # before JAX's first computation
     use_fast_cpu_settings()
 
     with Display(quiet) as display:

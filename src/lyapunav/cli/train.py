@@ -11,14 +11,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lyapunav.cli.common import PRESET_HELP, Display, QuietOption, console
+from lyapunav.cli.common import PRESET_HELP, DeviceOption, Display, QuietOption, console
 from lyapunav.errors import PresetError, located
 from lyapunav.guided import runs
 from lyapunav.guided.tracking import TrackingSpec, best_stable
 from lyapunav.training.launch import RESUMABLE_FIELDS
 from lyapunav.training.presets import DEFAULT_PRESET, Preset, PresetWarning, parse_override
 from lyapunav.training.run import TrainingInterrupted
-from lyapunav.training.xla import use_fast_cpu_settings
+from lyapunav.training.xla import select_device, use_fast_cpu_settings
 
 
 def _summary(result) -> Table:
@@ -198,6 +198,7 @@ def train(
     tensorboard: Annotated[
         bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard events.")
     ] = True,
+    device: DeviceOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Train DDPG agents as in the paper (Tables 1-4), one per seed, in one compiled program.
@@ -209,7 +210,8 @@ def train(
     --focus ANALYSIS retrains an agent where an analysis found it unstable or colliding.
     """
 
-    use_fast_cpu_settings()  # before JAX's first computation
+    select_device(device)  # before JAX's first computation
+    use_fast_cpu_settings()
 
     limits = {
         "--max-episodes": max_episodes,

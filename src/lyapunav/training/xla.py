@@ -68,3 +68,35 @@ def known_xla_flags(flags: Sequence[str]) -> list[str]:
         ):
             found |= {name for name in names.values() if name not in found and data.find(name) >= 0}
     return [flag for flag, name in names.items() if name in found]
+
+
+#: ``--device`` choices and the JAX platform each selects (``gpu``: JAX's CUDA wheels, the
+#: ``cuda`` extra; JAX's own "gpu" alias would also require ROCm's and oneAPI's plugins).
+DEVICES = {"cpu": "cpu", "gpu": "cuda"}
+
+
+def select_device(device: str | None) -> None:
+    """Compute on ``device`` (``cpu`` or ``gpu``; None: what JAX finds, a GPU first), set before
+    JAX's first computation (and before :func:`use_fast_cpu_settings`, which then sets nothing
+    on the GPU path). Raises :class:`~lyapunav.errors.PresetError` naming ``--device`` for an
+    unknown device, or for ``gpu`` where JAX finds none."""
+    from lyapunav.errors import PresetError, located
+
+    if device is None:
+        return
+    if device not in DEVICES:
+        problem = f"'{device}' is not one of {', '.join(DEVICES)}"
+        raise PresetError(located("--device", None, problem))
+    platform = DEVICES[device]
+    os.environ["JAX_PLATFORMS"] = platform
+    import jax
+
+    jax.config.update("jax_platforms", platform)
+    try:
+        jax.devices(platform)
+    except RuntimeError:
+        problem = (
+            f"{device}: JAX finds no {platform} device here (a GPU needs an NVIDIA driver and "
+            "pip install 'lyapunav[cuda]')"
+        )
+        raise PresetError(located("--device", None, problem)) from None
