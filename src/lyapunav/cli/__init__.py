@@ -11,7 +11,17 @@ import sys
 import typer
 from typer import exceptions as typer_exceptions
 
-from lyapunav.cli import analyze, compare, export, falsify, improve, reproduce, scenario, train
+from lyapunav.cli import (
+    analyze,
+    compare,
+    export,
+    falsify,
+    improve,
+    reproduce,
+    scenario,
+    sweep,
+    train,
+)
 from lyapunav.errors import LyapunavError
 from lyapunav.files import os_problem
 from lyapunav.version import __version__
@@ -45,7 +55,7 @@ def _root(
 
 def _register_commands() -> None:
     """Each command module of this package adds its commands to the app."""
-    for module in (analyze, compare, export, falsify, improve, reproduce, scenario, train):
+    for module in (analyze, compare, export, falsify, improve, reproduce, scenario, sweep, train):
         module.register(app)
 
 
