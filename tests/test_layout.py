@@ -18,7 +18,7 @@ SOURCE = Path(__file__).resolve().parents[1] / "src" / PACKAGE
 #: Third-party packages that may be missing or are heavy and needed by one feature only; a function
 #: may import these where it needs them, so that the rest of the package works without them.
 OPTIONAL_DEPENDENCIES = frozenset(
-    {"tensorboardX", "playwright", "stable_baselines3", "torch", "onnx", "onnxruntime"}
+    {"tensorboardX", "playwright", "stable_baselines3", "torch", "onnx", "onnxruntime", "ray"}
 )
 
 
@@ -277,6 +277,7 @@ LAYERS = (
     ("training", ("lyapunav.training",)),
     ("analysis", ("lyapunav.analysis",)),
     ("guided", ("lyapunav.guided",)),
+    ("sweeps", ("lyapunav.sweeps",)),
     ("plots", ("lyapunav.plots",)),
     ("report", ("lyapunav.report",)),
     ("reproduce", ("lyapunav.reproduce",)),

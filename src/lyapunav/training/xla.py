@@ -11,6 +11,10 @@ import pkgutil
 from collections.abc import Sequence
 from pathlib import Path
 
+import jax
+
+from lyapunav.errors import PresetError, located
+
 #: XLA:CPU settings for these tiny networks: one thread per operation and XLA's own dot emitter
 #: run a training step about 25% faster than Eigen's thread pool and the YNNPACK fusions
 #: (measured on 2 cores, benchmarks/train_throughput.py). Results differ in the last bits.
@@ -80,8 +84,6 @@ def select_device(device: str | None) -> None:
     JAX's first computation (and before :func:`use_fast_cpu_settings`, which then sets nothing
     on the GPU path). Raises :class:`~lyapunav.errors.PresetError` naming ``--device`` for an
     unknown device, or for ``gpu`` where JAX finds none."""
-    from lyapunav.errors import PresetError, located
-
     if device is None:
         return
     if device not in DEVICES:
@@ -89,8 +91,6 @@ def select_device(device: str | None) -> None:
         raise PresetError(located("--device", None, problem))
     platform = DEVICES[device]
     os.environ["JAX_PLATFORMS"] = platform
-    import jax
-
     jax.config.update("jax_platforms", platform)
     try:
         jax.devices(platform)
