@@ -17,10 +17,17 @@ from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import LyapunavError, PresetError
 from lyapunav.guided.focus import capacity_for, focus_mask, focus_points
-from lyapunav.guided.improve import ANCHORED_NOISE_START, improve, retraining_runs
+from lyapunav.guided.improve import (
+    ANCHORED_NOISE_START,
+    ONE_CRITIC,
+    improve,
+    retraining_overrides,
+    retraining_runs,
+)
 from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
 from lyapunav.guided.schedule import Schedule
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
+from lyapunav.training.presets import Preset
 
 #: The module's fixtures are expensive: its tests run on one worker (conftest.py).
 pytestmark = pytest.mark.shared_setup(cost=110, group="undertrained")
@@ -126,6 +133,10 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         config = json.loads((folder / "training" / "run.json").read_text())
         assert config["seeds"] == sorted(seeds)
         assert config["preset"]["agent"]["anchor_weight"] == 0.0
+        agent_options = config["preset"]["agent"]  # DDPG's update, with the agent's one critic
+        assert {name: agent_options[name] for name in ("twin_critics", "target_policy_noise",
+                "policy_delay")} == {"twin_critics": False, "target_policy_noise": 0.0,
+                                     "policy_delay": 1}  # fmt: skip
         assert config["preset"]["agent"]["noise"] == noise
         assert config["focus"]["capacity"] == capacity >= entry["focus_starts"]
         anchored = {
@@ -285,6 +296,15 @@ def test_cli_improve_refuses_a_bad_trust_region(start, tmp_path, capsys, extra, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("lyapunav: error: ") and named in err[0]
     assert not out.exists()
+
+
+def test_a_retraining_updates_with_one_critic_whatever_the_preset():
+    """An agent keeps one critic: a TD3 agent's retraining would start its second critic afresh."""
+    overrides = retraining_overrides(200, 50_000)
+    expected = {"agent.twin_critics": False, "agent.target_policy_noise": 0.0}
+    assert {key: overrides[key] for key in ONE_CRITIC} == {**expected, "agent.policy_delay": 1}
+    td3 = Preset.shipped("td3")
+    assert td3.agent.twin_critics and not td3.with_overrides(overrides).agent.twin_critics
 
 
 def test_a_share_of_each_rounds_seeds_retrains_within_the_trust_region():

@@ -38,6 +38,13 @@ transitions. Both are overrides of the agent's preset, and ``overrides`` can set
 From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%), one round of
 2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
 with 1,000-step episodes.
+The retraining updates as DDPG does, with one critic (:data:`ONE_CRITIC`), whatever the
+agent's preset: an agent keeps one critic, so a TD3 agent's second critic starts afresh, and
+the target, the smaller of the two, is then an untrained critic's. From ``td3`` agents (seeds 0
+and 1 of ``benchmarks/guided_training.py``: 150,000 steps, 530 and 872 violating starts), the
+schedule's coarse rounds with TD3's update reached 365 and 764 after one round and 342 and 704
+after four, its free seeds falling to about 50% goal; with DDPG's, 180 and 464 after one round,
+96 and 188 after two and three.
 
 **Decisions (fine-tuning a good agent, measured on the paper's map).** From an agent with
 133 violating starts (goal 98.8%), free retraining makes things worse at once: as soon as learning
@@ -123,6 +130,14 @@ DEFAULT_STEPS = 50_000
 TRACK_EVERY = 5
 #: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
 ANCHORED_NOISE_START = "stationary"
+#: The retraining's update: DDPG's, with the one critic an agent keeps. A TD3 agent's second
+#: critic is not saved, so it would start afresh, and the smaller of the two targets is then that
+#: of an untrained critic (the module's Decisions).
+ONE_CRITIC = {
+    "agent.twin_critics": False,
+    "agent.target_policy_noise": 0.0,
+    "agent.policy_delay": 1,
+}
 #: Steps after the judging horizon at which retraining episodes are cut.
 EPISODE_MARGIN = 50
 #: Transitions collected before the first gradient step of a retraining.
@@ -408,11 +423,13 @@ def retraining_runs(
 
 def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> dict[str, Any]:
     """The preset overrides of a retraining (the module's Decisions): the warm start is at most a
-    fifth of the retraining's steps; within the trust region an episode's noise starts from the
-    noise's stationary distribution (:data:`ANCHORED_NOISE_START`)."""
+    fifth of the retraining's steps; DDPG's update with the agent's one critic (:data:`ONE_CRITIC`);
+    within the trust region an episode's noise starts from the noise's stationary distribution
+    (:data:`ANCHORED_NOISE_START`)."""
     overrides: dict[str, Any] = {
         "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
         "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
+        **ONE_CRITIC,
     }
     if anchored:
         overrides["agent.noise.episode_start"] = ANCHORED_NOISE_START
