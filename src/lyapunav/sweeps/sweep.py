@@ -89,8 +89,14 @@ def _on_ray(
         raise PresetError(located("lyapunav sweep", None, problem)) from None
     if not pending:
         return {}
-    ray.init(address=address, ignore_reinit_error=True, include_dashboard=False,
-             log_to_driver=False, configure_logging=False)  # fmt: skip
+    try:
+        ray.init(address=address, ignore_reinit_error=True, include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)  # fmt: skip
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        problem = f"cannot start or join Ray ({_error_line(exc)})"
+        raise PresetError(
+            located("--address" if address else "lyapunav sweep", None, problem)
+        ) from None
     by_name = {trial.name: trial for trial in pending}
     trainable = tune.with_parameters(
         _ray_trial,
