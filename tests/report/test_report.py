@@ -18,8 +18,10 @@ from lyapunav.report.figures import tracked
 from lyapunav.report.study import (
     ReportError,
     StudyAgent,
+    StudySection,
     load_trajectories,
     read_progress,
+    read_sections,
     read_study,
     save_study,
     save_trajectories,
@@ -126,6 +128,32 @@ def test_trajectories_round_trip(study):
     again = simulate(SteerToTarget(scenario), loaded.starts, 120, scenario)
     np.testing.assert_array_equal(loaded.states, again.states)
     np.testing.assert_array_equal(loaded.outcome, again.outcome)
+
+
+def test_a_study_s_own_sections_come_before_the_training(study, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    agents, parameters = read_study(copy)
+    section = StudySection(
+        "sweep", "Sweep <b>", ("Two trials & <i>one</i> failed.",), ("trial", "goal"),
+        (("trial-000", 0.25), ("trial-001", None)),
+    )  # fmt: skip
+    write_study(copy, agents, parameters, [section])
+    assert read_sections(copy) == [section]
+    write_report(copy)
+    page = (copy / "report.html").read_text()
+    assert "<h2 id='sweep'>Sweep &lt;b&gt;</h2>" in page and "<i>one</i>" not in page
+    assert page.index("id='sweep'") < page.index("id='training'")
+    assert "<td>trial-001</td><td>-</td>" in page  # None is '-'
+    markdown = (copy / "report.md").read_text()
+    assert "## Sweep \\<b\\>" in markdown
+    assert markdown.index("## Sweep") < markdown.index("## Training")
+    assert "| trial-000 | 0.25 |" in markdown
+    document = json.loads((copy / "study.json").read_text())
+    document["sections"][0]["rows"][0] = ["trial-000"]
+    (copy / "study.json").write_text(json.dumps(document))
+    with pytest.raises(ReportError, match=r"sections\[0\]\.rows\[0\]': must be a list of 2"):
+        read_sections(copy)
 
 
 def test_bad_study_folder(tmp_path):

@@ -1,5 +1,6 @@
 """``lyapunav sweep``: sweep files, their trials, a sweep run one trial after another and on a
-local Ray, resumed after a trial was cut short, and a failed trial that leaves the others."""
+local Ray, resumed after a trial was cut short, a failed trial that leaves the others, and the
+sweep's report."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import pytest
 
 from lyapunav.cli import main
 from lyapunav.errors import PresetError
+from lyapunav.report.study import read_sections, read_study
+from lyapunav.sweeps.report import write_sweep_report
 from lyapunav.sweeps.spec import load_sweep, trials
 from lyapunav.sweeps.sweep import rows, run_sweep
 
@@ -38,7 +41,11 @@ horizon = 30
 """
 
 
-def sweep_file(folder: Path, text: str = TINY) -> Path:
+#: The module's sweep: the two trials, and a third that fails (a batch size that is no number).
+SWEEP = TINY.replace("[16, 32]", '[16, 32, "sixteen"]')
+
+
+def sweep_file(folder: Path, text: str = SWEEP) -> Path:
     path = folder / "sweep.toml"
     path.write_text(text)
     return path
@@ -88,8 +95,10 @@ def test_a_bad_sweep_file_is_one_line_naming_the_key(tmp_path, change, message, 
 
 def test_every_trial_is_trained_judged_and_listed(serial):
     document, out, _ = serial
-    assert [entry["status"] for entry in document["trials"]] == ["finished", "finished"]
-    for entry in document["trials"]:
+    statuses = [entry["status"] for entry in document["trials"]]
+    assert statuses == ["finished", "finished", "failed"]  # the failure stopped nothing
+    assert "mini_batch_size" in document["trials"][2]["error"]
+    for entry in document["trials"][:2]:
         result = entry["result"]
         assert result["seeds"] == [0, 1] and len(result["agents"]) == 2
         run = json.loads((out / "trials" / result["name"] / "run" / "run.json").read_text())
@@ -104,7 +113,8 @@ def test_every_trial_is_trained_judged_and_listed(serial):
             assert analysis["parameters"]["grid_step"] == 1.0
             assert analysis["parameters"]["horizon"] == 30
     table = rows(document)
-    assert {row["trial"] for row in table} == {"trial-000", "trial-001"}
+    assert [row["trial"] for row in table][2] == "trial-002"  # the failed one last
+    assert {row["trial"] for row in table[:2]} == {"trial-000", "trial-001"}
     assert all(set(row["overrides"]) == {"agent.mini_batch_size"} for row in table)
     assert json.loads((out / "sweep.json").read_text())["trials"] == document["trials"]
 
@@ -133,12 +143,34 @@ def test_resume_keeps_finished_trials_and_finishes_a_cut_short_one(serial, tmp_p
         run_sweep(sweep_file(folder), copy, serial=True)
 
 
-def test_a_failing_trial_is_recorded_and_the_others_run(tmp_path):
-    text = TINY.replace("[16, 32]", '[16, "sixteen"]')
-    document = run_sweep(sweep_file(tmp_path, text), tmp_path / "out", serial=True)
-    statuses = [entry["status"] for entry in document["trials"]]
-    assert statuses == ["finished", "failed"]
-    assert "mini_batch_size" in document["trials"][1]["error"]
+def test_the_report_lists_every_trial_and_compares_the_best(serial, tmp_path):
+    document, out, _ = serial
+    table = rows(document)
+    agents, parameters = read_study(out)
+    best = [row["agent"] for row in table if row["status"] == "finished"]
+    assert [agent.name for agent in agents] == best  # compare = 4: every finished trial
+    assert parameters["command"] == "sweep"
+    for agent in agents:  # the trials' own analyses and curves, not copies
+        assert agent.analysis.startswith("trials/") and agent.progress.endswith("progress.csv")
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert [row["name"] for row in comparison["agents"]] == best
+    (section,) = read_sections(out)
+    assert [row[0] for row in section.rows] == [row["trial"] for row in table]
+    assert section.header[2] == "agent.mini_batch_size"
+    report = (out / "report.md").read_text()
+    for row in table:
+        assert row["trial"] in report
+    assert report.index("## Sweep") < report.index("## Training")
+    html = (out / "report.html").read_text()
+    assert "href='#sweep'" in html and "failed: " in html
+    assert str(out) not in html  # no path of this machine
+    # compare = 1: the best trial alone
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    one = json.loads((copy / "sweep.json").read_text())
+    html_path = write_sweep_report(copy, one, rows(one), compare=1)
+    assert html_path == copy / "report.html"
+    assert [agent.name for agent in read_study(copy)[0]] == best[:1]
 
 
 def test_the_same_sweep_on_a_local_ray_gives_the_same_figures(serial, tmp_path, capsys):
@@ -150,8 +182,11 @@ def test_the_same_sweep_on_a_local_ray_gives_the_same_figures(serial, tmp_path, 
     finally:
         ray.shutdown()
     on_ray = json.loads((out / "sweep.json").read_text())
-    assert [entry["status"] for entry in on_ray["trials"]] == ["finished", "finished"]
-    for ours, theirs in zip(on_ray["trials"], document["trials"], strict=True):
+    statuses = [entry["status"] for entry in on_ray["trials"]]
+    assert statuses == ["finished", "finished", "failed"]
+    assert "mini_batch_size" in on_ray["trials"][2]["error"]
+    for ours, theirs in zip(on_ray["trials"][:2], document["trials"][:2], strict=True):
         assert ours["result"]["best"]["violating"] == theirs["result"]["best"]["violating"]
         assert ours["result"]["best"]["goal_share"] == theirs["result"]["best"]["goal_share"]
-    assert f"wrote {out / 'sweep.json'}" in capsys.readouterr().out.replace("\n", "")
+    printed = capsys.readouterr().out.replace("\n", "")
+    assert f"wrote {out / 'sweep.json'}" in printed and (out / "report.html").is_file()

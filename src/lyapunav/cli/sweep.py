@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from lyapunav.cli.common import QuietOption
+from lyapunav.sweeps.report import sweep_table
 from lyapunav.sweeps.sweep import SWEEP_FILE, rows, run_sweep
 from lyapunav.training.xla import use_fast_cpu_settings
 
@@ -37,7 +38,8 @@ def sweep_command(
     """Train each configuration of SWEEP_FILE (its seeds as one population), judge each seed's
     best-stable agent (and improve the best, with an improve table); one Ray trial per
     configuration.
-    Writes OUT/sweep.json and OUT/trials/; prints the trials, best first."""
+    Writes OUT/sweep.json, OUT/trials/ and the report (OUT/report.html, .md: the trials'
+    table and the best trials compared); prints the trials, best first."""
     use_fast_cpu_settings()  # before JAX's first computation (Ray's workers inherit it)
     document = run_sweep(
         sweep_file,
@@ -47,32 +49,17 @@ def sweep_command(
         serial=serial,
         log=None if quiet else console.print,
     )
-    console.print(_table(rows(document)))
+    console.print(_table(document))
     console.print(f"wrote {out / SWEEP_FILE}", soft_wrap=True)
 
 
-def _share(value: Any) -> str:
-    return "-" if value is None else f"{100 * value:.1f}%"
-
-
-def _table(table_rows: list[dict[str, Any]]) -> Table:
+def _table(document: dict[str, Any]) -> Table:
+    header, cells = sweep_table(rows(document), sorted(document["sweep"]["space"]))
     table = Table(title="Sweep: each trial's best agent (best first)")
-    for column in ("trial", "preset", "overrides", "status", "verdict", "violating", "goal",
-                   "improved", "wall"):  # fmt: skip
+    for column in header:
         table.add_column(column)
-    for row in table_rows:
-        overrides = ", ".join(f"{key}={value}" for key, value in row["overrides"].items())
-        violating = "-" if row["violating"] is None else f"{row['violating']}/{row['counted']}"
-        improved = "-"
-        if row["improved_verdict"] is not None:
-            improved = (
-                f"{row['improved_verdict']}, {row['improved_violating']} violating, "
-                f"{_share(row['improved_goal_share'])} goal"
-            )
-        wall = "-" if row["wall_s"] is None else f"{row['wall_s']:.0f} s"
-        table.add_row(row["trial"], row["preset"], overrides or "-", row["status"],
-                      row["verdict"] or "-", violating, _share(row["goal_share"]), improved,
-                      wall)  # fmt: skip
+    for row in cells:
+        table.add_row(*row)
     return table
 
 

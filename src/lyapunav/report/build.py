@@ -15,7 +15,8 @@ results are read by :mod:`lyapunav.report.study`, which keeps every path inside 
 
 Layout of a study folder::
 
-    study.json                   the manifest (format lyapunav-study)
+    study.json                   the manifest (format lyapunav-study); its sections, if any,
+                                 come before the training (a sweep's table of trials)
     agents/NAME/analysis.json, analysis.npz            each agent's analysis
     agents/NAME/trajectories.npz, progress.csv         its trajectories (Figures 9, 14), training
     agents/NAME/strict/ or paper/  its grid under the other conventions (reproduce), beside it
@@ -39,7 +40,7 @@ from lyapunav.files import atomic_write, replaced_folder
 from lyapunav.report.figures import write_figures
 from lyapunav.report.html_report import html_page
 from lyapunav.report.markdown_report import markdown_report
-from lyapunav.report.study import ReportError, compare_agents, load_agents
+from lyapunav.report.study import ReportError, compare_agents, load_agents, read_sections
 
 #: The report's figure folder in a study, replaced whole by each report.
 FIGURES = "figures"
@@ -54,16 +55,17 @@ def write_report(folder: str | Path) -> tuple[Path, Path]:
     """
     folder = Path(folder)
     agents, parameters = load_agents(folder)
+    sections = read_sections(folder)
     comparison = compare_agents(agents)
     problem = f"exists and is not the report's figure folder ({FIGURES}/)"
     with replaced_folder(folder / FIGURES, lambda _: True, ReportError, problem) as drawn:
         figures = write_figures(drawn, agents)
-        page = html_page(agents, comparison, figures, parameters)
+        page = html_page(agents, comparison, figures, parameters, sections, folder)
 
         def link(path: Path) -> str:
             return f"{FIGURES}/{path.relative_to(drawn).as_posix()}"
 
-        text = markdown_report(link, agents, comparison, figures, parameters)
+        text = markdown_report(link, agents, comparison, figures, parameters, sections, folder)
     comparison.save(folder)
     return atomic_write(folder / "report.html", page), atomic_write(folder / "report.md", text)
 

@@ -9,6 +9,7 @@ The static figures are embedded as PNG data.
 from __future__ import annotations
 
 import base64
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ from lyapunav.report.sections import (
     scenario_rows,
     violations_table,
 )
-from lyapunav.report.study import ReportAgent
+from lyapunav.report.study import ReportAgent, StudySection
 
 #: The HTML templates; autoescaping makes every value text unless marked safe.
 _TEMPLATES = jinja2.Environment(
@@ -43,17 +44,29 @@ def html_page(
     comparison: Comparison,
     figures: dict[str, Path],
     parameters: dict[str, Any],
+    sections: Sequence[StudySection] = (),
+    folder: Path | None = None,
 ) -> str:
     """report.html: the template rendered with the study's tables and figures, images inlined as
     PNG data and plotly.js inlined, so that the page opens offline."""
     scenario = agents[0].analysis.scenario
-    nav = [("scenario", "Scenario"), ("training", "Training"), ("comparison", "Comparison")]
+    nav = [("scenario", "Scenario")] + [(section.anchor, section.title) for section in sections]
+    nav += [("training", "Training"), ("comparison", "Comparison")]
     nav += [(f"agent-{i}", agent.entry.name) for i, agent in enumerate(agents)]
     return _TEMPLATES.get_template("report.html.j2").render(
         scenario=scenario.name,
         plotlyjs=Markup(get_plotlyjs()),
         nav=[*nav, ("parameters", "Parameters")],
-        scenario_table=_table(["", ""], scenario_rows(scenario)),
+        scenario_table=_table(["", ""], scenario_rows(scenario, folder)),
+        sections=[
+            {
+                "anchor": section.anchor,
+                "title": section.title,
+                "text": section.text,
+                "table": _table(list(section.header), [list(row) for row in section.rows]),
+            }
+            for section in sections
+        ],
         figures={key: _image(path, STUDY_FIGURES[key]) for key, path in figures.items()},
         comparison_table=_table(
             ["quantity", *[row.name for row in comparison.rows]],

@@ -22,7 +22,7 @@ from lyapunav.report.sections import (
     scenario_rows,
     violations_table,
 )
-from lyapunav.report.study import ReportAgent
+from lyapunav.report.study import ReportAgent, StudySection
 
 #: Each agent's figures linked below its heading, in this order (those it has).
 AGENT_FIGURES = (
@@ -41,6 +41,8 @@ def markdown_report(
     comparison: Comparison,
     figures: dict[str, Path],
     parameters: dict[str, Any],
+    sections: Sequence[StudySection] = (),
+    folder: Path | None = None,
 ) -> str:
     """report.md: the tables and the conclusion, and links to the figures (``link`` gives the
     path of a figure relative to the study folder); the user's names are escaped."""
@@ -54,10 +56,11 @@ def markdown_report(
         "",
         "## Scenario",
         "",
-        _table(["", ""], scenario_rows(scenario)),
+        _table(["", ""], scenario_rows(scenario, folder)),
         "",
         image("scenario"),
         "",
+        *_section_lines(sections),
         "## Training",
         "",
         image("training") or "No training curves: the agents were not trained in this study.",
@@ -82,6 +85,17 @@ def markdown_report(
         "",
     ]
     return "\n".join(lines)
+
+
+def _section_lines(sections: Sequence[StudySection]) -> list[str]:
+    """The study's own sections: a heading, the paragraphs, the table."""
+    lines = []
+    for section in sections:
+        lines += [f"## {markdown.escape(section.title)}", ""]
+        for text in section.text:
+            lines += [markdown.escape(text), ""]
+        lines += [_table(list(section.header), [list(row) for row in section.rows]), ""]
+    return lines
 
 
 def _table(header: list[Any], rows: list[list[Any]]) -> str:

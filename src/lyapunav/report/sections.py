@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,13 +59,20 @@ def violations_table(result: LyapunovAnalysis) -> tuple[list[str], list[list[Any
     return list(listed[0]), [list(row.values()) for row in listed]
 
 
-def scenario_rows(scenario: Scenario) -> list[list[Any]]:
-    """The rows of the scenario table: its summary, name by name."""
-    return [[key, value] for key, value in scenario.summary().items()]
+def scenario_rows(scenario: Scenario, folder: Path | None = None) -> list[list[Any]]:
+    """The rows of the scenario table: its summary, name by name, where it was read from
+    relative to the study ``folder`` (a report names no folder of the machine it was made on)."""
+    summary = scenario.summary()
+    if folder is not None:
+        prefix = str(folder.resolve()) + os.sep
+        summary["source"] = str(summary["source"]).replace(prefix, "")
+    return [[key, value] for key, value in summary.items()]
 
 
 def cell_text(value: Any) -> str:
-    """A table cell as text: floats to 6 significant digits, non-finite ones as '-'."""
+    """A table cell as text: floats to 6 significant digits, non-finite ones and None as '-'."""
+    if value is None:
+        return "-"
     if isinstance(value, float):
         return f"{value:.6g}" if math.isfinite(value) else "-"
     return str(value)

@@ -56,7 +56,28 @@ class StudyAgent:
         return {key: value for key, value in self.__dict__.items()}
 
 
-def write_study(folder: str | Path, agents: list[StudyAgent], parameters: dict[str, Any]) -> Path:
+@dataclass(frozen=True)
+class StudySection:
+    """A section that the command which made the study adds to its report, before the training
+    (a sweep's table of trials): its title, paragraphs and one table."""
+
+    anchor: str
+    title: str
+    text: tuple[str, ...]
+    header: tuple[str, ...]
+    rows: tuple[tuple[Any, ...], ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"anchor": self.anchor, "title": self.title, "text": list(self.text),
+                "header": list(self.header), "rows": [list(row) for row in self.rows]}  # fmt: skip
+
+
+def write_study(
+    folder: str | Path,
+    agents: list[StudyAgent],
+    parameters: dict[str, Any],
+    sections: Sequence[StudySection] = (),
+) -> Path:
     """Write ``study.json`` (atomically); its agents must be valid as :func:`read_study` reads
     them (distinct names, paths inside the folder)."""
     _check_agents(Path(folder), agents)
@@ -65,6 +86,7 @@ def write_study(folder: str | Path, agents: list[StudyAgent], parameters: dict[s
         "format_version": STUDY_VERSION,
         "parameters": parameters,
         "agents": [agent.to_dict() for agent in agents],
+        "sections": [section.to_dict() for section in sections],
     }
     return atomic_write(Path(folder) / STUDY_NAME, json.dumps(document, indent=2) + "\n")
 
@@ -88,6 +110,43 @@ def read_study(folder: str | Path) -> tuple[list[StudyAgent], dict[str, Any]]:
         agents.append(StudyAgent(**known))
     _check_agents(Path(folder), agents)
     return agents, document.get("parameters", {})
+
+
+def read_sections(folder: str | Path) -> list[StudySection]:
+    """The sections that the study adds to its report (none in a study without them)."""
+    path = Path(folder) / STUDY_NAME
+    document = read_document(
+        path, STUDY_FORMAT, {STUDY_VERSION}, ReportError, "missing: not a study folder"
+    )
+    entries = document.get("sections", [])
+    if not isinstance(entries, list):
+        raise ReportError(located(path, "sections", "must be a list"))
+    return [_section(path, index, entry) for index, entry in enumerate(entries)]
+
+
+def _section(path: Path, index: int, entry: Any) -> StudySection:
+    """One entry of study.json's sections, checked: a name's text, a table of its header's width."""
+    where = f"sections[{index}]"
+    if not isinstance(entry, dict):
+        raise ReportError(located(path, where, "must be a table"))
+    for key in ("anchor", "title"):
+        if not isinstance(entry.get(key), str) or not entry[key]:
+            raise ReportError(located(path, f"{where}.{key}", "must be a non-empty string"))
+    lists = {key: entry.get(key, []) for key in ("text", "header", "rows")}
+    if not all(isinstance(value, list) for value in lists.values()):
+        raise ReportError(located(path, where, "text, header and rows must be lists"))
+    width = len(lists["header"])
+    for number, row in enumerate(lists["rows"]):
+        if not isinstance(row, list) or len(row) != width:
+            problem = f"must be a list of {width} cells, as the header"
+            raise ReportError(located(path, f"{where}.rows[{number}]", problem))
+    return StudySection(
+        entry["anchor"],
+        entry["title"],
+        tuple(str(text) for text in lists["text"]),
+        tuple(str(name) for name in lists["header"]),
+        tuple(tuple(row) for row in lists["rows"]),
+    )
 
 
 def made_by(folder: str | Path, command: str) -> bool:

@@ -11,6 +11,7 @@ optionally the best of them improved (:mod:`lyapunav.sweeps.trial`). An example:
     presets = ["td3", "direction"]
     seeds = [0, 1]                 # per trial, one population
     steps = 100000                 # environment steps per agent (the preset's budget if unset)
+    compare = 4                    # the best trials whose agents the report compares
 
     [overrides]                    # preset fields set in every trial
     "agent.experience_buffer_length" = 200000
@@ -90,6 +91,7 @@ class SweepSpec(_Strict):
     presets: list[str] = Field(default_factory=lambda: [DEFAULT_PRESET], min_length=1)
     seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
     steps: PositiveInt | None = None
+    compare: PositiveInt = 4
     overrides: dict[str, Value] = Field(default_factory=dict)
     space: dict[str, list[Value]] = Field(default_factory=dict)
     analysis: AnalysisSpec = AnalysisSpec()

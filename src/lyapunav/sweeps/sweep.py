@@ -5,6 +5,8 @@ The sweep folder::
     <out>/sweep.json               the sweep file as resolved, every trial, its status and figures
     <out>/trials/trial-<nnn>/      each trial (lyapunav.sweeps.trial)
     <out>/ray/                     Ray Tune's own records of the last run
+    <out>/study.json, report.html  the report: the trials' table, the best trials compared
+                                   (lyapunav.sweeps.report), rebuilt after every run
 
 Ray runs each pending trial as a function trial with the sweep's resources (``cpus``, ``gpus``:
 a share of a GPU is allowed), in parallel as far as they go. A trial that fails is recorded with
@@ -22,6 +24,7 @@ from typing import Any
 
 from lyapunav.errors import PresetError, located
 from lyapunav.files import atomic_write, read_document, require_empty_folder, to_json
+from lyapunav.sweeps.report import write_sweep_report
 from lyapunav.sweeps.spec import SweepSpec, Trial, load_sweep, trials
 from lyapunav.sweeps.trial import TRIAL_FILE, TRIAL_FORMAT, finished, run_trial
 from lyapunav.training.xla import use_fast_cpu_settings
@@ -63,7 +66,10 @@ def run_sweep(
     errors = (
         _serial(spec, pending, out, say) if serial else _on_ray(spec, pending, out, address, say)
     )
-    return _write(out, spec, planned, errors, time.perf_counter() - began)
+    document = _write(out, spec, planned, errors, time.perf_counter() - began)
+    report = write_sweep_report(out, document, rows(document), spec.compare)
+    say("no trial finished: no report" if report is None else f"wrote {report}")
+    return document
 
 
 def _serial(spec: SweepSpec, pending: list[Trial], out: Path, say: Log) -> dict[str, str]:
@@ -201,6 +207,7 @@ def rows(document: dict[str, Any]) -> list[dict[str, Any]]:
                 "status": entry["status"]
                 if entry["status"] != "failed"
                 else f"failed: {entry['error']}",
+                "agent": best.get("name"),
                 "verdict": best.get("verdict"),
                 "navigates": best.get("navigates"),
                 "violating": best.get("violating"),

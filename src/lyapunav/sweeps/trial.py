@@ -7,7 +7,9 @@ The trial folder::
     <trial>/run/                   the training run (lyapunav.guided.runs), its checkpoints
     <trial>/judged/seed-<k>/       each seed's best-stable agent, analyzed
     <trial>/improved/              improve's folder of the best agent (with [improve])
-    <trial>/trial.json             written last: the trial is finished when it exists
+    <trial>/trial.json             written last: the trial is finished when it exists; each
+                                   agent's figures, and its analysis and training progress
+                                   (relative to the trial folder)
 
 A trial started again (``lyapunav sweep --resume``, or Ray retrying it) keeps a finished trial
 as it is, continues its training from the run's checkpoint, and judges and improves again what
@@ -62,18 +64,23 @@ def run_trial(
         )
         for seed in spec.seeds
     ]
-    best = judged[0]
-    for candidate in judged[1:]:
-        if candidate.better_than(best):
-            best = candidate
+    chosen = 0
+    for index, candidate in enumerate(judged):
+        if candidate.better_than(judged[chosen]):
+            chosen = index
+    best = judged[chosen]
     say(f"{trial.name}: best {best.name}: {best.analysis.verdict}")
+    rows = [
+        _row(one, f"judged/seed-{seed}", f"run/seed-{seed}/progress.csv")
+        for seed, one in zip(spec.seeds, judged, strict=True)
+    ]
     document: dict[str, Any] = {
         "format": TRIAL_FORMAT,
         "format_version": 1,
         **trial.to_dict(),
         "seeds": list(spec.seeds),
-        "agents": [_row(one) for one in judged],
-        "best": _row(best),
+        "agents": rows,
+        "best": rows[chosen],
         "improved": None,
     }
     if spec.improve is not None:
@@ -123,12 +130,15 @@ def _improved(
         conventions=spec.analysis.conventions,
         seed=1000 * (trial.number + 1),
     )
-    return {**_row(result.best), "rounds": len(result.rounds), "stop": result.stop}
+    row = _row(result.best, "improved/best/analysis", None)
+    return {**row, "rounds": len(result.rounds), "stop": result.stop}
 
 
-def _row(judged: Judged) -> dict[str, Any]:
-    """A judged agent's figures as the sweep's table lists them."""
+def _row(judged: Judged, analysis: str, progress: str | None) -> dict[str, Any]:
+    """A judged agent's figures as the sweep's table lists them, and where its analysis and
+    training progress are (relative to the trial folder)."""
     entry = judged.to_dict()
     keep = ("name", "path", "verdict", "navigates", "violating", "counted", "feasible")
     shares = {key: entry.get(key) for key in entry if key.endswith("_share")}
-    return {**{key: entry.get(key) for key in keep}, **shares}
+    files = {"analysis": analysis, "progress": progress}
+    return {**{key: entry.get(key) for key in keep}, **shares, **files}
