@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import copy
+import struct
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import safetensors.numpy
 
 from lyapunav import Scenario, load_agent
@@ -134,3 +136,20 @@ def same_weights(one: Path, other: Path) -> bool:
     return ours.keys() == theirs.keys() and all(
         np.array_equal(ours[name], theirs[name]) for name in ours
     )
+
+
+def event_scalars(folder: Path) -> dict[str, list[tuple[int, float]]]:
+    """The scalars of the TensorBoard event files in ``folder`` (TFRecord framing, read here)."""
+    event_pb2 = pytest.importorskip("tensorboardX.proto.event_pb2")
+    scalars: dict[str, list[tuple[int, float]]] = {}
+    for path in sorted(folder.glob("events.out.tfevents.*")):
+        data, position = path.read_bytes(), 0
+        while position < len(data):
+            (length,) = struct.unpack("<Q", data[position : position + 8])
+            position += 12  # the length and its CRC
+            event = event_pb2.Event()
+            event.ParseFromString(data[position : position + length])
+            position += length + 4  # the record and its CRC
+            for value in event.summary.value:
+                scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return scalars

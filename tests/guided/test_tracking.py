@@ -8,7 +8,6 @@ import dataclasses
 import json
 import os
 import signal
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ from helpers import (
     TRACKING,
     BrokenInBand,
     analysis_of,
+    event_scalars,
     preset,
     same_weights,
     small_data,
@@ -69,23 +69,6 @@ def assert_row_matches(row: dict[str, str], metrics: StabilityMetrics) -> None:
     for name in ("violating_share", "goal_share", "exit_share", "collision_share"):
         assert row[name] == f"{values[name]:.6g}", name
     assert float(row["worst_delta_l"]) == pytest.approx(values["worst_delta_l"], rel=1e-5)
-
-
-def event_scalars(folder: Path) -> dict[str, list[tuple[int, float]]]:
-    """The scalars of the TensorBoard event files in ``folder`` (TFRecord framing, read here)."""
-    event_pb2 = pytest.importorskip("tensorboardX.proto.event_pb2")
-    scalars: dict[str, list[tuple[int, float]]] = {}
-    for path in sorted(folder.glob("events.out.tfevents.*")):
-        data, position = path.read_bytes(), 0
-        while position < len(data):
-            (length,) = struct.unpack("<Q", data[position : position + 8])
-            position += 12  # the length and its CRC
-            event = event_pb2.Event()
-            event.ParseFromString(data[position : position + length])
-            position += length + 4  # the record and its CRC
-            for value in event.summary.value:
-                scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
-    return scalars
 
 
 # -- tracking in a run from scratch ---------------------------------------------------------

@@ -8,6 +8,7 @@ import csv
 import json
 import os
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +16,11 @@ import pytest
 import safetensors.numpy
 
 import lyapunav
-from helpers import SMALL_RUN
+from helpers import SMALL_RUN, event_scalars
 from lyapunav.errors import CheckpointError, PresetError
 from lyapunav.training import launch
 from lyapunav.training.checkpoints import checkpoint_folder
-from lyapunav.training.logs import PROGRESS_COLUMNS, RunWarning
+from lyapunav.training.logs import PROGRESS_COLUMNS, ProgressLogs, RunWarning
 from lyapunav.training.presets import Preset
 from lyapunav.training.run import TrainingInterrupted
 
@@ -73,6 +74,28 @@ def test_run_folder_layout(finished):
         assert list((folder / "tensorboard").glob("events.out.tfevents.*"))
     assert [agent.stop_reason for agent in result.agents] == ["step limit", "step limit"]
     assert [agent.total_steps for agent in result.agents] == [400, 400]
+
+
+def test_tensorboard_has_the_scalars_of_stable_baselines3(finished):
+    result, out = finished
+    window = small().training.score_averaging_window_length
+    for seed in (0, 1):
+        with (out / f"seed-{seed}" / "progress.csv").open() as handle:
+            table = list(csv.DictReader(handle))
+        scalars = event_scalars(out / f"seed-{seed}" / "tensorboard")
+        lengths = [int(row["episode_steps"]) for row in table]
+        expected = [np.mean(lengths[max(0, i + 1 - window) : i + 1]) for i in range(len(table))]
+        assert [step for step, _ in scalars["rollout/ep_len_mean"]] == [
+            int(row["total_steps"]) for row in table
+        ]
+        np.testing.assert_allclose([v for _, v in scalars["rollout/ep_len_mean"]], expected)
+        np.testing.assert_allclose(
+            [v for _, v in scalars["rollout/ep_rew_mean"]],
+            [float(row["average_return"]) for row in table],
+            rtol=1e-5,
+        )
+        fps = scalars["time/fps"]
+        assert fps and all(value > 0 for _, value in fps) and fps[-1][0] == 400
 
 
 def test_progress_csv_has_a_row_per_episode(finished):
@@ -447,3 +470,40 @@ def test_a_checkpoint_without_member_settings_resumes_with_the_run_json_ones(tmp
     (folder / "state.json").write_text(json.dumps(document))
     result = launch.resume(out, overrides={"training.max_total_steps": 500}, tensorboard=False)
     assert [agent.total_steps for agent in result.agents] == [500, 500]
+
+
+def chunk_logs(lengths: list[int], episodes_before: int = 0) -> dict[str, np.ndarray]:
+    """The host logs of a chunk of one agent whose episodes have these lengths."""
+    steps = sum(lengths)
+    ends = np.cumsum(lengths) - 1
+    done = np.zeros((steps, 1), bool)
+    done[ends, 0] = True
+    episode_steps = np.zeros((steps, 1), np.int32)
+    episode_steps[ends, 0] = lengths
+    zeros = np.zeros((steps, 1), np.float32)
+    return {
+        "active": np.ones((steps, 1), bool),
+        "episode_done": done,
+        "episodes": episodes_before + np.cumsum(done, axis=0),
+        "episode_steps": episode_steps,
+        "episode_return": zeros,
+        "average_return": zeros,
+        "sigma": zeros,
+        "outcome": np.zeros((steps, 1), np.int32),
+        "reached_goal": np.zeros((steps, 1), bool),
+        "learned": np.zeros((steps, 1), bool),
+    }
+
+
+def test_ep_len_mean_is_over_the_window_and_goes_on_after_a_resume(tmp_path):
+    logs = ProgressLogs(tmp_path, [0], tensorboard=True, window=3)
+    logs.open()
+    logs.write(chunk_logs([10, 20, 30, 40]), np.array([0]), 1.0)
+    logs.close()
+    time.sleep(1.1)  # the event file's name has the second it was opened in
+    resumed = ProgressLogs(tmp_path, [0], True, resume_steps=[100], episodes=[4], window=3)
+    resumed.open()
+    resumed.write(chunk_logs([50], episodes_before=4), np.array([100]), 2.0)
+    resumed.close()
+    scalars = dict(event_scalars(tmp_path / "seed-0" / "tensorboard")["rollout/ep_len_mean"])
+    assert scalars == {10: 10, 30: 15, 60: 20, 100: 30, 150: 40}  # (30 + 40 + 50) / 3 at 150

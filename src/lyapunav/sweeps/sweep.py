@@ -5,14 +5,18 @@ The sweep folder::
     <out>/sweep.json               the sweep file as resolved, every trial, its status and figures
     <out>/trials/trial-<nnn>/      each trial (lyapunav.sweeps.trial)
     <out>/ray/                     Ray Tune's own records of the last run
+    <out>/compiled/                the XLA programs compiled by the sweep's processes, shared
     <out>/study.json, report.html  the report: the trials' table, the best trials compared
                                    (lyapunav.sweeps.report), rebuilt after every run
 
 Ray runs each pending trial as a function trial with the sweep's resources (``cpus``, ``gpus``:
-a share of a GPU is allowed), in parallel as far as they go. A trial that fails is recorded with
-its error and the others go on. ``resume``: the finished trials are kept; the others run again,
-a killed one from its training checkpoint. The trials are known by their number in the sweep
-file's expansion, so ``resume`` refuses a sweep file that expands differently.
+a share of a GPU is allowed), in parallel as far as they go; a worker runs trial after trial
+(Ray's actor reuse), and every process reads and keeps the compiled programs in ``compiled/``,
+so that a program is compiled once for the sweep rather than once per trial. A trial that fails
+is recorded with its error and the others go on. ``resume``: the finished trials are kept; the
+others run again, a killed one from its training checkpoint. The trials are known by their
+number in the sweep file's expansion, so ``resume`` refuses a sweep file that expands
+differently.
 """
 
 from __future__ import annotations
@@ -27,11 +31,13 @@ from lyapunav.files import atomic_write, read_document, require_empty_folder, to
 from lyapunav.sweeps.report import write_sweep_report
 from lyapunav.sweeps.spec import SweepSpec, Trial, load_sweep, trials
 from lyapunav.sweeps.trial import TRIAL_FILE, TRIAL_FORMAT, finished, run_trial
-from lyapunav.training.xla import use_fast_cpu_settings
+from lyapunav.training.xla import share_compiled_programs, use_fast_cpu_settings
 
 SWEEP_FILE = "sweep.json"
 SWEEP_FORMAT = "lyapunav-sweep"
 FORMAT_VERSION = 1
+#: The sweep's XLA programs, compiled once for all its processes (JAX's persistent cache).
+COMPILED = "compiled"
 
 Log = Callable[[str], None]
 
@@ -63,6 +69,7 @@ def run_sweep(
     done = len(planned) - len(pending)
     say(f"{len(planned)} trials, {done} finished before, {len(pending)} to run")
     began = time.perf_counter()
+    share_compiled_programs(out / COMPILED)
     errors = (
         _serial(spec, pending, out, say) if serial else _on_ray(spec, pending, out, address, say)
     )
@@ -114,6 +121,7 @@ def _on_ray(
     tuner = tune.Tuner(
         tune.with_resources(trainable, resources),
         param_space={"trial": tune.grid_search(sorted(by_name))},
+        tune_config=tune.TuneConfig(reuse_actors=True),  # a worker's compiled programs stay
         run_config=tune.RunConfig(
             name="tune",
             storage_path=str((out / "ray").resolve()),
@@ -136,6 +144,7 @@ def _ray_trial(config: dict[str, Any], spec_data: dict, out: str, trials: dict) 
     from ray import tune
 
     use_fast_cpu_settings()
+    share_compiled_programs(Path(out) / COMPILED)
     spec = SweepSpec.model_validate(spec_data)
     entry = trials[config["trial"]]
     trial = Trial(int(entry["name"].removeprefix("trial-")), entry["preset"], entry["overrides"])

@@ -1,6 +1,11 @@
 """The logs of a training run: per seed, ``progress.csv`` (one row per finished episode) and
 TensorBoard event files (the scalars as Stable-Baselines3 names them), appended between chunks.
 
+As in Stable-Baselines3, ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean`` are the means of the
+return and the length of the last episodes (here over the preset's score-averaging window, the
+moving average of Table 4, rather than SB3's 100 episodes), and ``time/fps`` is the agent's
+environment steps per second of wall time since this process started training it.
+
 The trainer writes the columns of :data:`PROGRESS_COLUMNS`; a run's between-chunks hooks
 (:mod:`lyapunav.training.hooks`) add columns of their own after them, filled on the rows of the
 episodes they log, and scalars of their own.
@@ -9,7 +14,9 @@ episodes they log, and scalars of their own.
 from __future__ import annotations
 
 import csv
+import time
 import warnings
+from collections import deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -71,9 +78,13 @@ class ProgressLogs:
         hook_columns: Sequence[tuple[str, ...]] = (),
         resume_steps: Sequence[int] | None = None,
         episodes: Sequence[int] | None = None,
+        window: int = 100,
     ):
         self.run_dir, self.seeds, self.tensorboard = run_dir, seeds, tensorboard
         self.resume_steps, self.episodes = resume_steps, episodes
+        self.lengths = [deque[int](maxlen=window) for _ in seeds]  # for rollout/ep_len_mean
+        self._opened = time.perf_counter()
+        self._first_totals: np.ndarray | None = None  # for time/fps
         self.columns = PROGRESS_COLUMNS + tuple(name for names in hook_columns for name in names)
         self.slots: list[slice] = []  # where each hook's cells go in a row
         start = len(PROGRESS_COLUMNS)
@@ -91,6 +102,8 @@ class ProgressLogs:
             if self.episodes is not None:
                 truncate_csv(path, self.episodes[index], self.columns)
             new = not path.exists()
+            if not new:
+                self.lengths[index].extend(_episode_lengths(path))
             handle = path.open("a", newline="", encoding="utf-8")
             if new:
                 csv.writer(handle).writerow(self.columns)
@@ -102,6 +115,7 @@ class ProgressLogs:
                 self._writers.append(
                     SummaryWriter(str(folder / "tensorboard"), purge_step=purge, flush_secs=30)
                 )
+        self._opened = time.perf_counter()
 
     def write(
         self,
@@ -113,6 +127,9 @@ class ProgressLogs:
         """Rows and scalars for a chunk; ``totals`` are the step counters before it; ``found``:
         per hook, its entries per member, on the row of their episode."""
         steps = np.cumsum(logs["active"], axis=0) + totals[None]
+        if self._first_totals is None:
+            self._first_totals = np.array(totals)
+        seconds = max(time.perf_counter() - self._opened, 1e-9)
         for index in range(len(self.seeds)):
             rows = np.flatnonzero(logs["episode_done"][:, index])
             writer = csv.writer(self._files[index])
@@ -125,8 +142,14 @@ class ProgressLogs:
                         cells[slot] = entry.cells
                 writer.writerow(cells)
             self._files[index].flush()
+            lengths = []
+            for row in rows:
+                self.lengths[index].append(int(logs["episode_steps"][row, index]))
+                lengths.append(float(np.mean(self.lengths[index])))
             if self._writers:
-                _scalars(self._writers[index], logs, rows, index, steps)
+                _scalars(self._writers[index], logs, rows, index, steps, lengths)
+                fps = (int(steps[-1, index]) - int(self._first_totals[index])) / seconds
+                self._writers[index].add_scalar("time/fps", int(fps), int(steps[-1, index]))
                 for _, entry in entries:
                     _entry_scalars(self._writers[index], entry)
 
@@ -226,12 +249,19 @@ def _row_episode(line: str, width: int) -> int | None:
         return None
 
 
-def _scalars(writer, logs, rows, index: int, steps: np.ndarray) -> None:
-    for row in rows:
+def _episode_lengths(path: Path) -> list[int]:
+    """The episode lengths logged in a progress.csv (a resumed run's window goes on from them)."""
+    with path.open(newline="", encoding="utf-8") as handle:
+        return [int(row["episode_steps"]) for row in csv.DictReader(handle) if row["episode_steps"]]
+
+
+def _scalars(writer, logs, rows, index: int, steps: np.ndarray, lengths: list[float]) -> None:
+    for row, length_mean in zip(rows, lengths, strict=True):
         step = int(steps[row, index])
         writer.add_scalar("rollout/ep_rew", float(logs["episode_return"][row, index]), step)
         writer.add_scalar("rollout/ep_rew_mean", float(logs["average_return"][row, index]), step)
         writer.add_scalar("rollout/ep_len", int(logs["episode_steps"][row, index]), step)
+        writer.add_scalar("rollout/ep_len_mean", length_mean, step)
         writer.add_scalar("rollout/goal", int(logs["reached_goal"][row, index]), step)
         writer.add_scalar("train/sigma", float(logs["sigma"][row, index]), step)
     learned = logs["learned"][:, index]

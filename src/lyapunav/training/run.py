@@ -284,7 +284,10 @@ class TrainingRun:
         """The run's progress logs, with the hooks' columns (a resumed run: where it goes on,
         :class:`~lyapunav.training.logs.ProgressLogs`)."""
         columns = [hook.columns for hook in self.hooks]
-        return ProgressLogs(self.run_dir, self.seeds, tensorboard, columns, resume_steps, episodes)
+        window = self.presets[self.seeds[0]].training.score_averaging_window_length
+        return ProgressLogs(
+            self.run_dir, self.seeds, tensorboard, columns, resume_steps, episodes, window
+        )
 
     # -- state --------------------------------------------------------------------------------
     def init_population(self) -> TrainState:

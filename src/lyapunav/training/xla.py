@@ -100,3 +100,15 @@ def select_device(device: str | None) -> None:
             "pip install 'lyapunav[cuda]')"
         )
         raise PresetError(located("--device", None, problem)) from None
+
+
+def share_compiled_programs(folder: str | Path) -> bool:
+    """Keep the XLA programs this process compiles in ``folder`` (JAX's persistent compilation
+    cache) and use those found there, unless a cache is chosen already
+    (``JAX_COMPILATION_CACHE_DIR``): the processes of a sweep (Ray's workers, a resumed sweep)
+    then compile each program once. Returns whether it was set."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir:
+        return False
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    return True
