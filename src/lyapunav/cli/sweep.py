@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -54,12 +55,26 @@ def sweep_command(
 
 
 def _table(document: dict[str, Any]) -> Table:
-    header, cells = sweep_table(rows(document), sorted(document["sweep"]["space"]))
-    table = Table(title="Sweep: each trial's best agent (best first)")
-    for column in header:
-        table.add_column(column)
+    """The report's table of the trials, narrower: the varied keys by their last word, without
+    the best agent's name and the counted starts (in the report), and the status where every
+    trial finished."""
+    varied = sorted(document["sweep"]["space"])
+    header, cells = sweep_table(rows(document), varied)
+    dropped = {header.index("best agent"), header.index("counted")}
+    if all(entry["status"] == "finished" for entry in document["trials"]):
+        dropped.add(header.index("status"))
+    header = [
+        name.rsplit(".", 1)[-1].replace("_", " ") if name in varied else name for name in header
+    ]
+    table = Table(
+        title="Sweep: each trial's best agent (best first)", box=box.SIMPLE_HEAD, pad_edge=False
+    )
+    for index, name in enumerate(header):
+        if index not in dropped:
+            widest = max((len(row[index]) for row in cells), default=1)
+            table.add_column(name, overflow="fold", min_width=min(widest, 24))
     for row in cells:
-        table.add_row(*row)
+        table.add_row(*(cell for index, cell in enumerate(row) if index not in dropped))
     return table
 
 

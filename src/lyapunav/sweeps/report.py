@@ -26,16 +26,19 @@ def share_text(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
+def _count(value: int | None) -> str:
+    return "-" if value is None else str(value)
+
+
 def sweep_table(rows: list[dict[str, Any]], varied: list[str]) -> tuple[list[str], list[list]]:
     """The table of the trials (:func:`lyapunav.sweeps.sweep.rows`, best first) as text cells:
     the trial, its preset and one column per key of the sweep's space, its status, its best
-    agent's verdict, violating starts of the counted ones and goal share, the improved agent's
+    agent's verdict, violating and counted starts and goal share, the improved agent's
     figures, the trial's time."""
     header = ["trial", "preset", *varied, "status", "best agent", "verdict", "violating",
-              "goal", "improved", "time (s)"]  # fmt: skip
+              "counted", "goal", "improved", "time (s)"]  # fmt: skip
     cells = []
     for row in rows:
-        violating = "-" if row["violating"] is None else f"{row['violating']}/{row['counted']}"
         improved = "-"
         if row["improved_verdict"] is not None:
             improved = (
@@ -50,11 +53,12 @@ def sweep_table(rows: list[dict[str, Any]], varied: list[str]) -> tuple[list[str
                 row["status"],
                 row["agent"] or "-",
                 row["verdict"] or "-",
-                violating,
+                _count(row["violating"]),
+                _count(row["counted"]),
                 share_text(row["goal_share"]),
                 improved,
                 "-" if row["wall_s"] is None else f"{row['wall_s']:.0f}",
-            ]  # fmt: skip
+            ]
         )
     return header, cells
 
