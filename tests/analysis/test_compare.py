@@ -82,6 +82,41 @@ def test_conclusion_calls_an_unstable_agent_not_stable_and_names_zones(analyses)
     assert "No agent is both stable and meeting the navigation objectives" in text
 
 
+def test_the_summary_is_a_row_per_agent_and_at_most_five_sentences(analyses):
+    _, unstable, still = analyses
+    comparison = compare_analyses([unstable, still], ["J", "K"])
+    header, rows = comparison.summary_table()
+    assert header[:3] == ["agent", "verdict (strict)", "violating starts"]
+    assert [row[0] for row in rows] == ["J", "K"]
+    for row, result in zip(rows, (unstable, still), strict=True):
+        cells = dict(zip(header, row, strict=True))
+        statistics = result.statistics
+        assert cells["verdict (strict)"] == result.verdict
+        assert cells["violating starts"] == (
+            f"{statistics['violating']:,} of {statistics['counted']:,}"
+        )
+        goal = (result.outcome[~result.infeasible] == 1).mean()
+        assert cells["goal"] == f"{100 * goal:.1f}%"
+    sentences = comparison.summary
+    assert 1 <= len(sentences) <= 5
+    assert sentences[0].startswith("No agent is both stable and meeting")
+    fewest = min(comparison.rows, key=lambda row: row.violations)
+    assert f"The fewest violating starts: {fewest.name} breaks Eq. 19 from " in sentences[1]
+    assert f"{fewest.violations:,} of {fewest.counted:,}" in sentences[1]
+    most = max(comparison.rows, key=lambda row: row.outcomes["goal"])
+    assert sentences[2].startswith(f"The most goal: {most.name} reaches the goal")
+    assert set(comparison.statements()) == {"J", "K"}
+    assert comparison.statements()["J"].startswith("J is not stable")
+    assert comparison.to_dict()["summary"] == sentences
+
+
+def test_the_summary_of_a_stable_agent(analyses):
+    stable, _, _ = analyses
+    sentences = compare_analyses([stable], ["A"]).summary
+    assert sentences[0] == "Stable and meeting the navigation objectives: A."
+    assert not any("violating starts" in sentence for sentence in sentences)
+
+
 def test_compare_refuses_different_parameters_or_maps(analyses):
     stable, unstable, _ = analyses
     with pytest.raises(LyapunavError, match="same map"):

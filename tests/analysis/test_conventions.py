@@ -221,6 +221,11 @@ def test_both_verdicts_side_by_side_and_what_the_papers_check_passes_that_collid
             f"{expected:,} feasible starts from which steer collides."
         ) in comparison.conclusion
         assert comparison.to_dict()["agents"][0]["cross_check"]["passed_colliding"] == expected
+        summary = " ".join(comparison.summary)
+        assert "The paper's check (Figure 4 literally) calls steer stable" in summary
+        assert f"passes {expected:,} feasible starts from which the agent collides" in summary
+        _, (row,) = comparison.summary_table()
+        assert row[1:3] == [first.verdict, other.verdict]  # under each convention
     with pytest.raises(LyapunavError, match="both analyses use the strict conventions"):
         compare_analyses([strict], ["steer"], [strict])
     data = scenario.to_dict()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import os
 import re
@@ -9,6 +11,7 @@ import shutil
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from lyapunav import Scenario
 from lyapunav.analysis.analyze import analyze
@@ -98,13 +101,26 @@ def test_report_is_self_contained(study):
     assert "<script src=" not in page and "<link" not in page
     assert page.count("data:image/png;base64,") >= 8
     assert "Plotly.newPlot" in page
+    figures = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    assert len(figures) >= 8
+    for data in figures:  # no figure is blank
+        pixels = np.asarray(Image.open(io.BytesIO(base64.b64decode(data))).convert("L"), float)
+        assert pixels.std() > 5
 
 
 def test_markdown_has_the_tables_and_links_to_existing_figures(study):
     markdown = (study / "report.md").read_text()
     comparison = json.loads((study / "comparison.json").read_text())
-    assert comparison["conclusion"] in markdown
-    assert "| verdict |" in markdown
+    summary = markdown[: markdown.index("## Scenario")]
+    assert "| agent | verdict (strict) | violating starts |" in summary
+    assert 1 <= len(comparison["summary"]) <= 5
+    for sentence in comparison["summary"]:
+        assert sentence in summary
+    assert "| verdict |" in markdown  # the full comparison table
+    assert comparison["conclusion"] not in markdown  # its per-agent prose is in their parts
+    for name in ("steer", "random"):
+        part = markdown[markdown.index(f"## {name}: ") :]
+        assert f"{name} is not stable" in part.split("\n## ")[0]
     for line in markdown.splitlines():
         if line.startswith("!["):
             target = line[line.index("](") + 2 : -1]
@@ -199,14 +215,26 @@ def test_html_report_in_a_real_browser_offline(study, tmp_path):
         assert page.locator(".js-plotly-plot").count() == 4
         for surface in ("lyapunov-0", "increment-0", "lyapunov-1", "increment-1"):
             assert page.locator(f"#surface-{surface} canvas").count() > 0
-        table = page.locator("table").nth(1).inner_text()
-        assert "verdict" in table and "steer" in table and "random" in table
-        assert "is not stable" in page.locator("#conclusion").inner_text()
+        summary = page.locator("#summary + table").inner_text()
+        assert "verdict (strict)" in summary and "steer" in summary and "random" in summary
+        assert 1 <= page.locator("#conclusion p").count() <= 5
+        table = page.locator("#comparison + table").inner_text()
+        assert "violation zones" in table and "steer" in table and "random" in table
+        assert page.evaluate("getComputedStyle(document.querySelector('nav')).position") == (
+            "fixed"
+        )
+        images = page.evaluate(
+            "Array.from(document.images).map(i => [i.naturalWidth, i.clientWidth, i.alt])"
+        )
+        width = page.evaluate("document.querySelector('main').clientWidth")
+        assert len(images) >= 8
+        for natural, shown, alt in images:  # every figure loaded, at the page's full width
+            assert natural > 0 and shown >= 0.85 * width, alt
+        page.locator("img").first.click()
+        assert page.locator("img.enlarged").count() == 1
         shot = tmp_path / "report.png"
         page.locator("#surface-lyapunov-0").screenshot(path=str(shot))
         browser.close()
-    from PIL import Image
-
     pixels = np.asarray(Image.open(shot).convert("L"), float)
     assert pixels.std() > 10, "the surface screenshot is blank"
 
@@ -251,7 +279,7 @@ def test_names_do_not_run_in_a_browser(hostile_study):
         assert dialogs == []
         assert page.evaluate("typeof window.pwned") == "undefined"
         assert page.locator("img[src='x']").count() == 0
-        assert page.locator("nav a").nth(3).inner_text() == HOSTILE[0]
+        assert page.locator("nav a").nth(4).inner_text() == HOSTILE[0]
         browser.close()
 
 

@@ -26,7 +26,7 @@ from typing import Any
 
 from lyapunav import markdown
 from lyapunav.analysis.analyze import analyze
-from lyapunav.analysis.conclusion import conclusion
+from lyapunav.analysis.conclusion import agent_statement, conclusion
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.analysis.rows import (
@@ -38,6 +38,7 @@ from lyapunav.analysis.rows import (
     as_point,
 )
 from lyapunav.analysis.store import JSON_NAME
+from lyapunav.analysis.summary import summary_sentences, summary_table
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, to_json
 from lyapunav.policies import load_policy
@@ -62,6 +63,19 @@ class Comparison:
         """The comparison in words (:func:`~lyapunav.analysis.conclusion.conclusion`)."""
         return conclusion(self.rows, self.area)
 
+    @property
+    def summary(self) -> list[str]:
+        """The conclusion in at most five sentences (:mod:`lyapunav.analysis.summary`)."""
+        return summary_sentences(self.rows, self.area)
+
+    def summary_table(self) -> tuple[list[str], list[list[str]]]:
+        """One row per agent: verdicts, violating starts and area, outcomes, steps to goal."""
+        return summary_table(self.rows)
+
+    def statements(self) -> dict[str, str]:
+        """Each agent's statement in words, by name (for its own section of a report)."""
+        return {row.name: agent_statement(row, self.area) for row in self.rows}
+
     def to_dict(self) -> dict[str, Any]:
         """The content of comparison.json."""
         return {
@@ -72,6 +86,7 @@ class Comparison:
             "navigation_threshold": NAVIGATION_THRESHOLD,
             "agents": [row.to_dict() for row in self.rows],
             "conclusion": self.conclusion,
+            "summary": self.summary,
         }
 
     def table(self) -> list[tuple[str, list[str]]]:

@@ -112,7 +112,8 @@ def _navigation_sentence(row: AgentRow) -> str:
     )
 
 
-def _overall(rows: Sequence[AgentRow]) -> str:
+def overall(rows: Sequence[AgentRow]) -> str:
+    """The verdicts together: which agents are stable and which meet the navigation objectives."""
     both = [row.name for row in rows if row.stable and row.navigates]
     if both:
         return f"Stable and meeting the navigation objectives: {', '.join(both)}."
@@ -163,14 +164,17 @@ def _beyond_sentences(row: AgentRow) -> list[str]:
 
 def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]) -> str:
     """The comparison in words, in the spirit of Sec. 3.3; ``area`` names where zones lie."""
-    sentences = []
-    for row in rows:
-        sentences.append(_stability_sentence(row, area))
-        sentences += filter(None, [_conventions_sentence(row)])
-        sentences += _beyond_sentences(row)
-        sentences.append(_navigation_sentence(row))
-    sentences.append(_overall(rows))
+    return " ".join([*(agent_statement(row, area) for row in rows), overall(rows)])
+
+
+def agent_statement(row: AgentRow, area: tuple[float, float, float, float]) -> str:
+    """One agent in words: its stability and the zones that need more training, the other
+    conventions' verdict, what the sections beyond the grid add, its navigation."""
+    sentences = [_stability_sentence(row, area)]
+    sentences += filter(None, [_conventions_sentence(row)])
+    sentences += _beyond_sentences(row)
+    sentences.append(_navigation_sentence(row))
     return " ".join(sentences)
 
 
-__all__ = ["ZONES_IN_WORDS", "conclusion", "where_in_area"]
+__all__ = ["ZONES_IN_WORDS", "agent_statement", "conclusion", "overall", "where_in_area"]

@@ -50,14 +50,18 @@ def html_page(
     """report.html: the template rendered with the study's tables and figures, images inlined as
     PNG data and plotly.js inlined, so that the page opens offline."""
     scenario = agents[0].analysis.scenario
-    nav = [("scenario", "Scenario")] + [(section.anchor, section.title) for section in sections]
+    statements = comparison.statements()
+    nav = [("summary", "Summary"), ("scenario", "Scenario")]
+    nav += [(section.anchor, section.title) for section in sections]
     nav += [("training", "Training"), ("comparison", "Comparison")]
     nav += [(f"agent-{i}", agent.entry.name) for i, agent in enumerate(agents)]
     return _TEMPLATES.get_template("report.html.j2").render(
         scenario=scenario.name,
         plotlyjs=Markup(get_plotlyjs()),
         nav=[*nav, ("parameters", "Parameters")],
-        scenario_table=_table(["", ""], scenario_rows(scenario, folder)),
+        summary_table=_table(*comparison.summary_table()),
+        summary=comparison.summary,
+        scenario_table=_table(["property", "value"], scenario_rows(scenario, folder)),
         sections=[
             {
                 "anchor": section.anchor,
@@ -72,13 +76,15 @@ def html_page(
             ["quantity", *[row.name for row in comparison.rows]],
             [[label, *cells] for label, cells in comparison.table()],
         ),
-        conclusion=comparison.conclusion,
-        agents=[_html_agent(index, agent) for index, agent in enumerate(agents)],
+        agents=[
+            _html_agent(index, agent, statements[agent.entry.name])
+            for index, agent in enumerate(agents)
+        ],
         parameters=_table(["parameter", "value"], parameter_rows(parameters, comparison)),
     )
 
 
-def _html_agent(index: int, agent: ReportAgent) -> dict[str, Any]:
+def _html_agent(index: int, agent: ReportAgent, statement: str) -> dict[str, Any]:
     """What the template shows of one agent."""
     name, result = agent.entry.name, agent.analysis
     alts = {
@@ -107,6 +113,7 @@ def _html_agent(index: int, agent: ReportAgent) -> dict[str, Any]:
         "name": name,
         "stable": result.stable,
         "verdict": result.verdict,
+        "statement": statement,
         "figures": figures,
         "surfaces": [
             Markup(surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),

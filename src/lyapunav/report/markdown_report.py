@@ -54,9 +54,15 @@ def markdown_report(
     lines = [
         f"# Lyapunov stability report: scenario '{markdown.escape(scenario.name)}'",
         "",
+        "## Summary",
+        "",
+        _table(*comparison.summary_table()),
+        "",
+        *(markdown.escape(sentence) for sentence in comparison.summary),
+        "",
         "## Scenario",
         "",
-        _table(["", ""], scenario_rows(scenario, folder)),
+        _table(["property", "value"], scenario_rows(scenario, folder)),
         "",
         image("scenario"),
         "",
@@ -69,15 +75,20 @@ def markdown_report(
         "",
         "## Comparison",
         "",
-        comparison.to_markdown(),
+        _table(
+            ["quantity", *[row.name for row in comparison.rows]],
+            [[label, *cells] for label, cells in comparison.table()],
+        ),
+        "",
         image("comparison_sign"),
         image("comparison_outcome"),
         "",
     ]
     if "comparison_profiles" in figures:
         lines += [image("comparison_profiles"), ""]
+    statements = comparison.statements()
     for agent in agents:
-        lines += _agent_lines(link, agent)
+        lines += _agent_lines(link, agent, statements[agent.entry.name])
     lines += [
         "## Parameters",
         "",
@@ -102,7 +113,7 @@ def _table(header: list[Any], rows: list[list[Any]]) -> str:
     return markdown.table(header, [[cell_text(value) for value in row] for row in rows])
 
 
-def _agent_lines(link: Callable[[Path], str], agent: ReportAgent) -> list[str]:
+def _agent_lines(link: Callable[[Path], str], agent: ReportAgent, statement: str) -> list[str]:
     """One agent's part: its verdict, figures, violating starts and the sections beyond the grid."""
     name, result = markdown.escape(agent.entry.name), agent.analysis
 
@@ -113,7 +124,8 @@ def _agent_lines(link: Callable[[Path], str], agent: ReportAgent) -> list[str]:
             if stem in agent.figures
         ]
 
-    lines = [f"## {name}: {result.verdict}", "", *images(AGENT_FIGURES), ""]
+    lines = [f"## {name}: {result.verdict}", "", markdown.escape(statement), ""]
+    lines += [*images(AGENT_FIGURES), ""]
     violations = violations_table(result)
     if violations is not None:
         lines += ["Violating starts (worst first):", "", _table(*violations), ""]
