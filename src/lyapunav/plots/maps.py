@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -9,20 +10,38 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from PIL import Image
 
 from lyapunav.files import atomic_path
 from lyapunav.scenario import Scenario
 
 FIGURE_FORMATS = (".png", ".svg", ".pdf")
+#: The colours of a PNG figure's palette.
+PNG_COLOURS = 256
 
 
 def save_figure(figure: Figure, path: str | Path, dpi: int = 150) -> Path:
-    """Write a figure atomically; the format follows the suffix (PNG, SVG or PDF)."""
+    """Write a figure atomically; the format follows the suffix (PNG, SVG or PDF).
+
+    A PNG is written with a palette of :data:`PNG_COLOURS` colours chosen for the figure (no
+    dithering): about a quarter of the bytes of matplotlib's true-colour PNG, which keeps a
+    report of many figures small, and indistinguishable on these plots' flat colours and
+    colour maps."""
     path = Path(path)
+    kind = path.suffix[1:].lower()
     if path.suffix.lower() not in FIGURE_FORMATS:
         raise ValueError(f"{path}: figure format must be one of {', '.join(FIGURE_FORMATS)}")
     with atomic_path(path) as temporary:
-        figure.savefig(temporary, dpi=dpi, bbox_inches="tight", format=path.suffix[1:].lower())
+        if kind == "png":
+            drawn = io.BytesIO()
+            figure.savefig(drawn, dpi=dpi, bbox_inches="tight", format="png")
+            image = Image.open(drawn).convert("RGB")
+            palette = image.quantize(
+                PNG_COLOURS, Image.Quantize.MAXCOVERAGE, dither=Image.Dither.NONE
+            )
+            palette.save(temporary, format="PNG", optimize=True)
+        else:
+            figure.savefig(temporary, dpi=dpi, bbox_inches="tight", format=kind)
     plt.close(figure)
     return path
 
