@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import gzip
 import io
 import json
 import os
@@ -12,6 +13,7 @@ import shutil
 import numpy as np
 import pytest
 from PIL import Image
+from plotly.offline import get_plotlyjs
 
 from lyapunav import Scenario
 from lyapunav.analysis.analyze import analyze
@@ -101,6 +103,9 @@ def test_report_is_self_contained(study):
     assert "<script src=" not in page and "<link" not in page
     assert page.count("data:image/png;base64,") >= 8
     assert "Plotly.newPlot" in page
+    packed = re.search(r"<script id='plotlyjs' type='application/gzip;base64'>([^<]+)<", page)
+    assert gzip.decompress(base64.b64decode(packed.group(1))).decode() == get_plotlyjs()
+    assert len(page) < len(get_plotlyjs())  # plotly.js once, compressed
     figures = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
     assert len(figures) >= 8
     for data in figures:  # no figure is blank

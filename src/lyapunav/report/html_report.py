@@ -1,14 +1,18 @@
 """``report.html``: one self-contained, offline page, rendered from a Jinja2 template.
 
 The page comes from ``templates/report.html.j2`` with autoescaping, so that agent and scenario
-names, which users choose, are text in the page and never markup or script; only the inlined
-plotly.js and the plotly surfaces (:func:`~lyapunav.report.figures.surface_html`) are marked safe.
-The static figures are embedded as PNG data.
+names, which users choose, are text in the page and never markup or script; only the plotly
+surfaces (:func:`~lyapunav.report.figures.surface_html`) are marked safe. The static figures are
+embedded as PNG data. plotly.js is embedded once, gzip-compressed (:func:`packed_plotlyjs`): the
+page unpacks it with the browser's ``DecompressionStream`` and then draws the surfaces, so that a
+report opens offline at a third of plotly's size.
 """
 
 from __future__ import annotations
 
 import base64
+import functools
+import gzip
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,6 +43,10 @@ _TEMPLATES = jinja2.Environment(
 )
 
 
+#: The type of the scripts that wait for plotly.js (a type that the browser does not run).
+DEFERRED = "text/x-lyapunav-after-plotly"
+
+
 def html_page(
     agents: list[ReportAgent],
     comparison: Comparison,
@@ -57,8 +65,9 @@ def html_page(
     nav += [(f"agent-{i}", agent.entry.name) for i, agent in enumerate(agents)]
     return _TEMPLATES.get_template("report.html.j2").render(
         scenario=scenario.name,
-        plotlyjs=Markup(get_plotlyjs()),
+        plotlyjs=packed_plotlyjs(),
         nav=[*nav, ("parameters", "Parameters")],
+        deferred=DEFERRED,
         summary_table=_table(*comparison.summary_table()),
         summary=comparison.summary,
         scenario_table=_table(["property", "value"], scenario_rows(scenario, folder)),
@@ -116,12 +125,25 @@ def _html_agent(index: int, agent: ReportAgent, statement: str) -> dict[str, Any
         "statement": statement,
         "figures": figures,
         "surfaces": [
-            Markup(surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),
-            Markup(surface_html(result, "increment", f"surface-increment-{index}")),
+            _deferred(surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),
+            _deferred(surface_html(result, "increment", f"surface-increment-{index}")),
         ],
         "violations": None if violations is None else _table(*violations),
         "sections": sections,
     }
+
+
+@functools.cache
+def packed_plotlyjs() -> str:
+    """plotly.js, gzip-compressed and base64-encoded: a third of its 4.8 MB, unpacked in the
+    page by the browser's own ``DecompressionStream`` (no network, no other library)."""
+    return base64.b64encode(gzip.compress(get_plotlyjs().encode(), 9, mtime=0)).decode("ascii")
+
+
+def _deferred(snippet: str) -> Markup:
+    """A plotly figure's HTML whose script runs once plotly.js is unpacked: the page's loader
+    runs the scripts of type :data:`DEFERRED` in order (the template)."""
+    return Markup(snippet.replace("<script>", f"<script type='{DEFERRED}'>"))
 
 
 def _image(path: Path, alt: str) -> dict[str, str]:
