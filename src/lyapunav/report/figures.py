@@ -8,11 +8,13 @@ and Delta L (Eq. 19) are plotly figures that the HTML report embeds with plotly.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 import plotly.graph_objects as go
 import plotly.io as pio
+from matplotlib import colors as mcolors
 from matplotlib.figure import Figure
 
 from lyapunav.analysis.result import LyapunovAnalysis
@@ -21,7 +23,7 @@ from lyapunav.plots import save_figure, scenario_figure
 from lyapunav.plots.analysis import write_analysis_figures
 from lyapunav.plots.beyond import holding_share_figure
 from lyapunav.plots.comparison import comparison_figure
-from lyapunav.plots.grids import interest_range
+from lyapunav.plots.grids import colour_style, interest_range
 from lyapunav.report.study import ReportAgent, folder_names
 
 #: The study's figures by key, with what each shows (the alt text of the reports).
@@ -118,30 +120,53 @@ def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
 # -- interactive surfaces -------------------------------------------------------------------
 
 
+def plotly_colours(quantity: str, low: float, high: float, samples: int = 21) -> dict[str, Any]:
+    """``colorscale``, ``cmin`` and ``cmax`` of a plotly trace showing ``quantity`` over
+    [low, high]: the matplotlib figures' colours (:func:`~lyapunav.plots.grids.colour_style`)
+    sampled, so that a signed quantity is diverging, white at 0 (a sample falls on it) and each
+    sign scaled to its own end, as in the maps."""
+    style = colour_style(quantity, low, high)
+    cmap, norm = plt.get_cmap(style["cmap"]), style["norm"]
+    positions = np.linspace(0.0, 1.0, samples)
+    if low < 0 < high:
+        positions = np.union1d(positions, [-low / (high - low)])
+    scale = [
+        [float(position), mcolors.to_hex(cmap(norm(low + position * (high - low))))]
+        for position in positions
+    ]
+    return {"colorscale": scale, "cmin": low, "cmax": high}
+
+
 def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
-    """A plotly 3-D surface of L or Delta L over the counted starts, clipped to their range."""
+    """A plotly 3-D surface of L or Delta L over the counted starts, clipped to their range
+    (Delta L no lower than -MaxReward: below, s_n is in the target peak, 1 / dist_target^2 of
+    Eq. 13), the clip written in the title and on the z axis; Delta L on a diverging colour
+    scale centred on 0."""
 
     if quantity == "lyapunov":
-        values, title, floor = result.lyapunov, "L = MaxReward - value(s0)", None
+        values, title, floor, name = result.lyapunov, "L = MaxReward - value(s0)", None, "L"
     else:
-        values = result.lyapunov_increment
+        values, name = result.lyapunov_increment, "Delta L"
         title, floor = "Delta_n L = value(s0) - value(s_n)", -result.max_reward
     low, high = interest_range(values, result.counted, floor)
     shown = np.where(result.counted, np.clip(values, low, high), np.nan)
+    clipped = f"clipped to [{low:.4g}, {high:.4g}]"
     figure = go.Figure(
         go.Surface(
             x=result.x,
             y=result.y,
             z=shown,
-            colorscale="Viridis",
-            cmin=low,
-            cmax=high,
-            colorbar={"title": {"text": "L" if quantity == "lyapunov" else "Delta L"}},
+            colorbar={"title": {"text": name}},
+            **plotly_colours(quantity, low, high),
         )
     )
     figure.update_layout(
-        title=f"{title} (counted starts; clipped to [{low:.4g}, {high:.4g}])",
-        scene={"xaxis_title": "x [m]", "yaxis_title": "y [m]", "zaxis_title": quantity},
+        title=f"{title} (counted starts; {clipped})",
+        scene={
+            "xaxis_title": "x [m]",
+            "yaxis_title": "y [m]",
+            "zaxis_title": f"{name} ({clipped})",
+        },
         height=520,
         margin={"l": 0, "r": 0, "t": 50, "b": 0},
     )
@@ -185,6 +210,7 @@ def write_figures(folder: Path, agents: list[ReportAgent]) -> dict[str, Path]:
 
 __all__ = [
     "STUDY_FIGURES",
+    "plotly_colours",
     "stability_curves_figure",
     "surface_html",
     "tracked",
