@@ -19,7 +19,7 @@ from lyapunav import Scenario
 from lyapunav.analysis.analyze import analyze
 from lyapunav.policies import MLPPolicy, SteerToTarget
 from lyapunav.report.build import write_report
-from lyapunav.report.figures import tracked
+from lyapunav.report.figures import progress_axis, tracked, training_curves_figure
 from lyapunav.report.study import (
     ReportError,
     StudyAgent,
@@ -78,6 +78,20 @@ def test_the_stability_tracked_in_training_is_plotted(study):
     rows = tracked(read_progress(study / "agents" / "steer" / "progress.csv"))
     assert rows is not None and rows.sum() == 6
     assert tracked(read_progress(study / "agents" / "random" / "progress.csv")) is None
+
+
+def test_training_curves_are_against_the_environment_steps():
+    episodes = np.arange(1.0, 11.0)
+    progress = {"episode": episodes, "total_steps": 60 * episodes, "return": episodes}
+    steps, label = progress_axis(progress)
+    assert label == "environment steps" and steps[-1] == 600
+    figure = training_curves_figure({"a": progress, "b": {**progress, "total_steps": episodes}})
+    assert figure.axes[0].get_xlabel() == "environment steps"
+    np.testing.assert_array_equal(figure.axes[0].lines[0].get_xdata(), 60 * episodes)
+    assert progress_axis({"episode": episodes})[1] == "episode"  # a foreign progress.csv
+    mixed = training_curves_figure({"a": progress, "b": {"episode": episodes, "return": episodes}})
+    assert mixed.axes[0].get_xlabel() == "episode"  # one axis for all: the episodes
+    np.testing.assert_array_equal(mixed.axes[0].lines[0].get_xdata(), episodes)
 
 
 def test_every_file_is_written(study):

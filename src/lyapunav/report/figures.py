@@ -37,6 +37,9 @@ STUDY_FIGURES = {
 }
 #: The columns of a progress.csv that the training curves read, each under its accepted names.
 EPISODE_COLUMNS = ("episode",)
+STEP_COLUMNS = ("total_steps", "timesteps", "steps")
+#: Largest number of grid points per axis of an interactive surface (float32 data: about 50 kB).
+PLOTLY_POINTS = 101
 RETURN_COLUMNS = ("episode_return", "return")
 AVERAGE_COLUMNS = ("average_return", "moving_average_return", "average")
 
@@ -45,27 +48,46 @@ def _column(progress: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarr
     return next((progress[name] for name in names if name in progress), None)
 
 
-def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
-    """Returns of the training episodes and their moving average, one colour per agent."""
+def progress_axis(
+    progress: dict[str, np.ndarray], by_steps: bool = True
+) -> tuple[np.ndarray | None, str]:
+    """The x axis of a training curve: the environment steps at each episode's end (as SB3 and
+    TensorBoard plot them), else (or with ``by_steps`` false) the episodes."""
+    steps = _column(progress, STEP_COLUMNS)
+    if by_steps and steps is not None and np.isfinite(steps).any():
+        return steps, "environment steps"
+    return _column(progress, EPISODE_COLUMNS), "episode"
 
-    figure, axes = plt.subplots(figsize=(8, 4.5))
+
+def _by_steps(curves: dict[str, dict[str, np.ndarray]]) -> bool:
+    """Whether every curve has its steps (else all are drawn against the episodes)."""
+    return all(progress_axis(progress)[1] == "environment steps" for progress in curves.values())
+
+
+def training_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
+    """Returns of the training episodes and their moving average against the environment
+    steps, one colour per agent."""
+
+    figure, axes = plt.subplots(figsize=(9, 4.5))
+    by_steps = _by_steps(curves)
+    label = "environment steps" if by_steps else "episode"
     for index, (name, progress) in enumerate(curves.items()):
-        episode = _column(progress, EPISODE_COLUMNS)
+        along, _ = progress_axis(progress, by_steps)
         returns = _column(progress, RETURN_COLUMNS)
         average = _column(progress, AVERAGE_COLUMNS)
-        if episode is None:
+        if along is None:
             continue
         colour = f"C{index}"
         if returns is not None:
-            axes.plot(episode, returns, color=colour, alpha=0.25, linewidth=0.8)
+            axes.plot(along, returns, color=colour, alpha=0.25, linewidth=0.8)
         if average is not None:
-            axes.plot(episode, average, color=colour, linewidth=1.8, label=f"{name} (average)")
-    axes.set_xlabel("episode")
+            axes.plot(along, average, color=colour, linewidth=1.8, label=f"{name} (average)")
+    axes.set_xlabel(label)
     # Eq. 13 grows as 5 / dist^2 near the target: a few near passes reach 1e5 and more, so the
     # axis is linear up to 100 and logarithmic beyond, to keep the ordinary episodes readable.
     axes.set_yscale("symlog", linthresh=100.0)
     axes.set_ylabel("episode return (symlog)")
-    axes.set_title("Training: episode returns (light) and their moving average (50 episodes)")
+    axes.set_title("Training: episode returns (light) and their moving average (Table 4's window)")
     axes.grid(alpha=0.3)
     if axes.get_legend_handles_labels()[0]:
         axes.legend(fontsize=8)
@@ -81,32 +103,37 @@ def tracked(progress: dict[str, np.ndarray]) -> np.ndarray | None:
 
 
 def stability_curves_figure(curves: dict[str, dict[str, np.ndarray]]) -> Figure:
-    """The stability tracked during training against the episodes: the violating share of the
-    counted starts and the goal-or-exit share of the feasible starts, on the tracking grid."""
+    """The stability tracked during training against the environment steps: the violating share
+    of the counted starts and the goal-or-exit share of the feasible starts, on the tracking
+    grid."""
 
     figure, (violating, navigating) = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    by_steps = _by_steps(curves)
+    label = "environment steps" if by_steps else "episode"
     for index, (name, progress) in enumerate(curves.items()):
         rows = tracked(progress)
-        if rows is None:
+        along, _ = progress_axis(progress, by_steps)
+        if rows is None or along is None:
             continue
         episode = progress["episode"][rows]
+        at = along[rows]
         colour = f"C{index}"
         share = progress["violating_share"][rows]
-        violating.plot(episode, share, "o-", color=colour, label=name)
+        violating.plot(at, share, "o-", color=colour, label=name)
         navigation = progress["goal_share"][rows] + progress["exit_share"][rows]
-        navigating.plot(episode, navigation, "o-", color=colour, label=name)
+        navigating.plot(at, navigation, "o-", color=colour, label=name)
         # best-stable (lyapunav.guided.tracking.better): meeting the navigation objectives
         # (the shares are progress.csv's, to 6 digits), then the fewest violating, then the
         # most goal-or-exit, then the earliest
         meets = navigation >= NAVIGATION_THRESHOLD - 1e-5
         best = np.lexsort((episode, -navigation, share, ~meets))[0]
         for axes, values in ((violating, share), (navigating, navigation)):
-            axes.plot(episode[best], values[best], "*", color=colour, markersize=14, mec="k")
+            axes.plot(at[best], values[best], "*", color=colour, markersize=14, mec="k")
     violating.set_ylabel("violating share of the counted starts")
     navigating.set_ylabel("goal or exit share of the feasible starts")
     navigating.axhline(0.9, color="0.5", linestyle="--", linewidth=1)
     for axes in (violating, navigating):
-        axes.set_xlabel("episode")
+        axes.set_xlabel(label)
         axes.set_ylim(-0.02, 1.02)
         axes.grid(alpha=0.3)
     violating.set_title("Eq. 19 broken (tracking grid; star: best-stable)")
@@ -141,7 +168,8 @@ def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
     """A plotly 3-D surface of L or Delta L over the counted starts, clipped to their range
     (Delta L no lower than -MaxReward: below, s_n is in the target peak, 1 / dist_target^2 of
     Eq. 13), the clip written in the title and on the z axis; Delta L on a diverging colour
-    scale centred on 0."""
+    scale centred on 0. At most :data:`PLOTLY_POINTS` points per axis, as float32 (plotly keeps
+    them as binary arrays): a report of many agents stays a few MB."""
 
     if quantity == "lyapunov":
         values, title, floor, name = result.lyapunov, "L = MaxReward - value(s0)", None, "L"
@@ -151,17 +179,20 @@ def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
     low, high = interest_range(values, result.counted, floor)
     shown = np.where(result.counted, np.clip(values, low, high), np.nan)
     clipped = f"clipped to [{low:.4g}, {high:.4g}]"
+    step = -(-max(shown.shape) // PLOTLY_POINTS)  # every step-th grid point, at most 101
+    sampled = "" if step == 1 else f"; one grid point in {step} per axis"
     figure = go.Figure(
         go.Surface(
-            x=result.x,
-            y=result.y,
-            z=shown,
+            x=result.x[::step].astype(np.float32),
+            y=result.y[::step].astype(np.float32),
+            z=shown[::step, ::step].astype(np.float32),
             colorbar={"title": {"text": name}},
             **plotly_colours(quantity, low, high),
         )
     )
     figure.update_layout(
-        title=f"{title} (counted starts; {clipped})",
+        title=f"{title} (counted starts; {clipped}{sampled})",
+        template="none",  # plotly's default template would add ~10 kB to every surface
         scene={
             "xaxis_title": "x [m]",
             "yaxis_title": "y [m]",

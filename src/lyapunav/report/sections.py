@@ -64,8 +64,8 @@ def scenario_rows(scenario: Scenario, folder: Path | None = None) -> list[list[A
     relative to the study ``folder`` (a report names no folder of the machine it was made on)."""
     summary = scenario.summary()
     if folder is not None:
-        prefix = str(folder.resolve()) + os.sep
-        summary["source"] = str(summary["source"]).replace(prefix, "")
+        for prefix in (str(folder.resolve()) + os.sep, str(folder) + os.sep):
+            summary["source"] = str(summary["source"]).replace(prefix, "")
     return [[key, value] for key, value in summary.items()]
 
 
