@@ -226,6 +226,7 @@ def test_html_report_in_a_real_browser_offline(study, tmp_path):
         page = context.new_page()
         errors, requests = [], []
         page.on("pageerror", lambda error: errors.append(str(error)))
+        page.on("console", lambda line: errors.append(line.text) if line.type == "error" else 0)
         page.on("request", lambda request: requests.append(request.url))
         page.goto((study / "report.html").as_uri())
         page.wait_for_selector("#surface-increment-1 canvas", timeout=30_000)

@@ -35,15 +35,25 @@ def save_figure(figure: Figure, path: str | Path, dpi: int = 150) -> Path:
         if kind == "png":
             drawn = io.BytesIO()
             figure.savefig(drawn, dpi=dpi, bbox_inches="tight", format="png")
-            image = Image.open(drawn).convert("RGB")
-            palette = image.quantize(
-                PNG_COLOURS, Image.Quantize.MAXCOVERAGE, dither=Image.Dither.NONE
-            )
-            palette.save(temporary, format="PNG", optimize=True)
+            _palette_image(Image.open(drawn)).save(temporary, format="PNG")
         else:
             figure.savefig(temporary, dpi=dpi, bbox_inches="tight", format=kind)
     plt.close(figure)
     return path
+
+
+def _palette_image(image: Image.Image) -> Image.Image:
+    """The figure with a palette of :data:`PNG_COLOURS` colours (octree, no dithering), its
+    near-white colours white again (the octree's averages move white paper to 251)."""
+    palette = image.convert("RGB").quantize(
+        PNG_COLOURS, Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE
+    )
+    colours = palette.getpalette() or []
+    for start in range(0, len(colours), 3):
+        if min(colours[start : start + 3]) >= 248:
+            colours[start : start + 3] = [255, 255, 255]
+    palette.putpalette(colours)
+    return palette
 
 
 def draw_scenario(axes: Axes, scenario: Scenario, *, outline: bool = True) -> None:
