@@ -113,3 +113,25 @@ def test_device_gpu_without_one_is_one_line_naming_the_option(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--device: gpu" in err[0] and "lyapunav[cuda]" in err[0]
         assert not out.exists()
+
+
+def test_a_sweep_shares_its_compiled_programs_unless_a_cache_is_chosen(tmp_path):
+    """share_compiled_programs sets JAX's persistent cache to the folder, where the programs
+    compiled then land; a cache already chosen (JAX_COMPILATION_CACHE_DIR) is left alone."""
+    code = (
+        "import sys, jax, jax.numpy as jnp\n"
+        "from lyapunav.training.xla import share_compiled_programs\n"
+        "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0)\n"
+        "print(share_compiled_programs(sys.argv[1]))\n"
+        "jax.jit(lambda x: jnp.sin(x) * 2)(jnp.ones(3)).block_until_ready()\n"
+    )
+    environment = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    folder = tmp_path / "compiled"
+    done = subprocess.run([sys.executable, "-c", code, str(folder)], env=environment,
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    assert done.stdout.strip() == "True" and any(folder.iterdir())
+    chosen = {**environment, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "chosen")}
+    other = tmp_path / "other"
+    done = subprocess.run([sys.executable, "-c", code, str(other)], env=chosen,
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    assert done.stdout.strip() == "False" and not other.exists()
