@@ -13,7 +13,6 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 import plotly.graph_objects as go
-import plotly.io as pio
 from matplotlib import colors as mcolors
 from matplotlib.figure import Figure
 
@@ -38,6 +37,9 @@ STUDY_FIGURES = {
 #: The columns of a progress.csv that the training curves read, each under its accepted names.
 EPISODE_COLUMNS = ("episode",)
 STEP_COLUMNS = ("total_steps", "timesteps", "steps")
+#: The type of the surfaces' scripts, which the report runs once plotly.js is unpacked (a type
+#: that the browser does not run by itself).
+DEFERRED = "text/x-lyapunav-after-plotly"
 #: Largest number of grid points per axis of an interactive surface (float32 data: about 50 kB).
 PLOTLY_POINTS = 101
 RETURN_COLUMNS = ("episode_return", "return")
@@ -169,7 +171,8 @@ def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
     (Delta L no lower than -MaxReward: below, s_n is in the target peak, 1 / dist_target^2 of
     Eq. 13), the clip written in the title and on the z axis; Delta L on a diverging colour
     scale centred on 0. At most :data:`PLOTLY_POINTS` points per axis, as float32 (plotly keeps
-    them as binary arrays): a report of many agents stays a few MB."""
+    them as binary arrays): a report of many agents stays a few MB. Its script has the type
+    :data:`DEFERRED`: the page draws it once plotly.js is unpacked."""
 
     if quantity == "lyapunov":
         values, title, floor, name = result.lyapunov, "L = MaxReward - value(s0)", None, "L"
@@ -201,8 +204,12 @@ def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
         height=520,
         margin={"l": 0, "r": 0, "t": 50, "b": 0},
     )
-    return pio.to_html(
-        figure, include_plotlyjs=False, full_html=False, div_id=div_id, config={"responsive": True}
+    data = figure.to_json().replace("</", "<\\/")  # JSON that cannot close the script
+    return (
+        f"<div id='{div_id}' style='height:520px; width:100%;'></div>"
+        f"<script type='{DEFERRED}'>(function () {{ const figure = {data}; "
+        f"Plotly.newPlot('{div_id}', figure.data, figure.layout, {{responsive: true}}); }})();"
+        "</script>"
     )
 
 

@@ -22,7 +22,7 @@ from markupsafe import Markup
 from plotly.offline import get_plotlyjs
 
 from lyapunav.analysis.compare import Comparison
-from lyapunav.report.figures import STUDY_FIGURES, surface_html
+from lyapunav.report.figures import DEFERRED, STUDY_FIGURES, surface_html
 from lyapunav.report.sections import (
     beyond_sections,
     cell_text,
@@ -41,10 +41,6 @@ _TEMPLATES = jinja2.Environment(
     lstrip_blocks=True,
     keep_trailing_newline=True,
 )
-
-
-#: The type of the scripts that wait for plotly.js (a type that the browser does not run).
-DEFERRED = "text/x-lyapunav-after-plotly"
 
 
 def html_page(
@@ -125,8 +121,8 @@ def _html_agent(index: int, agent: ReportAgent, statement: str) -> dict[str, Any
         "statement": statement,
         "figures": figures,
         "surfaces": [
-            _deferred(surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),
-            _deferred(surface_html(result, "increment", f"surface-increment-{index}")),
+            Markup(surface_html(result, "lyapunov", f"surface-lyapunov-{index}")),
+            Markup(surface_html(result, "increment", f"surface-increment-{index}")),
         ],
         "violations": None if violations is None else _table(*violations),
         "sections": sections,
@@ -138,12 +134,6 @@ def packed_plotlyjs() -> str:
     """plotly.js, gzip-compressed and base64-encoded: a third of its 4.8 MB, unpacked in the
     page by the browser's own ``DecompressionStream`` (no network, no other library)."""
     return base64.b64encode(gzip.compress(get_plotlyjs().encode(), 9, mtime=0)).decode("ascii")
-
-
-def _deferred(snippet: str) -> Markup:
-    """A plotly figure's HTML whose script runs once plotly.js is unpacked: the page's loader
-    runs the scripts of type :data:`DEFERRED` in order (the template)."""
-    return Markup(snippet.replace("<script>", f"<script type='{DEFERRED}'>"))
 
 
 def _image(path: Path, alt: str) -> dict[str, str]:
