@@ -194,3 +194,35 @@ def test_compare_out_replaces_an_earlier_comparison_whole(tmp_path, capsys):
     document = json.loads((out / "comparison.json").read_text())
     assert [agent["name"] for agent in document["agents"]] == ["second"]
     assert sorted(path.name for path in tmp_path.iterdir()) == ["cmp"]
+
+
+def test_the_summary_says_what_guided_training_changed(analyses):
+    """An agent improved from another of the comparison: the summary and the improved agent's
+    statement give the violating starts and the goal share, before and after."""
+    _, unstable, still = analyses
+    comparison = compare_analyses([unstable, still], ["J", "J+"], improved_from=[None, "J"])
+    before, after = comparison.rows
+    assert after.improved_from == "J" and before.improved_from is None
+    goal = f"{100 * before.outcomes['goal']:.1f}% goal"
+    expected = (
+        f"Guided training took J from {before.violations:,} of {before.counted:,} counted starts "
+        f"breaking Eq. 19 and {goal} to {after.violations:,} of {after.counted:,} and "
+        f"{100 * after.outcomes['goal']:.1f}% goal (J+, not stable yet)."
+    )
+    assert (before.violations, before.outcomes["goal"]) != (
+        after.violations,
+        after.outcomes["goal"],
+    )
+    assert expected in comparison.summary and len(comparison.summary) <= 5
+    assert comparison.statements()["J+"].endswith(expected)
+    assert expected not in comparison.statements()["J"]
+    assert expected in comparison.conclusion
+    same = compare_analyses([unstable, unstable], ["J", "J+"], improved_from=[None, "J"])
+    assert any(
+        text.startswith("Guided training found no agent better than J (J+: ")
+        for text in same.summary
+    )
+    assert comparison.to_dict()["agents"][1]["improved_from"] == "J"
+    for wrong in (["J", None], [None, "K"]):
+        with pytest.raises(LyapunavError, match="no other agent of the comparison"):
+            compare_analyses([unstable, still], ["J", "J+"], improved_from=wrong)

@@ -102,7 +102,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         "counterexample_budget": 0,
     }
     assert document["settings"]["schedule"]["seeds"] == SEEDS
-    assert document["stop"] == f"{ROUNDS} rounds" and not document["done"]
+    assert document["stop"] == f"the most rounds ({ROUNDS})" and not document["done"]
     rounds = document["rounds"]
     assert [entry["round"] for entry in rounds] == list(range(1, ROUNDS + 1))
     start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()

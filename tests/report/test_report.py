@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import gzip
 import io
 import json
@@ -24,6 +25,8 @@ from lyapunav.report.study import (
     ReportError,
     StudyAgent,
     StudySection,
+    compare_agents,
+    load_agents,
     load_trajectories,
     read_progress,
     read_sections,
@@ -115,16 +118,28 @@ def test_report_is_self_contained(study):
     page = (study / "report.html").read_text()
     # nothing loaded from elsewhere (plotly.js itself mentions its CDN for unused geo maps)
     assert "<script src=" not in page and "<link" not in page
-    assert page.count("data:image/png;base64,") >= 8
+    assert page.count("data:image/webp;base64,") >= 8 and "data:image/png" not in page
     assert "Plotly.newPlot" in page
     packed = re.search(r"<script id='plotlyjs' type='application/gzip;base64'>([^<]+)<", page)
     assert gzip.decompress(base64.b64decode(packed.group(1))).decode() == get_plotlyjs()
     assert len(page) < len(get_plotlyjs())  # plotly.js once, compressed
-    figures = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    figures = dict(
+        re.findall(r'<img alt="([^"]*)" src="data:image/webp;base64,([A-Za-z0-9+/=]+)"', page)
+    )
     assert len(figures) >= 8
-    for data in figures:  # no figure is blank
+    for data in figures.values():  # no figure is blank
         pixels = np.asarray(Image.open(io.BytesIO(base64.b64decode(data))).convert("L"), float)
         assert pixels.std() > 5
+    for agent in ("steer", "random"):  # Figures 9 and 8 of each agent, the PNG's pixels exactly
+        for stem, alt in (
+            ("trajectories", f"trajectories of {agent}"),
+            ("trajectory_values", f"reward and L along the trajectories of {agent}"),
+        ):
+            inlined = Image.open(io.BytesIO(base64.b64decode(figures[alt])))
+            png = Image.open(study / "figures" / "agents" / agent / f"{stem}.png")
+            assert inlined.format == "WEBP"
+            np.testing.assert_array_equal(np.asarray(inlined.convert("RGB")),
+                                          np.asarray(png.convert("RGB")))  # fmt: skip
 
 
 def test_markdown_has_the_tables_and_links_to_existing_figures(study):
@@ -189,6 +204,26 @@ def test_a_study_s_own_sections_come_before_the_training(study, tmp_path):
     (copy / "study.json").write_text(json.dumps(document))
     with pytest.raises(ReportError, match=r"sections\[0\]\.rows\[0\]': must be a list of 2"):
         read_sections(copy)
+
+
+def test_an_improved_agent_names_the_agent_it_was_improved_from(study, tmp_path):
+    """study.json's improved_from: another agent of the study, by name; the comparison then says
+    what guided training changed."""
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    agents, parameters = read_study(copy)
+    improved = [agents[0], dataclasses.replace(agents[1], improved_from="steer")]
+    write_study(copy, improved, parameters)
+    assert read_study(copy)[0][1].improved_from == "steer"
+    comparison = compare_agents(load_agents(copy)[0])
+    assert comparison.rows[1].improved_from == "steer"
+    assert any(text.startswith("Guided training took steer from ") for text in comparison.summary)
+    for wrong in ("nobody", "random"):
+        document = json.loads((copy / "study.json").read_text())
+        document["agents"][1]["improved_from"] = wrong
+        (copy / "study.json").write_text(json.dumps(document))
+        with pytest.raises(ReportError, match=r"agents\[1\]\.improved_from': .* not the name of"):
+            read_study(copy)
 
 
 def test_bad_study_folder(tmp_path):

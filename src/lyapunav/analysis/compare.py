@@ -26,7 +26,7 @@ from typing import Any
 
 from lyapunav import markdown
 from lyapunav.analysis.analyze import analyze
-from lyapunav.analysis.conclusion import agent_statement, conclusion
+from lyapunav.analysis.conclusion import agent_statement, conclusion, improvement_sentence
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.analysis.rows import (
@@ -74,7 +74,14 @@ class Comparison:
 
     def statements(self) -> dict[str, str]:
         """Each agent's statement in words, by name (for its own section of a report)."""
-        return {row.name: agent_statement(row, self.area) for row in self.rows}
+        by_name = {row.name: row for row in self.rows}
+        statements = {}
+        for row in self.rows:
+            text = agent_statement(row, self.area)
+            if row.improved_from in by_name:
+                text += " " + improvement_sentence(row, by_name[row.improved_from])
+            statements[row.name] = text
+        return statements
 
     def to_dict(self) -> dict[str, Any]:
         """The content of comparison.json."""
@@ -121,11 +128,14 @@ def compare_analyses(
     analyses: Sequence[LyapunovAnalysis],
     names: Sequence[str] | None = None,
     others: Sequence[LyapunovAnalysis | None] | None = None,
+    improved_from: Sequence[str | None] | None = None,
 ) -> Comparison:
     """Compare analyses made on the same scenario, grid, horizon and conventions (a mismatch
     raises :class:`~lyapunav.errors.LyapunavError` naming it); ``others``: per agent, its grid
     under the other conventions (or None), shown beside its row
-    (:class:`~lyapunav.analysis.rows.ConventionsCheck`)."""
+    (:class:`~lyapunav.analysis.rows.ConventionsCheck`); ``improved_from``: per agent, the name
+    of the agent of the comparison that guided training started from (or None), so that the
+    summary says what guided training changed."""
     if not analyses:
         raise LyapunavError("compare needs at least one agent or analysis")
     names = list(names) if names is not None else [f"agent {i + 1}" for i in range(len(analyses))]
@@ -142,12 +152,26 @@ def compare_analyses(
     others = list(others) if others is not None else [None] * len(analyses)
     if len(others) != len(analyses):
         raise LyapunavError(f"others: {len(others)} for {len(analyses)} analyses")
+    sources = list(improved_from) if improved_from is not None else [None] * len(analyses)
+    _check_improved_from(names, sources)
+    entries = zip(names, analyses, others, sources, strict=True)
     return Comparison(
-        rows=[agent_row(*entry) for entry in zip(names, analyses, others, strict=True)],
+        rows=[agent_row(*entry) for entry in entries],
         scenario_name=reference.scenario.name,
         area=reference.scenario.area,
         parameters=parameters,
     )
+
+
+def _check_improved_from(names: Sequence[str], sources: Sequence[str | None]) -> None:
+    """Each agent improved from another one of the comparison, named as it is there."""
+    if len(sources) != len(names):
+        raise LyapunavError(f"improved_from: {len(sources)} for {len(names)} analyses")
+    for name, source in zip(names, sources, strict=True):
+        if source is not None and (source not in names or source == name):
+            raise LyapunavError(
+                f"{name!r} is improved from {source!r}, which is no other agent of the comparison"
+            )
 
 
 def checked_names(names: Sequence[str], count: int, option: str) -> list[str]:

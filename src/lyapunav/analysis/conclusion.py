@@ -162,9 +162,38 @@ def _beyond_sentences(row: AgentRow) -> list[str]:
     return sentences
 
 
+def improvement_sentence(after: AgentRow, before: AgentRow) -> str:
+    """What guided training (``improve``) changed from ``before`` to ``after``: the violating
+    starts and the goal share, before and after, and whether the result is stable."""
+    if (after.violations, after.outcomes["goal"]) == (before.violations, before.outcomes["goal"]):
+        return (
+            f"Guided training found no agent better than {before.name} ({after.name}: "
+            f"{after.violations:,} of {after.counted:,} counted starts break Eq. 19, goal "
+            f"{as_percent(after.outcomes['goal'])})."
+        )
+    verdict = "stable" if after.stable else "not stable yet"
+    return (
+        f"Guided training took {before.name} from {before.violations:,} of {before.counted:,} "
+        f"counted starts breaking Eq. 19 and {as_percent(before.outcomes['goal'])} goal to "
+        f"{after.violations:,} of {after.counted:,} and {as_percent(after.outcomes['goal'])} "
+        f"goal ({after.name}, {verdict})."
+    )
+
+
+def improvements(rows: Sequence[AgentRow]) -> list[str]:
+    """One :func:`improvement_sentence` per agent improved from another agent of the rows."""
+    by_name = {row.name: row for row in rows}
+    return [
+        improvement_sentence(row, by_name[row.improved_from])
+        for row in rows
+        if row.improved_from in by_name
+    ]
+
+
 def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]) -> str:
     """The comparison in words, in the spirit of Sec. 3.3; ``area`` names where zones lie."""
-    return " ".join([*(agent_statement(row, area) for row in rows), overall(rows)])
+    statements = [agent_statement(row, area) for row in rows]
+    return " ".join([*statements, *improvements(rows), overall(rows)])
 
 
 def agent_statement(row: AgentRow, area: tuple[float, float, float, float]) -> str:
@@ -177,4 +206,12 @@ def agent_statement(row: AgentRow, area: tuple[float, float, float, float]) -> s
     return " ".join(sentences)
 
 
-__all__ = ["ZONES_IN_WORDS", "agent_statement", "conclusion", "overall", "where_in_area"]
+__all__ = [
+    "ZONES_IN_WORDS",
+    "agent_statement",
+    "conclusion",
+    "improvement_sentence",
+    "improvements",
+    "overall",
+    "where_in_area",
+]

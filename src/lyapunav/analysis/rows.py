@@ -110,6 +110,7 @@ class AgentRow:
     counterexamples_searched: int | None = None
     counterexample_worst: float | None = None
     cross_check: ConventionsCheck | None = None  # the grid under the other conventions
+    improved_from: str | None = None  # the agent of the comparison that guided training improved
 
     @property
     def stable(self) -> bool:
@@ -138,10 +139,14 @@ class AgentRow:
 
 
 def agent_row(
-    name: str, result: LyapunovAnalysis, other: LyapunovAnalysis | None = None
+    name: str,
+    result: LyapunovAnalysis,
+    other: LyapunovAnalysis | None = None,
+    improved_from: str | None = None,
 ) -> AgentRow:
     """The comparison row of one analysis; ``other``: the same grid under the other conventions
-    (:func:`conventions_check`)."""
+    (:func:`conventions_check`); ``improved_from``: the name of the agent of the comparison that
+    guided training (``improve``) started from."""
     statistics = result.statistics
     counted = int(statistics["counted"])
     decreasing = int((result.counted & (result.lyapunov_increment < 0)).sum())
@@ -176,6 +181,7 @@ def agent_row(
         reached=reached / feasible if reached is not None and feasible else None,
         zone_list=list(zones),
         cross_check=None if other is None else conventions_check(result, other),
+        improved_from=improved_from,
         **_beyond(result),
     )
 

@@ -1,15 +1,16 @@
 """The comparison at a glance, for the top of a report: one table with a row per agent, and at
 most :data:`SUMMARY_SENTENCES` sentences of conclusion (which agents are stable and which meet
 the navigation objectives, Sec. 3.3; the fewest violating starts and where they lie; the best
-navigation; what the paper's check would have passed). The long statement of each agent
-(:func:`lyapunav.analysis.conclusion.agent_statement`) belongs to that agent's section.
+navigation; what guided training changed; what the paper's check would have passed). The long
+statement of each agent (:func:`lyapunav.analysis.conclusion.agent_statement`) belongs to that
+agent's section.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from lyapunav.analysis.conclusion import overall, where_in_area
+from lyapunav.analysis.conclusion import improvements, overall, where_in_area
 from lyapunav.analysis.rows import AgentRow, as_number, as_percent
 
 #: The most sentences of the summary's conclusion.
@@ -46,7 +47,8 @@ def summary_sentences(
     rows: Sequence[AgentRow], area: tuple[float, float, float, float]
 ) -> list[str]:
     """At most :data:`SUMMARY_SENTENCES` sentences: the verdicts together, the fewest violating
-    starts (with its largest zone), the best navigation, and where the conventions disagree."""
+    starts (with its largest zone), the best navigation, what guided training changed (before and
+    after), and where the conventions disagree."""
     if not rows:
         return []
     sentences = [overall(rows)]
@@ -60,6 +62,7 @@ def summary_sentences(
         f"{as_percent(best.outcomes['goal'])} of the feasible starts (exit "
         f"{as_percent(best.outcomes['exit'])}, collision {as_percent(best.outcomes['collision'])})."
     )
+    sentences += improvements(rows)[:1]
     sentences += _conventions_sentences(rows)
     return sentences[:SUMMARY_SENTENCES]
 
@@ -80,32 +83,34 @@ def _fewest_sentence(row: AgentRow, area: tuple[float, float, float, float], man
 
 
 def _conventions_sentences(rows: Sequence[AgentRow]) -> list[str]:
-    """What the paper's check (Figure 4 literally) passes that the strict conventions do not."""
+    """One sentence: what the paper's check (Figure 4 literally) passes that the strict
+    conventions do not, and the feasible starts it passes that collide."""
     checked = [row for row in rows if row.cross_check is not None]
     if not checked:
         return []
     only_paper = [row.name for row in checked if _paper_stable(row) and not _strict_stable(row)]
     only_strict = [row.name for row in checked if _strict_stable(row) and not _paper_stable(row)]
     colliding = sum(row.cross_check.passed_colliding for row in checked)
-    sentences = []
+    parts = []
     if only_paper:
-        sentences.append(
-            f"The paper's check (Figure 4 literally) calls {', '.join(only_paper)} stable; the "
-            "strict conventions do not."
+        parts.append(
+            f"The paper's check (Figure 4 literally) calls {', '.join(only_paper)} stable, the "
+            "strict conventions do not"
         )
     if only_strict:
-        sentences.append(
-            "Stable under the strict conventions but not under the paper's check: "
-            f"{', '.join(only_strict)}."
+        parts.append(
+            "stable under the strict conventions but not under the paper's check: "
+            f"{', '.join(only_strict)}"
         )
-    if not only_paper and not only_strict:
-        sentences.append("Both conventions, strict and paper, give each agent the same verdict.")
+    if not parts:
+        parts.append("Both conventions, strict and paper, give each agent the same verdict")
     if colliding:
-        sentences.append(
-            f"The paper's check passes {colliding:,} feasible starts from which the agent "
-            "collides (all agents together)."
+        parts.append(
+            f"the paper's check passes {colliding:,} feasible starts from which the agent "
+            "collides (all agents together)"
         )
-    return sentences
+    text = "; ".join(parts)
+    return [text[0].upper() + text[1:] + "."]
 
 
 def _paper_stable(row: AgentRow) -> bool:

@@ -98,6 +98,7 @@ class Display:
         self.quiet = quiet
         self.total: int | None = None
         self.tasks: dict[int | str, int] = {}
+        self.run: tuple[frozenset[int], int] | None = None
 
     def log(self, message: str) -> None:
         """A line of a long job's story (a round judged, a stage done), unless quiet."""
@@ -117,6 +118,11 @@ class Display:
         return self.tasks[key]
 
     def __call__(self, report: Any) -> None:
+        run = (frozenset(agent.seed for agent in report.agents), report.max_episodes)
+        if run != self.run:  # another run (a stage of reproduce, a round of improve): new rows
+            for task in self.tasks.values():
+                self.progress.remove_task(task)
+            self.tasks, self.run = {}, run
         total = self._task("all", "all     ", report.max_episodes)
         for agent in report.agents:
             status = "" if agent.training else f"  [green]{agent.stop_reason}[/green]"

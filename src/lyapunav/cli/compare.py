@@ -39,6 +39,19 @@ def comparison_table(comparison: Comparison) -> Table:
     return table
 
 
+def summary_table(comparison: Comparison) -> Table:
+    """The summary as a rich table: one row per agent (verdicts under each convention, violating
+    starts and area, navigation outcomes, steps to goal), for more agents than columns fit."""
+    header, rows = comparison.summary_table()
+    table = Table(title=f"Summary on scenario '{comparison.scenario_name}'")
+    for index, name in enumerate(header):
+        table.add_column(name, justify="left" if index == 0 else "right")
+    for row in rows:
+        table.add_row(*(_coloured_verdict(c) if h.startswith("verdict") else c
+                        for h, c in zip(header, row, strict=True)))  # fmt: skip
+    return table
+
+
 def _coloured_verdict(cell: str) -> str:
     if cell == "-":
         return cell

@@ -294,7 +294,7 @@ def improve(
     history: list[dict[str, Any]] = []
     capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
     stalled, longest, next_seed = 0, 0.0, seed
-    stop = f"{rounds} rounds"
+    stop = f"the most rounds ({rounds})"
     for round_number in range(1, rounds + 1):
         folder = out / f"round-{round_number}"
         if round_number > 1:

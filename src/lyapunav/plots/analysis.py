@@ -13,7 +13,7 @@ symmetric-log axis, and every signed quantity is coloured on a diverging map cen
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -384,15 +384,19 @@ def write_analysis_figures(
     folder: str | Path,
     trajectories: Trajectories | None = None,
     suffix: str = ".png",
+    skip: Collection[str] = (),
 ) -> list[Path]:
     """Write every figure of :data:`ANALYSIS_FIGURES` to ``folder`` (and, given trajectories,
     ``trajectories`` and ``trajectory_values``, Figures 9/14 and 8), and those of the sections
-    beyond the grid that the result holds (:mod:`lyapunav.plots.beyond`). Returns the paths."""
+    beyond the grid that the result holds (:mod:`lyapunav.plots.beyond`), but the stems in
+    ``skip``. Returns the paths."""
     if suffix not in FIGURE_FORMATS:
         raise ValueError(f"figure format must be one of {', '.join(FIGURE_FORMATS)}")
     folder = Path(folder)
     written = []
     for stem, (function, kwargs) in ANALYSIS_FIGURES.items():
+        if stem in skip:
+            continue
         written.append(save_figure(function(result, **kwargs), folder / f"{stem}{suffix}"))
     for stem, draw in beyond_figures(result).items():
         written.append(save_figure(draw(), folder / f"{stem}{suffix}"))

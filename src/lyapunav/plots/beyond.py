@@ -46,6 +46,10 @@ if TYPE_CHECKING:
 
 #: Heading maps drawn at most (a sweep with more headings draws the first ones).
 MAX_HEADING_MAPS = 24
+#: The most random starts that the certificate figure draws (a uniform sample) where Eq. 19 holds
+#: (a background), and where it breaks or the start is in the target peak.
+HOLDING_DRAWN = 2_000
+FAILING_DRAWN = 4_000
 
 
 def _increment_scale(
@@ -239,27 +243,27 @@ def holding_share_figure(
 
 
 def certificate_figure(result: LyapunovAnalysis) -> Figure:
-    """The random starts of the certificate on the map: Eq. 19 holds, breaks, or the start is
-    in the target peak; the certificate in words as the title."""
+    """The random starts of the certificate on the map: where Eq. 19 breaks, where the start is
+    in the target peak, over a light background of the starts where it holds; each kind a
+    uniform sample of at most :data:`HOLDING_DRAWN` or :data:`FAILING_DRAWN` starts (20,000
+    points of noise say no more than a few thousand, and make a large file), the counts in the
+    legend, the certificate in words as the title."""
     check = result.certificate
     figure, axes = plt.subplots(figsize=(8, 7))
     draw_scenario(axes, result.scenario)
     starts = check.starts
-    holds = ~check.violating & ~check.peak
-    for mask, colour, label in (
-        (holds, "tab:blue", "Eq. 19 holds"),
-        (check.violating, "tab:red", "violates Eq. 19"),
-        (check.peak, "gold", "target peak (L <= 0)"),
+    for mask, colour, label, size, limit in (
+        (~check.violating & ~check.peak, "#9ecae1", "Eq. 19 holds", 2, HOLDING_DRAWN),
+        (check.violating, "tab:red", "violates Eq. 19", 3, FAILING_DRAWN),
+        (check.peak, "gold", "target peak (L <= 0)", 3, FAILING_DRAWN),
     ):
-        if mask.any():
-            axes.plot(
-                starts[mask, 0],
-                starts[mask, 1],
-                ".",
-                color=colour,
-                markersize=3 if starts.shape[0] > 2000 else 5,
-                label=f"{label} ({int(mask.sum())})",
-            )
+        index = np.flatnonzero(mask)
+        drawn = index[:: max(1, math.ceil(index.size / limit))]
+        if drawn.size:
+            sample = f"; {drawn.size:,} drawn" if drawn.size < index.size else ""
+            axes.plot(starts[drawn, 0], starts[drawn, 1], ".", color=colour,
+                      markersize=size if starts.shape[0] > 2000 else 5,
+                      label=f"{label} ({index.size:,}{sample})")  # fmt: skip
     handles = [
         Line2D([], [], color=line.get_color(), marker=".", linestyle="", label=line.get_label())
         for line in axes.get_lines()

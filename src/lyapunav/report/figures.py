@@ -40,6 +40,9 @@ STEP_COLUMNS = ("total_steps", "timesteps", "steps")
 #: The type of the surfaces' scripts, which the report runs once plotly.js is unpacked (a type
 #: that the browser does not run by itself).
 DEFERRED = "text/x-lyapunav-after-plotly"
+#: The figures of an analysis that neither report shows: the whole-area surfaces (the HTML has
+#: them interactive, report.md links the surfaces clipped to the counted starts).
+UNREPORTED = ("lyapunov_surface", "increment_surface")
 #: Largest number of grid points per axis of an interactive surface (float32 data: about 50 kB).
 PLOTLY_POINTS = 101
 RETURN_COLUMNS = ("episode_return", "return")
@@ -241,7 +244,9 @@ def write_figures(folder: Path, agents: list[ReportAgent]) -> dict[str, Path]:
         path = folder / "comparison_profiles.png"
         figures["comparison_profiles"] = save_figure(holding_share_figure(analyses, names), path)
     for agent, stem in zip(agents, folder_names(names), strict=True):
-        drawn = write_analysis_figures(agent.analysis, folder / "agents" / stem, agent.trajectories)
+        drawn = write_analysis_figures(
+            agent.analysis, folder / "agents" / stem, agent.trajectories, skip=UNREPORTED
+        )
         agent.figures = {path.stem: path for path in drawn}
     return figures
 

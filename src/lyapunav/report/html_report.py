@@ -3,9 +3,10 @@
 The page comes from ``templates/report.html.j2`` with autoescaping, so that agent and scenario
 names, which users choose, are text in the page and never markup or script; only the plotly
 surfaces (:func:`~lyapunav.report.figures.surface_html`) are marked safe. The static figures are
-embedded as PNG data. plotly.js is embedded once, gzip-compressed (:func:`packed_plotlyjs`): the
-page unpacks it with the browser's ``DecompressionStream`` and then draws the surfaces, so that a
-report opens offline at a third of plotly's size.
+embedded as lossless WebP data (the PNG files stay beside the report). plotly.js is embedded
+once, gzip-compressed (:func:`packed_plotlyjs`): the page unpacks it with the browser's
+``DecompressionStream`` and then draws the surfaces, so that a report opens offline at a third
+of plotly's size.
 """
 
 from __future__ import annotations
@@ -13,12 +14,14 @@ from __future__ import annotations
 import base64
 import functools
 import gzip
-from collections.abc import Sequence
+import io
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import jinja2
 from markupsafe import Markup
+from PIL import Image
 from plotly.offline import get_plotlyjs
 
 from lyapunav.analysis.compare import Comparison
@@ -32,6 +35,8 @@ from lyapunav.report.sections import (
 )
 from lyapunav.report.study import ReportAgent, StudySection
 
+#: The format of the figures inlined in the page (lossless: the same pixels as the PNG files).
+INLINE_FORMAT = "WEBP"
 #: The HTML templates; autoescaping makes every value text unless marked safe.
 _TEMPLATES = jinja2.Environment(
     loader=jinja2.PackageLoader("lyapunav.report", "templates"),
@@ -94,14 +99,12 @@ def _html_agent(index: int, agent: ReportAgent, statement: str) -> dict[str, Any
     name, result = agent.entry.name, agent.analysis
     alts = {
         "trajectories": f"trajectories of {name}",
+        "trajectory_values": f"reward and L along the trajectories of {name}",
         "increment_regions": f"Delta L sign map of {name}",
         "outcomes": f"outcome map of {name}",
         "violations": f"violating starts of {name}",
     }
-    figures = {
-        stem: _image(path, alts.get(stem, f"{stem} of {name}"))
-        for stem, path in agent.figures.items()
-    }
+    figures = InlineImages(agent.figures, lambda stem: alts.get(stem, f"{stem} of {name}"))
     violations = violations_table(result)
     sections = [
         {
@@ -137,9 +140,37 @@ def packed_plotlyjs() -> str:
 
 
 def _image(path: Path, alt: str) -> dict[str, str]:
-    """An image for the template: its alt text and the PNG inlined as a data URI."""
-    data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return {"alt": alt, "src": f"data:image/png;base64,{data}"}
+    """An image for the template: its alt text and the figure inlined as a data URI, in lossless
+    WebP (:data:`INLINE_FORMAT`: about three quarters of the PNG's bytes, the same pixels; the
+    PNG files stay beside the report for report.md and for papers)."""
+    with Image.open(path) as image:
+        buffer = io.BytesIO()
+        image.convert("RGB").save(buffer, INLINE_FORMAT, lossless=True, method=1)
+    data = base64.b64encode(buffer.getvalue()).decode("ascii")
+    return {"alt": alt, "src": f"data:image/{INLINE_FORMAT.lower()};base64,{data}"}
+
+
+class InlineImages(Mapping[str, dict[str, str]]):
+    """Figures by stem, each inlined (:func:`_image`) when the template first shows it, so that
+    the figures it does not show cost nothing."""
+
+    def __init__(self, paths: dict[str, Path], alts: Callable[[str], str]) -> None:
+        self.paths, self.alts = paths, alts
+        self.inlined: dict[str, dict[str, str]] = {}
+
+    def __getitem__(self, stem: str) -> dict[str, str]:
+        if stem not in self.inlined:
+            self.inlined[stem] = _image(self.paths[stem], self.alts(stem))
+        return self.inlined[stem]
+
+    def __contains__(self, stem: object) -> bool:
+        return stem in self.paths
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.paths)
+
+    def __len__(self) -> int:
+        return len(self.paths)
 
 
 def _table(header: list[Any], rows: list[list[Any]]) -> dict[str, list]:

@@ -27,6 +27,7 @@ from lyapunav.report.study import ReportAgent, StudySection
 #: Each agent's figures linked below its heading, in this order (those it has).
 AGENT_FIGURES = (
     "trajectories",
+    "trajectory_values",
     "lyapunov_surface_clipped",
     "increment_surface_clipped",
     "increment_regions",

@@ -51,6 +51,7 @@ class StudyAgent:
     progress: str | None = None  # progress.csv of its training
     agent: str | None = None  # the agent folder, if any
     cross_check: str | None = None  # its grid analysis under the other conventions, if any
+    improved_from: str | None = None  # the name of the study's agent it was improved from
 
     def to_dict(self) -> dict[str, Any]:
         return {key: value for key, value in self.__dict__.items()}
@@ -171,6 +172,12 @@ def _check_agents(folder: Path, agents: Sequence[StudyAgent]) -> None:
             value = getattr(agent, key)
             if value is not None:
                 inside(folder, value, ReportError, source, f"agents[{index}].{key}")
+    for index, agent in enumerate(agents):
+        if agent.improved_from is not None and (
+            agent.improved_from not in names or agent.improved_from == agent.name
+        ):
+            problem = f"{agent.improved_from!r} is not the name of another agent of the study"
+            raise ReportError(located(source, f"agents[{index}].improved_from", problem))
 
 
 def slug(name: str) -> str:
@@ -198,10 +205,13 @@ def save_study(
     progress: dict[str, Path] | None = None,
     agents: dict[str, Path] | None = None,
     cross_checks: dict[str, LyapunovAnalysis] | None = None,
+    improved_from: dict[str, str] | None = None,
+    sections: Sequence[StudySection] = (),
 ) -> list[StudyAgent]:
     """Save a study: each analysis (and trajectories, training progress, its grid under the other
     conventions in ``agents/NAME/<conventions>/``) under ``agents/NAME/``, and the manifest
-    ``study.json``;
+    ``study.json`` (with ``improved_from``, by name, the agent each improved agent started from,
+    and the study's own ``sections``);
     :func:`~lyapunav.report.build.write_report` then builds the report from these files alone."""
     folder = Path(folder)
     entries = []
@@ -221,8 +231,10 @@ def save_study(
             other = base / cross_checks[name].conventions
             cross_checks[name].save(folder / other)
             entry["cross_check"] = other.as_posix()
+        if improved_from and name in improved_from:
+            entry["improved_from"] = improved_from[name]
         entries.append(StudyAgent(**entry))
-    write_study(folder, entries, parameters)
+    write_study(folder, entries, parameters, sections)
     return entries
 
 
@@ -311,4 +323,5 @@ def compare_agents(agents: Sequence[ReportAgent]) -> Comparison:
         [agent.analysis for agent in agents],
         [agent.entry.name for agent in agents],
         [agent.cross_check for agent in agents],
+        [agent.entry.improved_from for agent in agents],
     )

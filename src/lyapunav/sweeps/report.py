@@ -78,7 +78,7 @@ def write_sweep_report(
         agents.append(_study_agent(out, name, result["best"]))
         if result.get("improved") is not None:
             improved = {**result["improved"], "name": f"{name}/improved"}
-            agents.append(_study_agent(out, name, improved))
+            agents.append(_study_agent(out, name, improved, result["best"]["name"]))
     spec = document["sweep"]
     varied = sorted(spec["space"])
     header, cells = sweep_table(rows, varied)
@@ -99,8 +99,11 @@ def write_sweep_report(
     return html
 
 
-def _study_agent(out: Path, trial: str, row: dict[str, Any]) -> StudyAgent:
-    """An agent of the study from its row in trial.json (its paths relative to the trial)."""
+def _study_agent(
+    out: Path, trial: str, row: dict[str, Any], improved_from: str | None = None
+) -> StudyAgent:
+    """An agent of the study from its row in trial.json (its paths relative to the trial);
+    ``improved_from``: the name of the agent its ``improve`` started from."""
     base = Path("trials") / trial
     progress = row.get("progress")
     if progress is not None and not (out / base / progress).is_file():
@@ -109,6 +112,7 @@ def _study_agent(out: Path, trial: str, row: dict[str, Any]) -> StudyAgent:
         name=row["name"],
         analysis=(base / row["analysis"]).as_posix(),
         progress=None if progress is None else (base / progress).as_posix(),
+        improved_from=improved_from,
     )
 
 

@@ -1,0 +1,124 @@
+"""The main job, ``lyapunav reproduce``, as a new user runs it, against its targets.
+
+Runs ``lyapunav reproduce [--quick] --out DIR`` in a fresh process (without a persistent
+compilation cache, as for a user), then reads what it wrote and checks the targets of the
+main job: with ``--quick``, at most 10 minutes of wall time on a 2-core machine, at least one
+agent that meets the navigation objectives (goal or exit from >= 90% of the feasible starts),
+one round of ``improve`` and its before/after in the summary, and a report of at most 5 MB;
+without ``--quick``, at most 60 minutes and an agent that is stable with >= 99% goal. Prints the
+stages' times, each agent's row (verdict under each convention, violating starts, goal, exit,
+collision) and the summary; exits 1 when a target is missed.
+
+Run: ``python benchmarks/reproduce_study.py --quick --out /tmp/quick [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+MB = 1_000_000
+TARGETS = {
+    True: {"minutes": 10, "report_mb": 5, "goal_or_exit": 0.90},
+    False: {"minutes": 60, "report_mb": 5, "goal": 0.99},
+}
+
+
+def run(out: Path, quick: bool) -> float:
+    """The wall time of ``lyapunav reproduce`` in a fresh process, without a persistent
+    compilation cache (as the command runs for a user: it compiles every program)."""
+    command = [sys.executable, "-m", "lyapunav", "reproduce", "--out", str(out)]
+    command += ["--quick"] if quick else []
+    environment = {
+        key: value
+        for key, value in os.environ.items()
+        if key not in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS")
+    }
+    started = time.perf_counter()
+    subprocess.run(command, check=True, env=environment)
+    return time.perf_counter() - started
+
+
+def judged(out: Path, quick: bool, wall_s: float) -> dict:
+    """What the run reached, against its targets."""
+    comparison = json.loads((out / "comparison.json").read_text())
+    reproduction = json.loads((out / "reproduce.json").read_text())
+    rows = comparison["agents"]
+    size = (out / "report.html").stat().st_size
+    targets = TARGETS[quick]
+    checks = {
+        "wall time": wall_s <= 60 * targets["minutes"],
+        "report size": size <= targets["report_mb"] * MB,
+    }
+    if quick:
+        checks["an agent navigates"] = any(
+            row["navigation_share"] >= targets["goal_or_exit"] for row in rows
+        )
+        guided = reproduction["improve"]
+        checks["one round of improve"] = guided is not None and guided["rounds"] >= 1
+        checks["before/after in the summary"] = any(
+            text.startswith("Guided training") for text in comparison["summary"]
+        )
+    else:
+        checks["a stable agent with 99% goal"] = any(
+            row["stable"] and row["outcomes"]["goal"] >= targets["goal"] for row in rows
+        )
+    return {
+        "quick": quick,
+        "wall_s": wall_s,
+        "timings": reproduction["timings"],
+        "report_bytes": size,
+        "agents": [
+            {
+                "name": row["name"],
+                "verdict": row["verdict"],
+                "other_verdict": (row.get("cross_check") or {}).get("verdict"),
+                "violations": row["violations"],
+                "counted": row["counted"],
+                **{key: row["outcomes"][key] for key in ("goal", "exit", "collision", "none")},
+            }
+            for row in rows
+        ],
+        "summary": comparison["summary"],
+        "improve": reproduction["improve"],
+        "checks": checks,
+    }
+
+
+def show(result: dict) -> None:
+    print(f"wall time {result['wall_s']:.0f} s; report {result['report_bytes'] / MB:.2f} MB")
+    print("stages: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in result["timings"].items()))
+    print("| agent | verdict (strict) | verdict (paper) | violating | goal | exit | collision |")
+    print("|---|---|---|---|---|---|---|")
+    for row in result["agents"]:
+        shares = " | ".join(f"{100 * row[key]:.1f}%" for key in ("goal", "exit", "collision"))
+        print(
+            f"| {row['name']} | {row['verdict']} | {row['other_verdict']} | "
+            f"{row['violations']:,} of {row['counted']:,} | {shares} |"
+        )
+    print("\n".join(result["summary"]))
+    for name, passed in result["checks"].items():
+        print(f"{'pass' if passed else 'FAIL'}: {name}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, required=True, help="a new folder")
+    parser.add_argument("--json", type=Path, help="write the result here")
+    args = parser.parse_args()
+    wall_s = run(args.out, args.quick)
+    result = judged(args.out, args.quick, wall_s)
+    show(result)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0 if all(result["checks"].values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
