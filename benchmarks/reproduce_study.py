@@ -5,11 +5,15 @@ compilation cache, as for a user), then reads what it wrote and checks the targe
 main job: with ``--quick``, at most 10 minutes of wall time on a 2-core machine, at least one
 agent that meets the navigation objectives (goal or exit from >= 90% of the feasible starts),
 one round of ``improve`` and its before/after in the summary, and a report of at most 5 MB;
-without ``--quick``, at most 60 minutes and an agent that is stable with >= 99% goal. Prints the
+without ``--quick``, at most 60 minutes and an agent that is stable with >= 99% goal (its report,
+of 9 agents, is not held to the size). Prints the
 stages' times, each agent's row (verdict under each convention, violating starts, goal, exit,
-collision) and the summary; exits 1 when a target is missed.
+collision) and the summary; exits 1 when a target is missed. With ``--browser`` it also opens
+the report in headless Chromium offline (the browser test's ``report_in_browser``, from the
+tests' helpers; needs playwright and Debian's chromium) and checks that it loads without a
+console error or a request, with every figure and both surfaces of every agent drawn.
 
-Run: ``python benchmarks/reproduce_study.py --quick --out /tmp/quick [--json FILE]``.
+Run: ``python benchmarks/reproduce_study.py --quick --out /tmp/quick [--browser] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from pathlib import Path
 MB = 1_000_000
 TARGETS = {
     True: {"minutes": 10, "report_mb": 5, "goal_or_exit": 0.90},
-    False: {"minutes": 60, "report_mb": 5, "goal": 0.99},
+    False: {"minutes": 60, "goal": 0.99},
 }
 
 
@@ -51,11 +55,9 @@ def judged(out: Path, quick: bool, wall_s: float) -> dict:
     rows = comparison["agents"]
     size = (out / "report.html").stat().st_size
     targets = TARGETS[quick]
-    checks = {
-        "wall time": wall_s <= 60 * targets["minutes"],
-        "report size": size <= targets["report_mb"] * MB,
-    }
+    checks = {"wall time": wall_s <= 60 * targets["minutes"]}
     if quick:
+        checks["report size"] = size <= targets["report_mb"] * MB
         checks["an agent navigates"] = any(
             row["navigation_share"] >= targets["goal_or_exit"] for row in rows
         )
@@ -90,6 +92,20 @@ def judged(out: Path, quick: bool, wall_s: float) -> dict:
     }
 
 
+def browser_checks(out: Path, names: list[str]) -> dict[str, bool]:
+    """The report as headless Chromium shows it, offline (``report_in_browser``)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from helpers import report_in_browser
+
+    seen = report_in_browser(out / "report.html")
+    return {
+        "no console error, no request": seen["errors"] == [] and seen["requests"] == [],
+        "both surfaces of every agent": seen["plots"] == 2 * len(names) and seen["canvases"] > 0,
+        "every figure loaded": all(natural > 0 for natural, _, _ in seen["images"]),
+        "every agent in the summary table": all(name in seen["summary"] for name in names),
+    }
+
+
 def show(result: dict) -> None:
     print(f"wall time {result['wall_s']:.0f} s; report {result['report_bytes'] / MB:.2f} MB")
     print("stages: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in result["timings"].items()))
@@ -111,9 +127,13 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, required=True, help="a new folder")
     parser.add_argument("--json", type=Path, help="write the result here")
+    parser.add_argument("--browser", action="store_true", help="open the report in Chromium")
     args = parser.parse_args()
     wall_s = run(args.out, args.quick)
     result = judged(args.out, args.quick, wall_s)
+    if args.browser:
+        names = [row["name"] for row in result["agents"]]
+        result["checks"].update(browser_checks(args.out, names))
     show(result)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")

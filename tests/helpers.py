@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import shutil
 import struct
 from pathlib import Path
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -153,3 +155,54 @@ def event_scalars(folder: Path) -> dict[str, list[tuple[int, float]]]:
             for value in event.summary.value:
                 scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
     return scalars
+
+
+#: Debian's Chromium, which the browser tests (and benchmarks/reproduce_study.py) drive.
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+
+
+def report_in_browser(
+    html: Path, surface: str | None = None, shot: Path | None = None
+) -> dict[str, Any]:
+    """Open a report in headless Chromium, offline, as a reader would, and say what it shows:
+    the console errors, the requests that left the file, the plotly plots, the images (natural
+    width, shown width, alt), the page's width, the summary table's text, the conclusion's
+    sentences, the navigation's position, whether a click enlarges a figure; with ``shot``, a
+    screenshot of the element ``surface`` (waited for first). Needs playwright."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as driver:
+        browser = driver.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--no-first-run"],
+        )  # fmt: skip
+        context = browser.new_context(offline=True, viewport={"width": 1280, "height": 900})
+        page = context.new_page()
+        errors, requests = [], []
+        page.on("pageerror", lambda error: errors.append(str(error)))
+        page.on("console", lambda line: errors.append(line.text) if line.type == "error" else 0)
+        page.on("request", lambda request: requests.append(request.url))
+        page.goto(html.as_uri())
+        last = page.locator(".js-plotly-plot").count() // 2 - 1
+        page.wait_for_selector(surface or f"#surface-increment-{last} canvas", timeout=60_000)
+        seen = {
+            "errors": errors,
+            "requests": [url for url in requests if not url.startswith(("file:", "data:"))],
+            "plots": page.locator(".js-plotly-plot").count(),
+            "canvases": page.locator(".js-plotly-plot canvas").count(),
+            "images": page.evaluate(
+                "Array.from(document.images).map(i => [i.naturalWidth, i.clientWidth, i.alt])"
+            ),
+            "width": page.evaluate("document.querySelector('main').clientWidth"),
+            "summary": page.locator("#summary + table").inner_text(),
+            "conclusion": page.locator("#conclusion p").count(),
+            "comparison": page.locator("#comparison + table").inner_text(),
+            "nav": page.evaluate("getComputedStyle(document.querySelector('nav')).position"),
+        }
+        page.locator("img").first.click()
+        seen["enlarged"] = page.locator("img.enlarged").count()
+        if shot is not None and surface is not None:
+            page.locator(surface.split(" ")[0]).screenshot(path=str(shot))
+        browser.close()
+    return seen

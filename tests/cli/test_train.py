@@ -143,6 +143,7 @@ def test_help_lists_the_options(capsys):
     shown = capsys.readouterr().out
     for option in ("--preset", "--seeds", "--resume", "--set", "--stop-value", "--steps"):
         assert option in shown
+    assert "'lyapunav[cuda]'" in " ".join(shown.split()).replace("│ ", "")  # not eaten as markup
 
 
 def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch):

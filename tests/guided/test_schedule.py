@@ -9,7 +9,6 @@ from lyapunav.errors import PresetError
 from lyapunav.guided.schedule import (
     PHASE_ANCHORED_SHARE,
     PHASE_SEEDS,
-    REFINE_SHARE,
     STALL_WEIGHTS,
     RoundPlan,
     Schedule,
@@ -34,18 +33,16 @@ def measured(violating: int, goal: int, feasible: int = 16_000) -> StabilityMetr
     )
 
 
-def test_a_navigating_agent_with_few_violating_starts_is_refined():
-    few = int(REFINE_SHARE * COUNTED)  # 164: at the share, still refined
-    assert phase_of(measured(few, goal=14_400)) == "refine"  # 90% goal exactly
-    assert phase_of(measured(0, goal=16_000)) == "refine"
-    assert phase_of(measured(few + 1, goal=16_000)) == "coarse"  # too many violating
+def test_a_navigating_agent_is_refined():
+    assert phase_of(measured(0, goal=14_400)) == "refine"  # 90% goal exactly
+    assert phase_of(measured(702, goal=15_400)) == "refine"  # many violating starts too
     assert phase_of(measured(0, goal=14_399)) == "coarse"  # short of 90% goal or exit
     assert phase_of(measured(0, goal=0, feasible=0)) == "coarse"
 
 
 def test_the_plans_of_the_phases():
     schedule = Schedule()
-    coarse = schedule.plan(measured(2000, goal=15_000), stalled=0)
+    coarse = schedule.plan(measured(2000, goal=14_000), stalled=0)
     assert coarse == RoundPlan("coarse", 2, 100.0, 0.5)
     refine = schedule.plan(measured(29, goal=15_900), stalled=0)
     assert refine == RoundPlan("refine", 4, 30.0, 1.0)
@@ -57,7 +54,7 @@ def test_the_plans_of_the_phases():
 
 @pytest.mark.parametrize("phase", ["coarse", "refine"])
 def test_a_stalled_search_tries_each_weight_of_its_phase_in_turn(phase):
-    best = measured(2000 if phase == "coarse" else 29, goal=15_900)
+    best = measured(2000, goal=14_000 if phase == "coarse" else 15_900)
     weights = STALL_WEIGHTS[phase]
     tried = [Schedule().plan(best, stalled).anchor_weight for stalled in range(2 * len(weights))]
     assert tried == list(weights) * 2

@@ -16,6 +16,7 @@ import pytest
 from PIL import Image
 from plotly.offline import get_plotlyjs
 
+from helpers import CHROMIUM, report_in_browser
 from lyapunav import Scenario
 from lyapunav.analysis.analyze import analyze
 from lyapunav.policies import MLPPolicy, SteerToTarget
@@ -39,8 +40,6 @@ from lyapunav.trajectories import simulate
 
 #: The module's fixtures are expensive: its tests run on one worker (conftest.py).
 pytestmark = pytest.mark.shared_setup(cost=20)
-
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
 
 @pytest.fixture(scope="module")
@@ -244,52 +243,21 @@ def _browser_or_skip():
 
 
 def test_html_report_in_a_real_browser_offline(study, tmp_path):
-    playwright = _browser_or_skip()
-    with playwright.sync_playwright() as driver:
-        browser = driver.chromium.launch(
-            executable_path=CHROMIUM,
-            args=[
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--no-first-run",
-            ],
-        )
-        context = browser.new_context(offline=True, viewport={"width": 1280, "height": 900})
-        page = context.new_page()
-        errors, requests = [], []
-        page.on("pageerror", lambda error: errors.append(str(error)))
-        page.on("console", lambda line: errors.append(line.text) if line.type == "error" else 0)
-        page.on("request", lambda request: requests.append(request.url))
-        page.goto((study / "report.html").as_uri())
-        page.wait_for_selector("#surface-increment-1 canvas", timeout=30_000)
-        assert errors == []
-        assert [url for url in requests if not url.startswith(("file:", "data:"))] == []
-        assert page.locator(".js-plotly-plot").count() == 4
-        for surface in ("lyapunov-0", "increment-0", "lyapunov-1", "increment-1"):
-            assert page.locator(f"#surface-{surface} canvas").count() > 0
-        summary = page.locator("#summary + table").inner_text()
-        assert "verdict (strict)" in summary and "steer" in summary and "random" in summary
-        assert 1 <= page.locator("#conclusion p").count() <= 5
-        table = page.locator("#comparison + table").inner_text()
-        assert "violation zones" in table and "steer" in table and "random" in table
-        assert page.evaluate("getComputedStyle(document.querySelector('nav')).position") == (
-            "fixed"
-        )
-        images = page.evaluate(
-            "Array.from(document.images).map(i => [i.naturalWidth, i.clientWidth, i.alt])"
-        )
-        width = page.evaluate("document.querySelector('main').clientWidth")
-        assert len(images) >= 8
-        for natural, shown, alt in images:  # every figure loaded, at the page's full width
-            assert natural > 0 and shown >= 0.85 * width, alt
-        page.locator("img").first.click()
-        assert page.locator("img.enlarged").count() == 1
-        shot = tmp_path / "report.png"
-        page.locator("#surface-lyapunov-0").screenshot(path=str(shot))
-        browser.close()
+    _browser_or_skip()
+    shot = tmp_path / "report.png"
+    seen = report_in_browser(study / "report.html", "#surface-lyapunov-0 canvas", shot)
+    assert seen["errors"] == [] and seen["requests"] == []
+    assert seen["plots"] == 4 and seen["canvases"] >= 4
+    summary = seen["summary"]
+    assert "verdict (strict)" in summary and "steer" in summary and "random" in summary
+    assert 1 <= seen["conclusion"] <= 5
+    table = seen["comparison"]
+    assert "violation zones" in table and "steer" in table and "random" in table
+    assert seen["nav"] == "fixed"
+    assert len(seen["images"]) >= 8
+    for natural, shown, alt in seen["images"]:  # every figure loaded, at the page's full width
+        assert natural > 0 and shown >= 0.85 * seen["width"], alt
+    assert seen["enlarged"] == 1
     pixels = np.asarray(Image.open(shot).convert("L"), float)
     assert pixels.std() > 10, "the surface screenshot is blank"
 

@@ -55,7 +55,7 @@ DeviceOption = Annotated[
     typer.Option(
         "--device",
         help="cpu or gpu (default: what JAX finds, a GPU first; gpu needs pip install "
-        "'lyapunav[cuda]').",
+        "'lyapunav\\[cuda]').",  # escaped: rich would read [cuda] as markup
     ),
 ]
 

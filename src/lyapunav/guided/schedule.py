@@ -9,12 +9,15 @@ weight, and when to stop. An option given explicitly (``seeds``, ``anchor_weight
 **Decisions (schedule).** From the measurements of :mod:`lyapunav.guided.improve`'s Decisions
 and the hand-made chain that made ``agents/stable-direction``:
 
-- *coarse*, while the best agent does not meet the navigation objectives or breaks Eq. 19 at
-  more than :data:`REFINE_SHARE` of the counted starts: 2 agents, the first within the trust
-  region at weight 100, the other free (a trust region around a poor agent learns too slowly;
-  a free retraining of a good agent makes it worse at once);
-- *refine*, otherwise: 4 agents, all within the trust region, at weight 30 (the chain went from
-  29 violating starts to 15, 5 and 0 so; weights 100 and 10 stalled there);
+- *coarse*, while the best agent does not meet the navigation objectives: 2 agents, the first
+  within the trust region at weight 100, the other free (a trust region around a poor agent
+  learns too slowly; a free retraining of a good agent makes it worse at once);
+- *refine*, once it meets them: 4 agents, all within the trust region, at weight 30 (the chain
+  went from 29 violating starts to 15, 5 and 0 so; weights 100 and 10 stalled there). An earlier
+  rule refined only from 1% of violating starts down: from a navigating ``td3`` agent at 702
+  violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
+  219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
+  95-99% for the anchored one), so half of each round was lost;
 - a round that did not improve the best agent moves the weight to the next of
   :data:`STALL_WEIGHTS` of its phase (its stall count, modulo), so that a stalled search tries
   the other trust regions before it stops;
@@ -33,8 +36,6 @@ from typing import Any
 from lyapunav.errors import PresetError, located
 from lyapunav.guided.tracking import StabilityMetrics, required_navigating
 
-#: The violating share of the counted starts at or below which a navigating agent is refined.
-REFINE_SHARE = 0.01
 #: The weights a phase tries, in order, as its rounds stall (the first is the phase's own).
 STALL_WEIGHTS = {"coarse": (100.0, 30.0), "refine": (30.0, 100.0, 10.0)}
 #: Agents per round, and the share of them within the trust region, per phase.
@@ -121,11 +122,9 @@ class Schedule:
 
 
 def phase_of(best: StabilityMetrics) -> str:
-    """``refine`` for an agent that meets the navigation objectives and breaks Eq. 19 at no more
-    than :data:`REFINE_SHARE` of the counted starts, else ``coarse``."""
+    """``refine`` for an agent that meets the navigation objectives, else ``coarse``."""
     navigates = best.feasible > 0 and best.navigating >= required_navigating(best.feasible)
-    few = best.counted > 0 and best.violating <= REFINE_SHARE * best.counted
-    return "refine" if navigates and few else "coarse"
+    return "refine" if navigates else "coarse"
 
 
 def _check_number(option: str, value: Any) -> None:

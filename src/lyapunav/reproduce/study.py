@@ -49,7 +49,7 @@ from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.rows import agent_row
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
-from lyapunav.guided.improve import DEFAULT_ROUNDS, ImproveResult, improve
+from lyapunav.guided.improve import ImproveResult, improve
 from lyapunav.guided.runs import AGENT_KINDS, train
 from lyapunav.guided.schedule import Schedule
 from lyapunav.guided.tracking import TrackingSpec
@@ -72,8 +72,10 @@ QUICK_STEPS = 150_000
 #: Agent steps per retrained agent and round of ``improve`` (half its default: more rounds).
 IMPROVE_STEPS = 25_000
 QUICK_IMPROVE_ROUNDS = 1
-#: The budget of ``improve`` in the full run, so that the whole fits in an hour on 2 cores.
+#: The budget of ``improve`` in the full run, so that the whole fits in an hour on 2 cores; its
+#: rounds are limited by the budget and the schedule's patience, not by their number.
 FULL_IMPROVE_MINUTES = 40.0
+FULL_IMPROVE_ROUNDS = 100
 #: The starts of the trajectory figures (Figures 9 and 14), per axis of a lattice.
 TRAJECTORY_STARTS_PER_AXIS = 4
 #: What each agent's analysis adds beyond the paper's grid: the
@@ -148,7 +150,7 @@ def reproduce(
     ``presets``: shipped names or TOML files; ``seeds``: the same for every preset (default
     ``QUICK_SEEDS`` or ``FULL_SEEDS``); ``kinds``: the saved agents of each seed to judge
     (``best-stable``, ``last``, ``best``); ``improve_rounds`` (0: no guided training; default 1
-    with ``quick``, else ``improve``'s most), ``improve_steps`` per agent and round and
+    with ``quick``, else ``FULL_IMPROVE_ROUNDS``), ``improve_steps`` per agent and round and
     ``improve_minutes`` (default ``FULL_IMPROVE_MINUTES`` without ``quick``): the guided
     training; ``overrides``: preset keys for every training and retraining; ``tracking``: the
     stability tracked during the trainings (default :func:`lyapunav.guided.runs.train`'s, every
@@ -160,7 +162,7 @@ def reproduce(
     seeds = _checked_seeds((QUICK_SEEDS if quick else FULL_SEEDS) if seeds is None else seeds)
     kinds = _checked_kinds(kinds)
     names = _checked_presets(presets)
-    rounds = QUICK_IMPROVE_ROUNDS if quick else DEFAULT_ROUNDS
+    rounds = QUICK_IMPROVE_ROUNDS if quick else FULL_IMPROVE_ROUNDS
     rounds = rounds if improve_rounds is None else _checked_count("improve_rounds", improve_rounds)
     minutes = None if quick else FULL_IMPROVE_MINUTES
     minutes = minutes if improve_minutes is None else improve_minutes
@@ -317,9 +319,10 @@ def _plan(
     agents = len(names) * seeds * kinds
     stages.append(Stage(f"judging {agents} agents", "analyze", agents))
     if rounds:
-        # a round retrains 2 to 4 agents; about twice the training's time with the judging
+        # a round retrains 2 to 4 agents, about twice the training's time with the judging;
+        # with a budget of minutes, improve goes on until the budget unless the agent is done
         estimate = rounds * 4 * steps * PRIOR_RATES["train"] * 2
-        budget = estimate if minutes is None else min(estimate, 60 * minutes)
+        budget = estimate if minutes is None else 60 * minutes
         stages.append(Stage("guided training (improve)", "improve", budget))
         stages.append(Stage("judging the improved agent", "analyze", 1))
         agents += 1
