@@ -100,7 +100,7 @@ def browser_checks(out: Path, names: list[str]) -> dict[str, bool]:
     seen = report_in_browser(out / "report.html")
     return {
         "no console error, no request": seen["errors"] == [] and seen["requests"] == [],
-        "both surfaces of every agent": seen["plots"] == 2 * len(names) and seen["canvases"] > 0,
+        "both surfaces of every agent": seen["surfaces"] == seen["plots"] == 2 * len(names),
         "every figure loaded": all(natural > 0 for natural, _, _ in seen["images"]),
         "every agent in the summary table": all(name in seen["summary"] for name in names),
     }

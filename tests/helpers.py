@@ -164,9 +164,10 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 def report_in_browser(
     html: Path, surface: str | None = None, shot: Path | None = None
 ) -> dict[str, Any]:
-    """Open a report in headless Chromium, offline, as a reader would, and say what it shows:
-    the console errors, the requests that left the file, the plotly plots, the images (natural
-    width, shown width, alt), the page's width, the summary table's text, the conclusion's
+    """Open a report in headless Chromium, offline, as a reader would, scrolling to each 3-D
+    surface until it is drawn, and say what it shows: the console errors, the requests that
+    left the file, the surfaces and how many were drawn, the plots alive at the end, the images
+    (natural width, shown width, alt), the page's width, the summary table's text, the conclusion's
     sentences, the navigation's position, whether a click enlarges a figure; with ``shot``, a
     screenshot of the element ``surface`` (waited for first). Needs playwright."""
     from playwright.sync_api import sync_playwright
@@ -184,13 +185,20 @@ def report_in_browser(
         page.on("console", lambda line: errors.append(line.text) if line.type == "error" else 0)
         page.on("request", lambda request: requests.append(request.url))
         page.goto(html.as_uri())
-        last = page.locator(".js-plotly-plot").count() // 2 - 1
-        page.wait_for_selector(surface or f"#surface-increment-{last} canvas", timeout=60_000)
+        surfaces = page.evaluate(
+            "Array.from(document.querySelectorAll(\"div[id^='surface-']\"), d => d.id)"
+        )
+        drawn = 0
+        for name in surfaces:  # each drawn when it comes into view, as a reader scrolls
+            page.locator(f"#{name}").scroll_into_view_if_needed()
+            page.wait_for_selector(f"#{name} canvas", timeout=60_000)
+            drawn += 1
         seen = {
             "errors": errors,
             "requests": [url for url in requests if not url.startswith(("file:", "data:"))],
-            "plots": page.locator(".js-plotly-plot").count(),
-            "canvases": page.locator(".js-plotly-plot canvas").count(),
+            "surfaces": len(surfaces),
+            "plots": drawn,
+            "live": page.locator(".js-plotly-plot canvas").count(),
             "images": page.evaluate(
                 "Array.from(document.images).map(i => [i.naturalWidth, i.clientWidth, i.alt])"
             ),
@@ -203,6 +211,8 @@ def report_in_browser(
         page.locator("img").first.click()
         seen["enlarged"] = page.locator("img.enlarged").count()
         if shot is not None and surface is not None:
+            page.locator(surface.split(" ")[0]).scroll_into_view_if_needed()
+            page.wait_for_selector(surface, timeout=60_000)
             page.locator(surface.split(" ")[0]).screenshot(path=str(shot))
         browser.close()
     return seen

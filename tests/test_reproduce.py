@@ -7,13 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from helpers import small_data
 from lyapunav import LyapunavError, Scenario
 from lyapunav.analysis.result import load_analysis
 from lyapunav.cli import main
+from lyapunav.cli.compare import summary_table
 from lyapunav.guided.tracking import TrackingSpec
-from lyapunav.report.study import read_study
+from lyapunav.report.study import compare_agents, load_agents, read_study
 from lyapunav.reproduce import reproduce
 from lyapunav.reproduce.stages import PRIOR_RATES, Stage, Stages, format_duration
 
@@ -292,3 +294,19 @@ def test_cli_reproduce_options(tmp_path):
     assert main(["reproduce", "--agents", "best-stable,oldest", "--out", str(tmp_path / "x")]) == 2
     assert main(["reproduce", "--presets", "td3,nonesuch", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
+
+
+def test_the_terminal_summary_fits_80_columns_with_whole_names(reproduction):
+    agents, _ = load_agents(reproduction.folder)
+    comparison = compare_agents(agents)
+    console = Console(width=80, record=True)
+    console.print(summary_table(comparison))
+    text = console.export_text()
+    assert all(len(line) <= 80 for line in text.splitlines())
+    for row in comparison.rows:
+        line = next(line for line in text.splitlines() if line.strip().startswith(row.name))
+        cells = line.split()
+        assert cells[:3] == [row.name, row.verdict, row.cross_check.verdict]
+        assert (
+            cells[3] == f"{row.violations:,}" and cells[4] == f"{100 * row.outcomes['goal']:.1f}%"
+        )

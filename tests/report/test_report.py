@@ -247,7 +247,7 @@ def test_html_report_in_a_real_browser_offline(study, tmp_path):
     shot = tmp_path / "report.png"
     seen = report_in_browser(study / "report.html", "#surface-lyapunov-0 canvas", shot)
     assert seen["errors"] == [] and seen["requests"] == []
-    assert seen["plots"] == 4 and seen["canvases"] >= 4
+    assert seen["surfaces"] == seen["plots"] == 4
     summary = seen["summary"]
     assert "verdict (strict)" in summary and "steer" in summary and "random" in summary
     assert 1 <= seen["conclusion"] <= 5
@@ -298,7 +298,9 @@ def test_names_do_not_run_in_a_browser(hostile_study):
         dialogs = []
         page.on("dialog", lambda dialog: (dialogs.append(dialog.message), dialog.dismiss()))
         page.goto((hostile_study / "report.html").as_uri())
-        page.wait_for_selector("#surface-increment-1 canvas", timeout=30_000)
+        for surface in ("lyapunov-0", "increment-0", "lyapunov-1", "increment-1"):  # all drawn
+            page.locator(f"#surface-{surface}").scroll_into_view_if_needed()
+            page.wait_for_selector(f"#surface-{surface} canvas", timeout=30_000)
         assert dialogs == []
         assert page.evaluate("typeof window.pwned") == "undefined"
         assert page.locator("img[src='x']").count() == 0

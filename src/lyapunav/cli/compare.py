@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -40,15 +41,29 @@ def comparison_table(comparison: Comparison) -> Table:
 
 
 def summary_table(comparison: Comparison) -> Table:
-    """The summary as a rich table: one row per agent (verdicts under each convention, violating
-    starts and area, navigation outcomes, steps to goal), for more agents than columns fit."""
-    header, rows = comparison.summary_table()
-    table = Table(title=f"Summary on scenario '{comparison.scenario_name}'")
-    for index, name in enumerate(header):
-        table.add_column(name, justify="left" if index == 0 else "right")
+    """The summary for a terminal: one row per agent, its name whole (the verdicts under each
+    convention judged, violating starts, goal, exit and collision shares); report.html has
+    the areas and the steps to the goal too."""
+    rows = comparison.rows
+    counted = sorted({row.counted for row in rows})
+    title = f"Summary on scenario '{comparison.scenario_name}'"
+    if len(counted) == 1:
+        title += f" ({counted[0]:,} counted starts)"
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
+    table.add_column("agent", no_wrap=True)
+    conventions = rows[0].conventions
+    others = sorted({row.cross_check.conventions for row in rows if row.cross_check})
+    for name in (conventions, *others):
+        table.add_column(name, justify="right")
+    for name in ("violating", "goal", "exit", "collision"):
+        table.add_column(name, justify="right")
     for row in rows:
-        table.add_row(*(_coloured_verdict(c) if h.startswith("verdict") else c
-                        for h, c in zip(header, row, strict=True)))  # fmt: skip
+        verdicts = [row.verdict] + [
+            row.cross_check.verdict if row.cross_check and row.cross_check.conventions == name
+            else "-" for name in others
+        ]  # fmt: skip
+        shares = [f"{100 * row.outcomes[key]:.1f}%" for key in ("goal", "exit", "collision")]
+        table.add_row(row.name, *map(_coloured_verdict, verdicts), f"{row.violations:,}", *shares)
     return table
 
 

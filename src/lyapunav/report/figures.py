@@ -175,7 +175,8 @@ def surface_html(result: LyapunovAnalysis, quantity: str, div_id: str) -> str:
     Eq. 13), the clip written in the title and on the z axis; Delta L on a diverging colour
     scale centred on 0. At most :data:`PLOTLY_POINTS` points per axis, as float32 (plotly keeps
     them as binary arrays): a report of many agents stays a few MB. Its script has the type
-    :data:`DEFERRED`: the page draws it once plotly.js is unpacked."""
+    :data:`DEFERRED`: once plotly.js is unpacked, the page runs it when the surface comes near
+    the view, and purges the plot when it leaves (a browser keeps about 16 WebGL contexts)."""
 
     if quantity == "lyapunov":
         values, title, floor, name = result.lyapunov, "L = MaxReward - value(s0)", None, "L"
