@@ -17,7 +17,10 @@ and the hand-made chain that made ``agents/stable-direction``:
   rule refined only from 1% of violating starts down: from a navigating ``td3`` agent at 702
   violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
   219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
-  95-99% for the anchored one), so half of each round was lost;
+  95-99% for the anchored one), so half of each round was lost; this rule reached 4. The
+  evidence is mixed: in ``benchmarks/guided_training.py`` (seeds 0 and 1, 25,000 steps, 20
+  minutes each, two at once) this rule ended at 99 and 235, the earlier one at 7 and 74 (its
+  2-agent rounds take half the time);
 - a round that did not improve the best agent moves the weight to the next of
   :data:`STALL_WEIGHTS` of its phase (its stall count, modulo), so that a stalled search tries
   the other trust regions before it stops;
