@@ -26,7 +26,7 @@ from typing import Any
 
 from lyapunav import markdown
 from lyapunav.analysis.analyze import analyze
-from lyapunav.analysis.conclusion import agent_statement, conclusion, improvement_sentence
+from lyapunav.analysis.conclusion import agent_statement, conclusion, improvements
 from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.analysis.rows import (
@@ -74,14 +74,10 @@ class Comparison:
 
     def statements(self) -> dict[str, str]:
         """Each agent's statement in words, by name (for its own section of a report)."""
-        by_name = {row.name: row for row in self.rows}
-        statements = {}
-        for row in self.rows:
-            text = agent_statement(row, self.area)
-            if row.improved_from in by_name:
-                text += " " + improvement_sentence(row, by_name[row.improved_from])
-            statements[row.name] = text
-        return statements
+        changed = improvements(self.rows)
+        statements = {row.name: agent_statement(row, self.area) for row in self.rows}
+        return {name: f"{text} {changed[name]}" if name in changed else text
+                for name, text in statements.items()}  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:
         """The content of comparison.json."""

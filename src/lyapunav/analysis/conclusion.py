@@ -180,20 +180,21 @@ def improvement_sentence(after: AgentRow, before: AgentRow) -> str:
     )
 
 
-def improvements(rows: Sequence[AgentRow]) -> list[str]:
-    """One :func:`improvement_sentence` per agent improved from another agent of the rows."""
+def improvements(rows: Sequence[AgentRow]) -> dict[str, str]:
+    """The :func:`improvement_sentence` of each agent improved from another agent of the rows,
+    by the improved agent's name, in the rows' order."""
     by_name = {row.name: row for row in rows}
-    return [
-        improvement_sentence(row, by_name[row.improved_from])
+    return {
+        row.name: improvement_sentence(row, by_name[row.improved_from])
         for row in rows
         if row.improved_from in by_name
-    ]
+    }
 
 
 def conclusion(rows: Sequence[AgentRow], area: tuple[float, float, float, float]) -> str:
     """The comparison in words, in the spirit of Sec. 3.3; ``area`` names where zones lie."""
     statements = [agent_statement(row, area) for row in rows]
-    return " ".join([*statements, *improvements(rows), overall(rows)])
+    return " ".join([*statements, *improvements(rows).values(), overall(rows)])
 
 
 def agent_statement(row: AgentRow, area: tuple[float, float, float, float]) -> str:

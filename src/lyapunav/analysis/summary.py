@@ -62,7 +62,7 @@ def summary_sentences(
         f"{as_percent(best.outcomes['goal'])} of the feasible starts (exit "
         f"{as_percent(best.outcomes['exit'])}, collision {as_percent(best.outcomes['collision'])})."
     )
-    sentences += improvements(rows)[:1]
+    sentences += list(improvements(rows).values())[:1]
     sentences += _conventions_sentences(rows)
     return sentences[:SUMMARY_SENTENCES]
 

@@ -91,8 +91,8 @@ def reproduce_command(
             progress=display,
             log=display.log,
         )
-    agents_, _ = load_agents(result.folder)
-    comparison = compare_agents(agents_)
+    study_agents, _ = load_agents(result.folder)
+    comparison = compare_agents(study_agents)
     output = Console()
     output.print(summary_table(comparison))
     output.print("\n".join(comparison.summary))
