@@ -19,8 +19,10 @@ from lyapunav.errors import LyapunavError, PresetError
 from lyapunav.guided.focus import capacity_for, focus_mask, focus_points
 from lyapunav.guided.improve import (
     ANCHORED_NOISE_START,
+    DEFAULT_ROUNDS,
     ONE_CRITIC,
     improve,
+    most_rounds,
     retraining_overrides,
     retraining_runs,
 )
@@ -240,6 +242,12 @@ def test_improve_refuses_bad_options_before_writing(start, tmp_path):
     with pytest.raises(PresetError, match="not empty"):
         improve(start, out=used)
     assert [path.name for path in used.iterdir()] == ["notes.txt"]
+
+
+def test_a_time_budget_alone_caps_the_rounds():
+    assert most_rounds(None, None) == DEFAULT_ROUNDS
+    assert most_rounds(None, 20.0) is None  # no cap but the minutes (and the patience)
+    assert most_rounds(3, 20.0) == 3 and most_rounds(3, None) == 3
 
 
 # -- the command line -----------------------------------------------------------------------

@@ -34,7 +34,14 @@ def improve_command(
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Result folder (must not exist or be empty).")
     ] = Path("improved"),
-    rounds: Annotated[int, typer.Option("--rounds", "-r", help="Rounds at most.")] = DEFAULT_ROUNDS,
+    rounds: Annotated[
+        int | None,
+        typer.Option(
+            "--rounds",
+            "-r",
+            help=f"Rounds at most (default {DEFAULT_ROUNDS}; with --minutes, the budget alone).",
+        ),
+    ] = None,
     minutes: Annotated[
         float | None,
         typer.Option("--minutes", help="Wall-time budget: no round starts that would end later."),

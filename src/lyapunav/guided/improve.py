@@ -88,6 +88,7 @@ The result folder::
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -123,7 +124,8 @@ from lyapunav.trajectories import checked_horizon
 
 FORMAT = "lyapunav-improve"
 FORMAT_VERSION = 2
-#: The most rounds (the schedule usually stops before: see :mod:`lyapunav.guided.schedule`).
+#: The most rounds without a time budget (the schedule usually stops before: see
+#: :mod:`lyapunav.guided.schedule`); with ``minutes`` and no ``rounds``, the budget alone caps them.
 DEFAULT_ROUNDS = 10
 DEFAULT_STEPS = 50_000
 #: Episodes between the tracked snapshots of a retraining (on the judging grid by default).
@@ -170,11 +172,23 @@ class ImproveResult:
         return self.folder / "best"
 
 
-def _check(rounds: int, steps: int, seed: int, schedule: Schedule, goal_share: Any) -> None:
+def most_rounds(rounds: int | None, minutes: float | None) -> int | None:
+    """The most rounds: ``rounds`` if given, else :data:`DEFAULT_ROUNDS` without a time budget
+    and none (the budget caps them) with one."""
+    if rounds is not None:
+        return rounds
+    return DEFAULT_ROUNDS if minutes is None else None
+
+
+def _check(rounds: int | None, steps: int, seed: int, schedule: Schedule, goal_share: Any) -> None:
     check_count("--rounds", rounds)
     check_count("--steps", steps)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise PresetError(located("--seed", None, f"must be a whole number >= 0 (got {seed!r})"))
+    if seed >= 2**32:
+        raise PresetError(located("--seed", None, f"must be below 2**32 (got {seed:,})"))
+    if rounds is None:  # checked before each round
+        return
     last = seed + (rounds + 1) * schedule.most_seeds - 1  # the last seed a round could train
     if last >= 2**32:
         problem = f"round {rounds} could train seed {last:,}, beyond 2**32 - 1"
@@ -222,7 +236,7 @@ def improve(
     agent: Agent | str | Path,
     *,
     out: str | Path,
-    rounds: int = DEFAULT_ROUNDS,
+    rounds: int | None = None,
     steps: int = DEFAULT_STEPS,
     focus_share: float = DEFAULT_SHARE,
     seeds: int | None = None,
@@ -249,7 +263,8 @@ def improve(
     ``steps``: agent steps per seed and round; ``seeds``, ``anchor_weight`` (the trust region,
     0: every seed free) and ``anchored_share``: fixed for every round when given, else scheduled
     round by round (:mod:`lyapunav.guided.schedule`), as are the stops: ``patience`` rounds in a
-    row without improvement, a budget of ``minutes``, at most ``rounds`` rounds. Round r's seeds
+    row without improvement, a budget of ``minutes``, at most ``rounds`` rounds (default
+    :data:`DEFAULT_ROUNDS`, or no cap but the budget when ``minutes`` is given). Round r's seeds
     follow those of the rounds before it, from ``seed`` plus the first round's seed count.
     ``overrides``: preset keys for the retraining (the agent's own preset otherwise);
     ``grid_step``, ``horizon``, ``conventions`` (``strict`` or ``paper``, SPEC.md) and
@@ -261,6 +276,7 @@ def improve(
     """
     began = time.perf_counter()
     schedule = Schedule(seeds, anchor_weight, anchored_share, patience, minutes)
+    rounds = most_rounds(rounds, minutes)
     _check(rounds, steps, seed, schedule, goal_share)
     if "agent.anchor_weight" in (overrides or {}):
         problem = "is set by --anchor-weight or the schedule (the free seeds have none)"
@@ -295,7 +311,7 @@ def improve(
     capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
     stalled, longest, next_seed = 0, 0.0, seed
     stop = f"the most rounds ({rounds})"
-    for round_number in range(1, rounds + 1):
+    for round_number in itertools.count(1) if rounds is None else range(1, rounds + 1):
         folder = out / f"round-{round_number}"
         if round_number > 1:
             best.analysis.save(folder / "analysis")  # the analysis this round focuses on
@@ -305,6 +321,8 @@ def improve(
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
         reason = schedule.stop_reason(stalled, time.perf_counter() - began, longest)
+        if reason is None and next_seed + 2 * schedule.most_seeds > 2**32:
+            reason = f"the next round's seeds would pass 2**32 - 1 (from {next_seed:,})"
         if reason is not None:
             stop = reason
             say(f"round {round_number}: stopped: {reason}")
