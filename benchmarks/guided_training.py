@@ -27,6 +27,7 @@ import sys
 import time
 from pathlib import Path
 
+from lyapunav.guided.improve import DEFAULT_STEPS
 from lyapunav.training.presets import DEFAULT_PRESET, parse_override
 from lyapunav.training.xla import use_fast_cpu_settings
 
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--initial-steps", type=int, default=150_000)
     parser.add_argument("--start-kind", default="best-stable", help="last, best or best-stable")
     parser.add_argument("--rounds", type=int, default=None, help="improve's default")
-    parser.add_argument("--steps", type=int, default=50_000, help="per agent and round")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="per agent and round")
     parser.add_argument("--improve-seeds", type=int, default=None, help="default: scheduled")
     parser.add_argument(
         "--minutes", type=float, default=20.0, help="wall time per seed, initial training included"

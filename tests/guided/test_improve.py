@@ -20,6 +20,8 @@ from lyapunav.guided.focus import capacity_for, focus_mask, focus_points
 from lyapunav.guided.improve import (
     ANCHORED_NOISE_START,
     DEFAULT_ROUNDS,
+    DEFAULT_STEPS,
+    EPISODE_STEPS,
     ONE_CRITIC,
     improve,
     most_rounds,
@@ -27,7 +29,7 @@ from lyapunav.guided.improve import (
     retraining_runs,
 )
 from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
-from lyapunav.guided.schedule import Schedule
+from lyapunav.guided.schedule import PHASE_ANCHORED_SHARE, RoundPlan, Schedule
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
 from lyapunav.training.presets import Preset
 
@@ -124,12 +126,13 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled)
         assert entry["plan"] == plan.to_dict()
         seeds = {number * SEEDS + index for index in range(SEEDS)}
-        first = sorted(seeds)[: math.ceil(SEEDS * plan.anchored_share)]
+        (weight,) = set(plan.anchor_weights)  # the coarse phase: one weight
+        first = sorted(seeds)[: math.ceil(SEEDS * PHASE_ANCHORED_SHARE["coarse"])]
         runs = [
-            {"name": "anchored", "anchor_weight": plan.anchor_weight, "seeds": first},
+            {"name": "anchored", "anchor_weight": weight, "seeds": first},
             {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
         ]
-        assert entry["runs"] == [run for run in runs if run["seeds"]]
+        assert plan.phase == "coarse" and entry["runs"] == [run for run in runs if run["seeds"]]
         # one retraining run (one program) for the round's seeds, each with its own anchor
         # weight and noise (run.json's members; the preset: the free seeds')
         config = json.loads((folder / "training" / "run.json").read_text())
@@ -143,7 +146,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         assert config["focus"]["capacity"] == capacity >= entry["focus_starts"]
         anchored = {
             str(anchored_seed): {
-                "agent.anchor_weight": plan.anchor_weight,
+                "agent.anchor_weight": weight,
                 "agent.noise.episode_start": ANCHORED_NOISE_START,
             }
             for anchored_seed in first
@@ -308,20 +311,38 @@ def test_cli_improve_refuses_a_bad_trust_region(start, tmp_path, capsys, extra, 
 
 def test_a_retraining_updates_with_one_critic_whatever_the_preset():
     """An agent keeps one critic: a TD3 agent's retraining would start its second critic afresh."""
-    overrides = retraining_overrides(200, 50_000)
+    overrides = retraining_overrides(50_000)
     expected = {"agent.twin_critics": False, "agent.target_policy_noise": 0.0}
     assert {key: overrides[key] for key in ONE_CRITIC} == {**expected, "agent.policy_delay": 1}
     td3 = Preset.shipped("td3")
     assert td3.agent.twin_critics and not td3.with_overrides(overrides).agent.twin_critics
 
 
+def test_retraining_episodes_are_short_and_learning_waits_a_fifth_of_the_steps():
+    """Cut at EPISODE_STEPS (a truncation, so the targets bootstrap): the steps go to the starts
+    that fail within a few steps rather than to hovering at the target."""
+    overrides = retraining_overrides(DEFAULT_STEPS)
+    assert overrides["training.max_steps_per_episode"] == EPISODE_STEPS == 60
+    assert overrides["agent.warm_start_steps"] == DEFAULT_STEPS // 5 == 5000
+    assert retraining_overrides(10**6)["agent.warm_start_steps"] == 10_000
+    preset = Preset.shipped("td3").with_overrides(overrides)
+    assert preset.training.max_steps_per_episode == 60
+
+
 def test_a_share_of_each_rounds_seeds_retrains_within_the_trust_region():
-    assert retraining_runs(10, 2, 100.0) == [("anchored", 100.0, [10]), ("free", 0.0, [11])]
-    assert retraining_runs(10, 3, 5.0) == [("anchored", 5.0, [10, 11]), ("free", 0.0, [12])]
-    assert retraining_runs(0, 1, 100.0) == [("anchored", 100.0, [0])]
-    assert retraining_runs(0, 4, 100.0, 1.0) == [("anchored", 100.0, [0, 1, 2, 3])]
-    assert retraining_runs(0, 4, 100.0, 0.0) == [("free", 0.0, [0, 1, 2, 3])]
-    assert retraining_runs(0, 4, 0.0, 1.0) == [("free", 0.0, [0, 1, 2, 3])]
+    def runs(seeds, weights):
+        return retraining_runs(10, RoundPlan("refine", seeds, weights))
+
+    assert runs(2, (100.0,)) == [("anchored", 100.0, [10]), ("free", 0.0, [11])]
+    assert runs(3, (5.0, 5.0)) == [("anchored", 5.0, [10, 11]), ("free", 0.0, [12])]
+    assert runs(1, (100.0,)) == [("anchored", 100.0, [10])]
+    assert runs(4, ()) == [("free", 0.0, [10, 11, 12, 13])]
+    assert runs(4, (30.0, 100.0, 300.0, 100.0)) == [
+        ("anchored", 30.0, [10]),
+        ("anchored", 100.0, [11]),
+        ("anchored", 300.0, [12]),
+        ("anchored", 100.0, [13]),
+    ]
 
 
 # -- the heading sweep and the counterexample search -------------------------------------------

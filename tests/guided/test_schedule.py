@@ -7,9 +7,9 @@ import pytest
 
 from lyapunav.errors import PresetError
 from lyapunav.guided.schedule import (
-    PHASE_ANCHORED_SHARE,
+    COARSE_WEIGHTS,
     PHASE_SEEDS,
-    STALL_WEIGHTS,
+    REFINE_WEIGHTS,
     RoundPlan,
     Schedule,
     phase_of,
@@ -43,22 +43,29 @@ def test_a_navigating_agent_is_refined():
 def test_the_plans_of_the_phases():
     schedule = Schedule()
     coarse = schedule.plan(measured(2000, goal=14_000), stalled=0)
-    assert coarse == RoundPlan("coarse", 2, 100.0, 0.5)
+    assert coarse == RoundPlan("coarse", 2, (100.0,))  # one anchored agent, one free
     refine = schedule.plan(measured(29, goal=15_900), stalled=0)
-    assert refine == RoundPlan("refine", 4, 30.0, 1.0)
-    assert (refine.seeds, refine.anchored_share) == (
-        PHASE_SEEDS["refine"],
-        PHASE_ANCHORED_SHARE["refine"],
-    )
+    assert refine == RoundPlan("refine", 4, REFINE_WEIGHTS)  # every agent anchored, each weight
+    assert refine.seeds == PHASE_SEEDS["refine"] == len(REFINE_WEIGHTS)
+    assert len(set(REFINE_WEIGHTS)) > 2 and min(REFINE_WEIGHTS) > 0
+    assert refine.to_dict() == {
+        "phase": "refine",
+        "seeds": 4,
+        "anchor_weights": [30, 100, 300, 100],
+    }
 
 
-@pytest.mark.parametrize("phase", ["coarse", "refine"])
-def test_a_stalled_search_tries_each_weight_of_its_phase_in_turn(phase):
-    best = measured(2000, goal=14_000 if phase == "coarse" else 15_900)
-    weights = STALL_WEIGHTS[phase]
-    tried = [Schedule().plan(best, stalled).anchor_weight for stalled in range(2 * len(weights))]
-    assert tried == list(weights) * 2
-    assert len(set(weights)) == len(weights) > 1
+def test_a_stalled_coarse_search_tries_each_weight_in_turn_and_refine_tries_all_at_once():
+    best = measured(2000, goal=14_000)
+    tried = [Schedule().plan(best, stalled).anchor_weights for stalled in range(4)]
+    assert tried == [(weight,) for weight in COARSE_WEIGHTS] * 2
+    assert len(set(COARSE_WEIGHTS)) == len(COARSE_WEIGHTS) > 1
+    refined = measured(29, goal=15_900)
+    assert {Schedule().plan(refined, stalled).anchor_weights for stalled in range(4)} == {
+        REFINE_WEIGHTS
+    }
+    six = Schedule(seeds=6).plan(refined, 0).anchor_weights  # the portfolio cycled
+    assert six == REFINE_WEIGHTS + REFINE_WEIGHTS[:2]
 
 
 def test_options_given_hold_for_every_round():
@@ -66,9 +73,13 @@ def test_options_given_hold_for_every_round():
     for best in (measured(2000, goal=100), measured(3, goal=15_990)):
         for stalled in range(4):
             plan = schedule.plan(best, stalled)
-            assert (plan.seeds, plan.anchor_weight, plan.anchored_share) == (3, 7.0, 0.25)
+            assert (plan.seeds, plan.anchor_weights) == (3, (7.0,))  # ceil(3 x 0.25) anchored
     assert schedule.most_seeds == 3 and Schedule().most_seeds == max(PHASE_SEEDS.values())
-    assert Schedule(anchor_weight=0.0).plan(measured(29, goal=15_900), 0).anchor_weight == 0.0
+    assert Schedule(anchor_weight=0.0).plan(measured(29, goal=15_900), 0).anchor_weights == ()
+    assert (
+        Schedule(anchored_share=0.5).plan(measured(29, goal=15_900), 0).anchor_weights
+        == (REFINE_WEIGHTS[:2])
+    )
 
 
 def test_the_stops():

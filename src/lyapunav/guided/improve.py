@@ -18,8 +18,8 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    (rounded up) within a trust region around the best-stable agent (``agent.anchor_weight``),
    the others freely, all in one run and one compiled program (the trust region's weight and
    the noise's episode start are data per seed: run.json's ``members``); every seed's stability
-   is tracked every 5 episodes on the judging grid
-   itself (:data:`TRACK_EVERY`; with a sweep of K headings, at those headings, every 5 K / 2
+   is tracked every 20 episodes on the judging grid
+   itself (:data:`TRACK_EVERY`; with a sweep of K headings, at those headings, every 20 K / 2
    episodes: a snapshot then costs K analyses);
 4. judges each seed's ``best-stable`` and ``last`` agent and keeps the best agent seen so far in
    the order of :mod:`lyapunav.guided.tracking` (one that meets the navigation objectives first,
@@ -28,16 +28,25 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 
 The next round continues the best agent.
 
-**Decisions (retraining, measured on the paper's map).** Episodes of the retraining are
-cut at the judging horizon plus 50 steps (``training.max_steps_per_episode``; 1,000 in Table 4):
-an agent that reaches the target hovers there until the cut, so 1,000-step episodes spend most of
-the budget hovering and start few episodes in the zones that need them (about 100 episodes in
-50,000 steps). Learning waits for 10,000 transitions (``agent.warm_start_steps``; at most a
-fifth of the round's steps), so that the trained critic is not first fitted to a few hundred
-transitions. Both are overrides of the agent's preset, and ``overrides`` can set them otherwise.
-From an agent with 1,031 violating starts of 16,422 (0.1 m grid; goal from 93.4%), one round of
-2 x 50,000 steps gave 296 and 255 with these settings (two runs), and none better than the start
-with 1,000-step episodes.
+**Decisions (retraining, measured on the paper's map).** Episodes of the retraining are cut at 60
+steps (:data:`EPISODE_STEPS`, ``training.max_steps_per_episode``; 1,000 in Table 4, 250 in the
+``td3`` preset). The cut is a truncation, whose target bootstraps from the critic (Gymnasium's
+convention), so the values learnt are those of the unbounded task; what changes is where the steps
+go. An agent that reaches the target hovers there until the cut (a navigating agent takes about 80
+steps), and the starts a good agent still fails from are collisions within a few steps of the start
+near the blocks (of 229 violating starts left after 4 rounds, 180 collided within 5 steps), so long
+episodes spend the budget hovering and start few episodes in those zones. Measured from the same
+``td3`` agent (seed 0 of ``lyapunav train``, 150,000 steps: 1,790 violating starts of 16,434, goal
+88.7%), 25,000 steps per agent and round, 17 minutes on one core each: episodes of 250 steps (the
+earlier ``horizon + 50``) reached 1,240, 544, 328, 229, 125, 125, **105** after each round; of 60
+steps (snapshots every 20 episodes, so about as many steps apart) 557, 139, 68, 44, 30, **23**
+(goal 99.8%); of 30 steps (every 40 episodes) 697, 185, 109, 58, 35, **21**.
+Learning waits for 10,000 transitions (``agent.warm_start_steps``; at most a fifth of the round's
+steps), so that the trained critic is not first fitted to a few hundred transitions. Both are
+overrides of the agent's preset, and ``overrides`` can set them otherwise. From an agent with 1,031
+violating starts of 16,422 (0.1 m grid; goal from 93.4%), one round of 2 x 50,000 steps gave 296
+and 255 with 250-step episodes and this warm start (two runs), and none better than the start with
+1,000-step episodes.
 The retraining updates as DDPG does, with one critic (:data:`ONE_CRITIC`), whatever the
 agent's preset: an agent keeps one critic, so a TD3 agent's second critic starts afresh, and
 the target, the smaller of the two, is then an untrained critic's. From ``td3`` agents (seeds 0
@@ -89,7 +98,6 @@ The result folder::
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -115,7 +123,7 @@ from lyapunav.guided.judging import (
     line,
 )
 from lyapunav.guided.runs import train_from
-from lyapunav.guided.schedule import DEFAULT_PATIENCE, Schedule, check_count
+from lyapunav.guided.schedule import DEFAULT_PATIENCE, RoundPlan, Schedule, check_count
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.scenario import Scenario
 from lyapunav.training.launch import check_memory, check_networks_fit
@@ -127,9 +135,13 @@ FORMAT_VERSION = 2
 #: The most rounds without a time budget (the schedule usually stops before: see
 #: :mod:`lyapunav.guided.schedule`); with ``minutes`` and no ``rounds``, the budget alone caps them.
 DEFAULT_ROUNDS = 10
-DEFAULT_STEPS = 50_000
-#: Episodes between the tracked snapshots of a retraining (on the judging grid by default).
-TRACK_EVERY = 5
+#: Agent steps per retrained agent and round: 25,000 (half the earlier 50,000: twice the rounds,
+#: so selection more often; from the same two ``td3`` agents, 20 minutes each, 7 and 74 violating
+#: starts left against 60 and 85).
+DEFAULT_STEPS = 25_000
+#: Episodes between the tracked snapshots of a retraining (on the judging grid by default): at
+#: most 1,200 agent steps with :data:`EPISODE_STEPS`.
+TRACK_EVERY = 20
 #: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
 ANCHORED_NOISE_START = "stationary"
 #: The retraining's update: DDPG's, with the one critic an agent keeps. A TD3 agent's second
@@ -140,8 +152,8 @@ ONE_CRITIC = {
     "agent.target_policy_noise": 0.0,
     "agent.policy_delay": 1,
 }
-#: Steps after the judging horizon at which retraining episodes are cut.
-EPISODE_MARGIN = 50
+#: The most steps of a retraining episode (a truncation: its last target bootstraps).
+EPISODE_STEPS = 60
 #: Transitions collected before the first gradient step of a retraining.
 WARM_START_STEPS = 10_000
 
@@ -301,9 +313,7 @@ def improve(
     _check_tracking(tracking, start.scenario)
     source = str(start.path / "agent.json") if start.path else "the agent"
     anchored = members_of([("anchored", 1.0, [0])], overrides)[0]  # the seeds within it
-    _check_retraining(
-        start, {**_retraining(horizon, steps, overrides), **anchored}, source, schedule
-    )
+    _check_retraining(start, {**_retraining(steps, overrides), **anchored}, source, schedule)
     say = log or (lambda message: None)
     best = judging.judge("start", start, out / "round-1" / "analysis")
     say(line(best))
@@ -331,7 +341,7 @@ def improve(
         plan = schedule.plan(best.metrics, stalled)
         if round_number == 1:  # with a fixed count, round r retrains seeds seed + r * seeds...
             next_seed = seed + plan.seeds
-        runs_plan = retraining_runs(next_seed, plan.seeds, plan.anchor_weight, plan.anchored_share)
+        runs_plan = retraining_runs(next_seed, plan)
         next_seed += plan.seeds
         extra = best.counterexamples if best.found_counterexamples else None
         focus_starts = int(focus_points(best.analysis, extra).shape[0])
@@ -343,7 +353,7 @@ def improve(
             focus_share=focus_share,
             focus_capacity=capacity,
             focus_extra=extra,
-            overrides=_retraining(horizon, steps, overrides),
+            overrides=_retraining(steps, overrides),
             seeds=[number for _, _, numbers in runs_plan for number in numbers],
             tracking=tracking,
             members=members_of(runs_plan, overrides),
@@ -390,9 +400,9 @@ def improve(
         "seed": seed,
         "schedule": schedule.to_dict(),
         "goal_share": goal_share,
-        "overrides": {**retraining_overrides(horizon, steps), **(overrides or {})},
+        "overrides": {**retraining_overrides(steps), **(overrides or {})},
         "anchored_overrides": {
-            **retraining_overrides(horizon, steps, anchored=True),
+            **retraining_overrides(steps, anchored=True),
             **(overrides or {}),
         },
         "tracking": tracking.to_dict(),
@@ -401,11 +411,11 @@ def improve(
     return ImproveResult(out, best, history, elapsed, stop)
 
 
-def _retraining(horizon: int, steps: int, overrides: dict[str, Any] | None) -> dict[str, Any]:
+def _retraining(steps: int, overrides: dict[str, Any] | None) -> dict[str, Any]:
     """The preset overrides of a round's retraining run (:func:`retraining_overrides`, then the
     user's, then the round's budget), those of its free seeds."""
     return {
-        **retraining_overrides(horizon, steps),
+        **retraining_overrides(steps),
         **(overrides or {}),
         "training.max_total_steps": steps,
         "agent.anchor_weight": 0.0,
@@ -427,25 +437,28 @@ def members_of(
     }
 
 
-def retraining_runs(
-    first: int, seeds: int, anchor_weight: float, anchored_share: float = 0.5
-) -> list[tuple[str, float, list[int]]]:
-    """The retraining runs of a round: (name, anchor weight, seeds). The first ``anchored_share``
-    of the seeds, rounded up, retrain within the trust region around the best-stable agent, the
-    others freely (the module's Decisions); with ``anchor_weight`` 0 every seed is free."""
-    numbers = list(range(first, first + seeds))
-    anchored = math.ceil(seeds * anchored_share) if anchor_weight > 0 else 0
-    runs = [("anchored", anchor_weight, numbers[:anchored]), ("free", 0.0, numbers[anchored:])]
-    return [run for run in runs if run[2]]
+def retraining_runs(first: int, plan: RoundPlan) -> list[tuple[str, float, list[int]]]:
+    """The retraining runs of a round: (name, anchor weight, seeds), seeds ``first`` onwards. The
+    first seeds retrain within the trust region around the best-stable agent, each at its weight
+    of ``plan.anchor_weights`` (seeds in a row at one weight share a run), the others freely."""
+    numbers = list(range(first, first + plan.seeds))
+    runs: list[tuple[str, float, list[int]]] = []
+    for number, weight in zip(numbers, plan.anchor_weights, strict=False):
+        if runs and runs[-1][1] == weight:
+            runs[-1][2].append(number)
+        else:
+            runs.append(("anchored", weight, [number]))
+    free = numbers[len(plan.anchor_weights) :]
+    return runs + ([("free", 0.0, free)] if free else [])
 
 
-def retraining_overrides(horizon: int, steps: int, anchored: bool = False) -> dict[str, Any]:
+def retraining_overrides(steps: int, anchored: bool = False) -> dict[str, Any]:
     """The preset overrides of a retraining (the module's Decisions): the warm start is at most a
     fifth of the retraining's steps; DDPG's update with the agent's one critic (:data:`ONE_CRITIC`);
     within the trust region an episode's noise starts from the noise's stationary distribution
     (:data:`ANCHORED_NOISE_START`)."""
     overrides: dict[str, Any] = {
-        "training.max_steps_per_episode": horizon + EPISODE_MARGIN,
+        "training.max_steps_per_episode": EPISODE_STEPS,
         "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
         **ONE_CRITIC,
     }

@@ -12,18 +12,20 @@ and the hand-made chain that made ``agents/stable-direction``:
 - *coarse*, while the best agent does not meet the navigation objectives: 2 agents, the first
   within the trust region at weight 100, the other free (a trust region around a poor agent
   learns too slowly; a free retraining of a good agent makes it worse at once);
-- *refine*, once it meets them: 4 agents, all within the trust region, at weight 30 (the chain
-  went from 29 violating starts to 15, 5 and 0 so; weights 100 and 10 stalled there). An earlier
+- *refine*, once it meets them: 4 agents, all within the trust region, each at its own weight of
+  :data:`REFINE_WEIGHTS` (30, 100, 300 and 100 again), a portfolio: selection keeps whichever
+  trust region worked. The hand-made chain went from 29 violating starts to 15, 5 and 0 at 30,
+  where 100 and 10 stalled; but from a ``td3`` agent (seed 0, 1,790 violating starts, 25,000
+  steps per agent and round, 250-step episodes, 17 minutes on one core) 4 agents at 10, 30, 100
+  and 300 reached 80 where 4 at 30 reached 105, the best agent of a round came from 100 three
+  times, 300 twice, 30 once and 10 never (its agents were the worst of every round). An earlier
   rule refined only from 1% of violating starts down: from a navigating ``td3`` agent at 702
   violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
   219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
-  95-99% for the anchored one), so half of each round was lost; this rule reached 4. The
-  evidence is mixed: in ``benchmarks/guided_training.py`` (seeds 0 and 1, 25,000 steps, 20
-  minutes each, two at once) this rule ended at 99 and 235, the earlier one at 7 and 74 (its
-  2-agent rounds take half the time);
-- a round that did not improve the best agent moves the weight to the next of
-  :data:`STALL_WEIGHTS` of its phase (its stall count, modulo), so that a stalled search tries
-  the other trust regions before it stops;
+  95-99% for the anchored one), so half of each round was lost; refining reached 4;
+- a coarse round that did not improve the best agent moves the weight to the next of
+  :data:`COARSE_WEIGHTS` (its stall count, modulo), so that a stalled search tries the other
+  trust region before it stops;
 - stop when the best agent is done (stable, and reaching the goal or exiting from ``goal_share``
   of the feasible starts), after ``patience`` rounds in a row that did not improve it, when the
   next round would not fit in the time budget (estimated from the longest round so far), or after
@@ -39,8 +41,11 @@ from typing import Any
 from lyapunav.errors import PresetError, located
 from lyapunav.guided.tracking import StabilityMetrics, required_navigating
 
-#: The weights a phase tries, in order, as its rounds stall (the first is the phase's own).
-STALL_WEIGHTS = {"coarse": (100.0, 30.0), "refine": (30.0, 100.0, 10.0)}
+#: The weights the coarse phase's anchored agent tries, in order, as its rounds stall.
+COARSE_WEIGHTS = (100.0, 30.0)
+#: The weights of a refine round's anchored agents, one each (cycled over more agents): a
+#: portfolio, so that each round tries every trust region and selection keeps what worked.
+REFINE_WEIGHTS = (30.0, 100.0, 300.0, 100.0)
 #: Agents per round, and the share of them within the trust region, per phase.
 PHASE_SEEDS = {"coarse": 2, "refine": 4}
 PHASE_ANCHORED_SHARE = {"coarse": 0.5, "refine": 1.0}
@@ -50,15 +55,19 @@ DEFAULT_PATIENCE = 3
 
 @dataclass(frozen=True)
 class RoundPlan:
-    """What one round retrains."""
+    """What one round retrains: ``seeds`` agents, the first ``len(anchor_weights)`` of them within
+    the trust region, each at its weight, the others free."""
 
     phase: str  # "coarse" or "refine" (the schedule's phases)
     seeds: int
-    anchor_weight: float
-    anchored_share: float
+    anchor_weights: tuple[float, ...]
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {
+            "phase": self.phase,
+            "seeds": self.seeds,
+            "anchor_weights": list(self.anchor_weights),
+        }
 
 
 @dataclass(frozen=True)
@@ -99,18 +108,19 @@ class Schedule:
         """The next round's plan for the best agent so far, after ``stalled`` rounds in a row
         that did not improve it (the module's Decisions)."""
         phase = phase_of(best)
-        weights = STALL_WEIGHTS[phase]
-        weight = weights[stalled % len(weights)]
+        seeds = self.seeds if self.seeds is not None else PHASE_SEEDS[phase]
+        share = self.anchored_share
+        share = PHASE_ANCHORED_SHARE[phase] if share is None else share
+        anchored = math.ceil(seeds * share)
         if self.anchor_weight is not None:
-            weight = self.anchor_weight
-        return RoundPlan(
-            phase=phase,
-            seeds=self.seeds if self.seeds is not None else PHASE_SEEDS[phase],
-            anchor_weight=weight,
-            anchored_share=self.anchored_share
-            if self.anchored_share is not None
-            else PHASE_ANCHORED_SHARE[phase],
-        )
+            weights = (self.anchor_weight,) * anchored if self.anchor_weight > 0 else ()
+        elif phase == "coarse":
+            weights = (COARSE_WEIGHTS[stalled % len(COARSE_WEIGHTS)],) * anchored
+        else:
+            weights = tuple(
+                REFINE_WEIGHTS[index % len(REFINE_WEIGHTS)] for index in range(anchored)
+            )
+        return RoundPlan(phase, seeds, weights)
 
     def stop_reason(self, stalled: int, elapsed_s: float, longest_round_s: float) -> str | None:
         """Why the rounds stop before the next one (None: go on): the patience or the time."""

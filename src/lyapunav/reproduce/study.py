@@ -49,7 +49,7 @@ from lyapunav.analysis.options import AnalysisOptions
 from lyapunav.analysis.rows import agent_row
 from lyapunav.errors import LyapunavError
 from lyapunav.files import atomic_write, require_empty_folder
-from lyapunav.guided.improve import ImproveResult, improve
+from lyapunav.guided.improve import DEFAULT_STEPS, ImproveResult, improve
 from lyapunav.guided.runs import AGENT_KINDS, train
 from lyapunav.guided.schedule import Schedule
 from lyapunav.guided.tracking import TrackingSpec
@@ -69,8 +69,8 @@ QUICK_SEEDS = (0,)
 FULL_SEEDS = (0, 1)
 #: Agent steps per agent in ``--quick`` mode (the preset's other limits still apply).
 QUICK_STEPS = 150_000
-#: Agent steps per retrained agent and round of ``improve`` (half its default: more rounds).
-IMPROVE_STEPS = 25_000
+#: Agent steps per retrained agent and round of ``improve`` (its default).
+IMPROVE_STEPS = DEFAULT_STEPS
 QUICK_IMPROVE_ROUNDS = 1
 #: The budget of ``improve`` in the full run, so that the whole fits in an hour on 2 cores; its
 #: rounds are limited by the budget and the schedule's patience, not by their number.

@@ -26,7 +26,7 @@ optionally the best of them improved (:mod:`lyapunav.sweeps.trial`). An example:
 
     [improve]                      # optional: improve each trial's best agent
     rounds = 2
-    steps = 50000
+    steps = 25000
 
     [resources]                    # per trial, for Ray
     cpus = 1
@@ -49,6 +49,7 @@ from pydantic import BaseModel, ConfigDict, Field, PositiveInt, model_validator
 from lyapunav.analysis.conventions import DEFAULT_CONVENTIONS
 from lyapunav.errors import PresetError
 from lyapunav.files import load_model
+from lyapunav.guided.improve import DEFAULT_STEPS
 from lyapunav.training.presets import DEFAULT_PRESET
 
 Value = bool | int | float | str
@@ -70,7 +71,7 @@ class ImproveSpec(_Strict):
     """``lyapunav improve`` of each trial's best agent: its rounds and steps per agent."""
 
     rounds: PositiveInt = 2
-    steps: PositiveInt = 50_000
+    steps: PositiveInt = DEFAULT_STEPS
 
 
 class ResourcesSpec(_Strict):
