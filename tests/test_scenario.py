@@ -116,6 +116,12 @@ def test_resolve_accepts_name_path_and_instance(paper, tmp_path):
     assert Scenario.resolve(paper) is paper
 
 
+def test_a_folder_named_as_a_shipped_scenario_does_not_hide_it(paper, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper").mkdir()  # e.g. lyapunav train --out paper
+    assert Scenario.resolve("paper") is paper
+
+
 # --- bad input: each case names the file, the key and the problem -----------------------------
 
 

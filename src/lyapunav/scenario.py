@@ -101,10 +101,11 @@ class Scenario:
     @classmethod
     def resolve(cls, scenario: Scenario | str | Path | None) -> Scenario:
         """A Scenario from a Scenario, a shipped name (``"paper"``, ``"detour"``; a file of that
-        name in the working folder comes first), a file path, or None (the paper's)."""
+        name in the working folder comes first, a folder does not), a file path, or None (the
+        paper's)."""
         if scenario is None:
             return cls.paper()
-        if str(scenario) in SHIPPED and not Path(str(scenario)).exists():
+        if str(scenario) in SHIPPED and not Path(str(scenario)).is_file():
             return cls.shipped(str(scenario))
         if isinstance(scenario, Scenario):
             return scenario

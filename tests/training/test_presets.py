@@ -178,3 +178,12 @@ def test_missing_preset_file(tmp_path):
         Preset.resolve(tmp_path / "nope.toml")
     with pytest.raises(PresetError, match="no such preset"):
         Preset.shipped("fast")
+
+
+def test_a_folder_named_as_a_shipped_preset_does_not_hide_it(tmp_path, monkeypatch):
+    """`lyapunav train --out td3` leaves a folder `td3`; `--preset td3` is still the preset."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "td3").mkdir()
+    assert Preset.resolve("td3") == Preset.shipped("td3")
+    (tmp_path / "tuned").write_text(MINIMAL)  # a file of that name comes first
+    assert Preset.resolve("tuned").name == "mine"

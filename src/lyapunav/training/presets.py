@@ -209,13 +209,14 @@ class Preset(_Strict):
 
     @classmethod
     def resolve(cls, preset: Preset | str | Path | None) -> Preset:
-        """A Preset from a Preset, a shipped name (``paper``, ``tuned``), a path, or None: the
-        default (``DEFAULT_PRESET``)."""
+        """A Preset from a Preset, a shipped name (``paper``, ``tuned``; a file of that name in the
+        working folder comes first, a folder does not: ``--out td3`` is common), a path, or None:
+        the default (``DEFAULT_PRESET``)."""
         if preset is None:
             return cls.shipped(DEFAULT_PRESET)
         if isinstance(preset, Preset):
             return preset
-        if str(preset) in SHIPPED and not Path(str(preset)).exists():
+        if str(preset) in SHIPPED and not Path(str(preset)).is_file():
             return cls.shipped(str(preset))
         path = Path(preset)
         if not path.exists():
