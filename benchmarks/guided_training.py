@@ -157,16 +157,22 @@ def main(argv: list[str] | None = None) -> int:
                     unguided_wall,
                 )
             )
+        reached = write_result(out, args, rows)  # after each seed: a cut run keeps its seeds
     print_table(rows)
-    guided_rows = [row for row in rows if " guided (" in row["name"]]
-    reached = sum(done(row) and row["wall_s"] <= 60 * args.minutes for row in guided_rows)
     print(
         f"guided: stable with >= {GOAL_TARGET:.0%} goal within {args.minutes:g} min from "
-        f"{reached} of {len(guided_rows)} seeds"
+        f"{reached} of {len(seeds)} seeds"
     )
+    return 0
+
+
+def write_result(out: Path, args: argparse.Namespace, rows: list[dict]) -> int:
+    """guided.json with the rows so far; the seeds that met the target."""
+    guided_rows = [row for row in rows if " guided (" in row["name"]]
+    reached = sum(done(row) and row["wall_s"] <= 60 * args.minutes for row in guided_rows)
     document = {"args": vars(args), "rows": rows, "seeds_at_target": reached}
     (out / "guided.json").write_text(json.dumps(document, indent=2))
-    return 0
+    return reached
 
 
 def print_table(rows: list[dict]) -> None:
