@@ -29,7 +29,7 @@ from lyapunav.guided.improve import (
     retraining_runs,
 )
 from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
-from lyapunav.guided.schedule import PHASE_ANCHORED_SHARE, RoundPlan, Schedule
+from lyapunav.guided.schedule import PHASE_ANCHORED_SHARE, REFINE_WEIGHTS, RoundPlan, Schedule
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
 from lyapunav.training.presets import Preset
 
@@ -126,13 +126,16 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled)
         assert entry["plan"] == plan.to_dict()
         seeds = {number * SEEDS + index for index in range(SEEDS)}
-        (weight,) = set(plan.anchor_weights)  # the coarse phase: one weight
-        first = sorted(seeds)[: math.ceil(SEEDS * PHASE_ANCHORED_SHARE["coarse"])]
-        runs = [
-            {"name": "anchored", "anchor_weight": weight, "seeds": first},
-            {"name": "free", "anchor_weight": 0.0, "seeds": sorted(seeds)[len(first) :]},
-        ]
-        assert plan.phase == "coarse" and entry["runs"] == [run for run in runs if run["seeds"]]
+        ordered = sorted(seeds)
+        weights = dict(zip(ordered, plan.anchor_weights, strict=False))  # each anchored seed's
+        assert len(weights) == math.ceil(SEEDS * PHASE_ANCHORED_SHARE[plan.phase])
+        if plan.phase == "refine":  # the portfolio: each agent at its own weight
+            assert plan.anchor_weights == REFINE_WEIGHTS[:SEEDS]
+        for run in entry["runs"]:  # each seed in a run at its own weight (0: free)
+            weight = run["anchor_weight"]
+            assert all(weights.get(seed, 0.0) == weight for seed in run["seeds"])
+            assert (run["name"] == "free") == (weight == 0.0)
+        assert [seed for run in entry["runs"] for seed in run["seeds"]] == ordered
         # one retraining run (one program) for the round's seeds, each with its own anchor
         # weight and noise (run.json's members; the preset: the free seeds')
         config = json.loads((folder / "training" / "run.json").read_text())
@@ -149,7 +152,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
                 "agent.anchor_weight": weight,
                 "agent.noise.episode_start": ANCHORED_NOISE_START,
             }
-            for anchored_seed in first
+            for anchored_seed, weight in weights.items()
         }
         assert config.get("members", {}) == anchored
         for run in entry["runs"]:  # each seed's agents record the preset it trained with

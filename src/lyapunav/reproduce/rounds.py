@@ -79,13 +79,12 @@ def guided_section(
 
 
 def _retrained(runs: list[dict[str, Any]]) -> str:
-    parts = [
-        f"{len(run['seeds'])} at w = {run['anchor_weight']:g}"
-        if run["anchor_weight"] > 0
-        else f"{len(run['seeds'])} free"
-        for run in runs
-    ]
-    return ", ".join(parts)
+    """The agents a round retrained: ``4 at w = 30, 100, 300, 100``, ``1 at w = 100, 1 free``."""
+    anchored = [run for run in runs if run["anchor_weight"] > 0]
+    weights = [f"{run['anchor_weight']:g}" for run in anchored for _ in run["seeds"]]
+    free = sum(len(run["seeds"]) for run in runs if run["anchor_weight"] <= 0)
+    parts = [f"{len(weights)} at w = {', '.join(weights)}"] if weights else []
+    return ", ".join(parts + ([f"{free} free"] if free else []))
 
 
 def _violating(metrics: dict[str, Any]) -> str:
