@@ -131,7 +131,7 @@ from lyapunav.training.presets import Preset
 from lyapunav.trajectories import checked_horizon
 
 FORMAT = "lyapunav-improve"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3  # 3: a round's plan lists its anchor weights, one per anchored agent
 #: The most rounds without a time budget (the schedule usually stops before: see
 #: :mod:`lyapunav.guided.schedule`); with ``minutes`` and no ``rounds``, the budget alone caps them.
 DEFAULT_ROUNDS = 10

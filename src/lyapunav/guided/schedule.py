@@ -18,7 +18,9 @@ and the hand-made chain that made ``agents/stable-direction``:
   where 100 and 10 stalled; but from a ``td3`` agent (seed 0, 1,790 violating starts, 25,000
   steps per agent and round, 250-step episodes, 17 minutes on one core) 4 agents at 10, 30, 100
   and 300 reached 80 where 4 at 30 reached 105, the best agent of a round came from 100 three
-  times, 300 twice, 30 once and 10 never (its agents were the worst of every round). An earlier
+  times, 300 twice, 30 once and 10 never (its agents were the worst of every round); with the
+  60-step episodes, from seed 1 (977), 30, 100, 300, 100 made it stable in 4 rounds where 4 at 30
+  stood at 28 after 5. An earlier
   rule refined only from 1% of violating starts down: from a navigating ``td3`` agent at 702
   violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
   219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
