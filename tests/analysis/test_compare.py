@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from lyapunav import LyapunavError, Scenario
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.compare import compare, compare_analyses
 from lyapunav.analysis.conclusion import where_in_area
+from lyapunav.analysis.summary import summary_sentences
 from lyapunav.policies import SteerToTarget
 
 
@@ -108,6 +110,17 @@ def test_the_summary_is_a_row_per_agent_and_at_most_five_sentences(analyses):
     assert set(comparison.statements()) == {"J", "K"}
     assert comparison.statements()["J"].startswith("J is not stable")
     assert comparison.to_dict()["summary"] == sentences
+
+
+def test_beside_a_stable_agent_the_fewest_violating_starts_are_among_the_others(analyses):
+    """A stable agent has the fewest violating starts (none): the sentence names the best of
+    the agents that are not stable as such, not as the fewest of all."""
+    _, unstable, still = analyses
+    rows = compare_analyses([unstable, still], ["J", "K"]).rows
+    stable_k = replace(rows[1], name="K", verdict="stable", violations=0, zones=0, zone_list=[])
+    sentences = summary_sentences([rows[0], stable_k], (0.0, 14.0, 0.0, 14.0))
+    assert sentences[1].startswith("Of the agents not stable, the fewest violating starts: J ")
+    assert not any(sentence.startswith("The fewest") for sentence in sentences)
 
 
 def test_the_summary_of_a_stable_agent(analyses):

@@ -55,7 +55,12 @@ def summary_sentences(
     unstable = [row for row in rows if not row.stable and row.counted > 0]
     if unstable:
         fewest = min(unstable, key=lambda row: (row.violations, -row.navigation_share))
-        sentences.append(_fewest_sentence(fewest, area, len(rows) > 1))
+        lead = ""  # a stable agent has fewer (none): the sentence is then about the others
+        if len(rows) > 1:
+            some_stable = any(row.stable for row in rows)
+            lead = "Of the agents not stable, the fewest" if some_stable else "The fewest"
+            lead += " violating starts: "
+        sentences.append(_fewest_sentence(fewest, area, lead))
     best = max(rows, key=lambda row: (row.outcomes["goal"], row.navigation_share))
     sentences.append(
         f"{'The most goal: ' if len(rows) > 1 else ''}{best.name} reaches the goal from "
@@ -67,8 +72,7 @@ def summary_sentences(
     return sentences[:SUMMARY_SENTENCES]
 
 
-def _fewest_sentence(row: AgentRow, area: tuple[float, float, float, float], many: bool) -> str:
-    lead = "The fewest violating starts: " if many else ""
+def _fewest_sentence(row: AgentRow, area: tuple[float, float, float, float], lead: str) -> str:
     text = (
         f"{lead}{row.name} breaks Eq. 19 from {row.violations:,} of {row.counted:,} counted "
         f"starts ({row.violating_area_m2:.2f} m² in {row.zones} "
