@@ -29,24 +29,18 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 The next round continues the best agent.
 
 **Decisions (retraining, measured on the paper's map).** Episodes of the retraining are cut at 60
-steps (:data:`EPISODE_STEPS`, ``training.max_steps_per_episode``; 1,000 in Table 4, 250 in the
-``td3`` preset). The cut is a truncation, whose target bootstraps from the critic (Gymnasium's
-convention), so the values learnt are those of the unbounded task; what changes is where the steps
-go. An agent that reaches the target hovers there until the cut (a navigating agent takes about 80
-steps), and the starts a good agent still fails from are collisions within a few steps of the start
-near the blocks (of 229 violating starts left after 4 rounds, 180 collided within 5 steps), so long
-episodes spend the budget hovering and start few episodes in those zones. Measured from the same
-``td3`` agent (seed 0 of ``lyapunav train``, 150,000 steps: 1,790 violating starts of 16,434, goal
-88.7%), 25,000 steps per agent and round, 17 minutes on one core each: episodes of 250 steps (the
-earlier ``horizon + 50``) reached 1,240, 544, 328, 229, 125, 125, **105** after each round; of 60
-steps (snapshots every 20 episodes, so about as many steps apart) 557, 139, 68, 44, 30, **23**
-(goal 99.8%); of 30 steps (every 40 episodes) 697, 185, 109, 58, 35, **21**.
+steps (:data:`EPISODE_STEPS`; 1,000 in Table 4, 250 in ``td3``), a truncation whose target
+bootstraps, so the task learnt is the same: a navigating agent arrives in about 80 steps and then
+hovers, while the starts it still fails from are collisions within a few steps near the blocks (of
+229 violating starts left after 4 rounds, 180 collided within 5 steps). From a ``td3`` agent at
+1,790 violating starts (goal 88.7%), 25,000 steps per agent and round, 17 minutes on one core:
+250-step episodes (the earlier ``horizon + 50``) reached 1,240, 544, 328, 229, 125, 125, **105**;
+60-step ones (snapshots every 20 episodes, about as many steps apart) 557, 139, 68, 44, 30, **23**
+(goal 99.8%); 30-step ones **21**.
 Learning waits for 10,000 transitions (``agent.warm_start_steps``; at most a fifth of the round's
-steps), so that the trained critic is not first fitted to a few hundred transitions. Both are
-overrides of the agent's preset, and ``overrides`` can set them otherwise. From an agent with 1,031
-violating starts of 16,422 (0.1 m grid; goal from 93.4%), one round of 2 x 50,000 steps gave 296
-and 255 with 250-step episodes and this warm start (two runs), and none better than the start with
-1,000-step episodes.
+steps), so that the trained critic is not first fitted to a few hundred transitions (from an agent
+at 1,031 violating starts, one round of 2 x 50,000 steps gave 296 and 255 so). Both are overrides
+of the agent's preset, which ``overrides`` can set otherwise.
 The retraining updates as DDPG does, with one critic (:data:`ONE_CRITIC`), whatever the
 agent's preset: an agent keeps one critic, so a TD3 agent's second critic starts afresh, and
 the target, the smaller of the two, is then an untrained critic's. From ``td3`` agents (seeds 0
@@ -135,12 +129,9 @@ FORMAT_VERSION = 3  # 3: a round's plan lists its anchor weights, one per anchor
 #: The most rounds without a time budget (the schedule usually stops before: see
 #: :mod:`lyapunav.guided.schedule`); with ``minutes`` and no ``rounds``, the budget alone caps them.
 DEFAULT_ROUNDS = 10
-#: Agent steps per retrained agent and round: 25,000 (half the earlier 50,000: twice the rounds,
-#: so selection more often; from the same two ``td3`` agents, 20 minutes each, 7 and 74 violating
-#: starts left against 60 and 85).
+#: Agent steps per agent and round (50,000 left 60 and 85 violating starts where this left 7, 74).
 DEFAULT_STEPS = 25_000
-#: Episodes between the tracked snapshots of a retraining (on the judging grid by default): at
-#: most 1,200 agent steps with :data:`EPISODE_STEPS`.
+#: Episodes between tracked snapshots of a retraining (<= 1,200 steps with :data:`EPISODE_STEPS`).
 TRACK_EVERY = 20
 #: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
 ANCHORED_NOISE_START = "stationary"
