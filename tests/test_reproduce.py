@@ -164,7 +164,13 @@ def test_the_best_agent_is_improved_and_the_summary_says_what_changed(reproducti
 def test_progress_names_each_stage_and_the_time_left(lines):
     stages = [line for line in lines if line.startswith("stage ")]
     assert [line.split(":")[0] for line in stages] == [f"stage {k} of 5" for k in range(1, 6)]
-    assert stages[0].startswith("stage 1 of 5: training td3 (about ")
+    # the prior estimate of this tiny run: 600 training steps, 2 + 1 agents judged, one
+    # round of improve (of the full run's 40 minutes, only what its 1 round of 4 x 600 steps
+    # takes), the report of 3 agents
+    rates = PRIOR_RATES
+    prior = 600 * rates["train"] + 3 * rates["analyze"] + 4 * 600 * rates["train"] * 2
+    prior += 3 * rates["report"]
+    assert stages[0] == f"stage 1 of 5: training td3 (about {format_duration(prior)} left in all)"
     assert all(line.endswith(" left in all)") for line in stages)
     assert "guided training" in stages[2] and "writing the report" in stages[4]
     assert any(line.startswith("  judging td3-3/last on the 0.5 m grid") for line in lines)

@@ -1,25 +1,30 @@
 """The learning test: the default preset learns to navigate the paper's map, from every seed.
 
-Two seeds train together, as ``lyapunav train --seeds 2`` does, with the default preset
-(``td3``) on the paper's scenario, for 100,000 environment steps each (a third of the
-preset's budget). Each seed's ``last`` agent is then judged as ``benchmarks/preset_outcomes.py``
-judges presets, on a 0.5 m grid at n = 200 (strict conventions, the outcome of how each rollout
-ended, SPEC.md): it must end at the goal from at least 80% of the feasible starts. An untrained
-agent ends there from almost none. Measured: 85.9% and 89.4% on one machine, 84.5% and 88.0%
-on another (CPUs differ in the last bits of XLA's arithmetic, and a training's trajectory with
-them, so the margin covers a fresh draw of both seeds); 76.3% and 79.4% after 60,000 steps, 84.8%
-and 77.1% after 80,000. With the whole budget (300,000 steps) the preset's ``best-stable`` agents
-reach the goal from 94.4-98.0% of the 0.1 m grid's feasible starts, 8 seeds of 8 (README).
+Two seeds train together, as a user trains them: ``lyapunav train --seeds 2 --steps 100000`` in
+a subprocess, with the command's own CPU settings (the suite's processes run without them), the
+default preset (``td3``), the default scenario (the paper's), 100,000 environment steps each (a
+third of the preset's budget). Each seed's ``last`` agent is then judged as
+``benchmarks/preset_outcomes.py`` judges presets, on a 0.5 m grid at n = 200 (strict
+conventions, the outcome of how each rollout ended, SPEC.md): it must end at the goal from at
+least 80% of the feasible starts. An untrained agent ends there from almost none. Measured:
+85.1% and 86.5% with the command's settings (163 s of training on one core); in the suite's
+process, without them, 85.9% and 89.4% on one machine, 84.5% and 88.0% on another (CPUs differ
+in the last bits of XLA's arithmetic, and a training's trajectory with them, so the margin
+covers a fresh draw of both seeds); 76.3% and 79.4% after 60,000 steps, 84.8% and 77.1% after
+80,000. With the whole budget (300,000 steps) the preset's ``best-stable`` agents reach the goal
+from 94.4-98.0% of the 0.1 m grid's feasible starts, 8 seeds of 8 (README).
 """
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import jax
 import pytest
 
 import lyapunav
-from lyapunav.guided import runs
-from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.training.presets import DEFAULT_PRESET, Preset
 
 SEEDS = 2
@@ -38,21 +43,17 @@ def goal_share(agent, scenario) -> float:
 def test_the_default_preset_navigates_the_papers_map_from_every_seed(tmp_path):
     assert Preset.resolve(None).name == DEFAULT_PRESET == "td3"
     scenario = lyapunav.Scenario.paper()
-    result = runs.train(
-        None,  # the default preset
-        scenario,
-        out=tmp_path / "run",
-        seeds=SEEDS,
-        overrides={"training.max_total_steps": STEPS},
-        chunk_steps=5000,
-        checkpoint_every=0,
-        tracking=TrackingSpec(every=0),
-        tensorboard=False,
-    )
-    assert [agent.total_steps for agent in result.agents] == [STEPS] * SEEDS
-    networks = result.load(0).networks
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "lyapunav", "train", "--seeds", str(SEEDS), "--steps"]
+    command += [str(STEPS), "--out", str(out), "--track-every", "0", "--checkpoint-every", "0"]
+    environment = {name: value for name, value in os.environ.items() if name != "XLA_FLAGS"}
+    subprocess.run([*command, "--no-tensorboard", "--quiet"], check=True, env=environment)
+    agents = [lyapunav.load_agent(out / f"seed-{seed}" / "last") for seed in range(SEEDS)]
+    assert [agent.metadata["steps"] for agent in agents] == [STEPS] * SEEDS
+    assert all(agent.scenario == scenario for agent in agents)  # the default scenario
+    networks = agents[0].networks
     actor, critic = networks.init(jax.random.key(0))
     untrained = lyapunav.Agent(actor, critic, scenario, networks=networks)
     assert goal_share(untrained, scenario) < 0.2
-    shares = {seed: goal_share(result.load(seed, "last"), scenario) for seed in range(SEEDS)}
+    shares = {seed: goal_share(agent, scenario) for seed, agent in enumerate(agents)}
     assert min(shares.values()) >= THRESHOLD, shares

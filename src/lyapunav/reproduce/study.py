@@ -321,8 +321,9 @@ def _plan(
     if rounds:
         # a round retrains 2 to 4 agents, about twice the training's time with the judging;
         # with a budget of minutes, improve goes on until the budget unless the agent is done
+        # or its rounds end first
         estimate = rounds * 4 * steps * PRIOR_RATES["train"] * 2
-        budget = estimate if minutes is None else 60 * minutes
+        budget = estimate if minutes is None else min(estimate, 60 * minutes)
         stages.append(Stage("guided training (improve)", "improve", budget))
         stages.append(Stage("judging the improved agent", "analyze", 1))
         agents += 1
