@@ -91,6 +91,8 @@ def test_the_stops():
     assert schedule.stop_reason(0, elapsed_s=400.0, longest_round_s=200.0) is None
     assert "10 minutes" in schedule.stop_reason(0, elapsed_s=400.0, longest_round_s=201.0)
     assert Schedule().stop_reason(2, 10**9, 10**9) is None  # no budget, patience 3
+    # a budget left over from a benchmark's wall time is named as a person would write it
+    assert Schedule(minutes=16.61942).stop_reason(0, 10**9, 0.0).endswith(" 16.6 minutes")
 
 
 @pytest.mark.parametrize(

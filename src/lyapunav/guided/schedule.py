@@ -129,7 +129,7 @@ class Schedule:
         if stalled >= self.patience:
             return f"{stalled} rounds in a row without improvement"
         if self.minutes is not None and elapsed_s + longest_round_s > 60 * self.minutes:
-            return f"the next round would end after the {self.minutes:g} minutes"
+            return f"the next round would end after the {round(self.minutes, 1):g} minutes"
         return None
 
     def to_dict(self) -> dict[str, Any]:
