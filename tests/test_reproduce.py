@@ -167,9 +167,8 @@ def test_progress_names_each_stage_and_the_time_left(lines):
     # the prior estimate of this tiny run: 600 training steps, 2 + 1 agents judged, one
     # round of improve (of the full run's 40 minutes, only what its 1 round of 4 x 600 steps
     # takes), the report of 3 agents
-    rates = PRIOR_RATES
-    prior = 600 * rates["train"] + 3 * rates["analyze"] + 4 * 600 * rates["train"] * 2
-    prior += 3 * rates["report"]
+    train, analyze, report = (PRIOR_RATES[kind] for kind in ("train", "analyze", "report"))
+    prior = 600 * train + 3 * analyze + 4 * 600 * train * 2 + 3 * report
     assert stages[0] == f"stage 1 of 5: training td3 (about {format_duration(prior)} left in all)"
     assert all(line.endswith(" left in all)") for line in stages)
     assert "guided training" in stages[2] and "writing the report" in stages[4]
