@@ -24,7 +24,9 @@ from lyapunav.training.presets import NetworkTrainingSpec, NoiseSpec, Preset
 from lyapunav.training.record import MemberSettings, member_settings_of, moving_average
 from lyapunav.training.replay import (
     ACTION,
+    NEXT_OBSERVATION,
     OBSERVATION,
+    REWARD,
     TERMINAL,
     buffer_add,
     buffer_sample,
@@ -538,3 +540,33 @@ def test_stationary_noise_needs_a_mean_attraction():
                 "agent.noise.mean_attraction_constant": 0.0,
             }
         )
+
+
+def test_clearance_shaping_lowers_the_stored_reward_near_the_obstacles():
+    """agent.clearance_*: each stored reward is the scaled, clipped Eq. 13 at the state reached,
+    less penalty * (1 - clearance / margin) within the margin (capped at the penalty), computed
+    here from the buffer's next observation; the returns reported stay Eq. 13's."""
+    from lyapunav import Scenario, dynamics
+
+    shaped = small_preset(
+        **{
+            "agent.clearance_margin": 0.3,
+            "agent.clearance_penalty": 2.0,
+            "agent.reward_scale": 0.5,
+            "agent.reward_clip": 5.0,
+        }
+    )
+    scenario = Scenario.paper()
+    trainer = DDPG(shaped, scenario)
+    state, _ = advance(trainer, trainer.init_population([0]), 3)
+    data = np.asarray(state.buffer.data[0, : int(state.buffer.size[0])], np.float64)
+    xy = data[:, NEXT_OBSERVATION][:, :2]
+    clearance = np.asarray(dynamics.obstacle_distance(scenario, xy)) - scenario.collision_distance
+    closeness = np.clip(1 - clearance / 0.3, 0, 1)
+    expected = np.minimum(0.5 * np.asarray(dynamics.reward(scenario, xy)), 5.0) - 2.0 * closeness
+    assert (closeness > 0).sum() >= 5 and (closeness == 0).sum() >= 5
+    np.testing.assert_allclose(data[:, REWARD], expected, rtol=1e-5, atol=1e-5)
+    plain = DDPG(small_preset(**{"agent.reward_scale": 0.5, "agent.reward_clip": 5.0}), scenario)
+    rewards, distances = jnp.asarray([6.0, 14.0, 2.0]), jnp.asarray([0.45, 0.6, 2.0])
+    np.testing.assert_allclose(trainer.stored_reward(rewards, distances), [1, 5 - 4 / 3, 1])
+    np.testing.assert_allclose(plain.stored_reward(rewards, distances), [3, 5, 1])

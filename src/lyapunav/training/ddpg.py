@@ -39,7 +39,8 @@ updated in place): use the state it returns.
   "stationary"``, to a draw from its stationary distribution); its sigma decays over all of
   training;
 - the buffer stores the action taken (noise added, clipped) and the reward as the critic learns
-  it, ``reward_scale`` * r clipped at ``reward_clip`` (1 and none in the paper); the returns that
+  it, ``reward_scale`` * r clipped at ``reward_clip`` (1 and none in the paper), less the
+  clearance shaping near the obstacles (``clearance_*``, off in every preset); the returns that
   are reported and stopped on are the scenario's own (Eq. 13).
 """
 
@@ -322,11 +323,17 @@ class DDPG:
         )
 
     # -- one agent step -----------------------------------------------------------------------
-    def stored_reward(self, reward: jnp.ndarray) -> jnp.ndarray:
-        """The reward as the critic sees it: scaled, then clipped (``agent.reward_*``)."""
+    def stored_reward(self, reward: jnp.ndarray, obstacle_distance: jnp.ndarray) -> jnp.ndarray:
+        """The reward as the critic sees it: scaled, then clipped (``agent.reward_*``), less the
+        clearance shaping at the state reached (``agent.clearance_*``)."""
         agent = self.preset.agent
         scaled = reward * agent.reward_scale
-        return jnp.minimum(scaled, agent.reward_clip) if agent.reward_clip > 0 else scaled
+        stored = jnp.minimum(scaled, agent.reward_clip) if agent.reward_clip > 0 else scaled
+        if agent.clearance_penalty == 0 or agent.clearance_margin == 0:
+            return stored
+        clearance = obstacle_distance - self.scenario.collision_distance
+        closeness = jnp.clip(1.0 - clearance / agent.clearance_margin, 0.0, 1.0)
+        return stored - agent.clearance_penalty * closeness
 
     def _criterion(self, done, episode_return, average, episodes, value) -> jnp.ndarray:
         """Table 4's stop criterion, checked at episode ends."""
@@ -416,7 +423,9 @@ class DDPG:
         transition = jnp.concatenate(
             [
                 episode.observation,
-                jnp.stack([action, self.stored_reward(result.reward)]),
+                jnp.stack(
+                    [action, self.stored_reward(result.reward, result.info.obstacle_distance)]
+                ),
                 result.observation,
                 result.terminated.astype(jnp.float32)[None],
             ]

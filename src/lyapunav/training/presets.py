@@ -86,6 +86,13 @@ class AgentSpec(_Strict):
     #: Stored rewards are clipped to at most this (after scaling); 0 means no clipping. Eq. 13
     #: grows without bound at the target (5 / dist^2), which a critic cannot fit.
     reward_clip: NonNegative = 0.0
+    #: Clearance shaping of the stored reward (not in the paper; 0: off): a transition that ends
+    #: within ``clearance_margin`` m beyond the collision distance stores, besides the scaled
+    #: reward, - clearance_penalty * (1 - (dist_obs - collision distance) / clearance_margin),
+    #: capped at - clearance_penalty, so that the critic's Q falls towards the obstacles rather
+    #: than only past the collision distance. The analysis's Lyapunov function stays Eq. 13's.
+    clearance_margin: NonNegative = 0.0
+    clearance_penalty: NonNegative = 0.0
     #: Transitions collected before the first gradient step (MATLAB's NumWarmStartSteps); 0:
     #: learning starts once the buffer holds one mini-batch, as in the paper. Retraining a trained
     #: agent from an empty buffer (lyapunav.training.launch.train_from) wants more: the first
