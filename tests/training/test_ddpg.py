@@ -545,7 +545,7 @@ def test_stationary_noise_needs_a_mean_attraction():
 def test_clearance_shaping_lowers_the_stored_reward_near_the_obstacles():
     """agent.clearance_*: each stored reward is the scaled, clipped Eq. 13 at the state reached,
     less penalty * (1 - clearance / margin) within the margin (capped at the penalty), computed
-    here from the buffer's next observation; the returns reported stay Eq. 13's."""
+    here from the buffer's next observation; without the shaping, only scaled and clipped."""
     from lyapunav import Scenario, dynamics
 
     shaped = small_preset(
