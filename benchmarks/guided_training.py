@@ -9,9 +9,9 @@ fix what the schedule would choose. The unguided reference is the same
 seed's run continued without guidance for the same number of environment steps as the guided
 agent used in all (initial + every retraining agent of every round that ran). Both are judged on
 the paper's grid (0.1 m, n = 200): the verdict, the violating area, the goal / exit / collision
-shares of the feasible starts, and the wall time. The preset is the default (``td3``);
-``--preset wide`` runs the paper's tanh x pi actor. Each round's agents (anchored and free) train
-as one run, in one compiled program. Run, for example::
+shares of the feasible starts, and the wall time (``--no-unguided`` skips the reference). The
+preset is the default (``td3``); ``--preset wide`` runs the paper's tanh x pi actor. Each
+round's agents (anchored and free) train as one run, in one compiled program. Run, for example::
 
     python benchmarks/guided_training.py --seeds 0,1,2,3,4,5,6,7 --out guided
 
@@ -85,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--improve-set", action="append", default=[], help="preset overrides of the retraining"
     )
+    parser.add_argument(
+        "--no-unguided", action="store_true", help="skip the unguided reference (saves its time)"
+    )
     parser.add_argument("--out", default="guided")
     args = parser.parse_args(argv)
     use_fast_cpu_settings()
@@ -121,12 +124,6 @@ def main(argv: list[str] | None = None) -> int:
         )
         guided_wall = initial_wall + time.perf_counter() - began
         budget = args.initial_steps + retraining_steps(guided.rounds, args.steps)
-        # the unguided reference: the same run continued, without focus, to the same budget
-        unguided_dir = out / f"seed-{seed}" / "unguided"
-        shutil.copytree(initial.run_dir, unguided_dir)
-        began = time.perf_counter()
-        runs.resume(unguided_dir, overrides={"training.max_total_steps": budget}, tensorboard=False)
-        unguided_wall = initial_wall + time.perf_counter() - began
         judging = out / f"seed-{seed}" / "judged"
         rows.append(
             judged_row(
@@ -147,16 +144,8 @@ def main(argv: list[str] | None = None) -> int:
                 "stop": guided.stop,
             }
         )
-        for kind in ("last", "best-stable"):
-            rows.append(
-                judged_row(
-                    f"seed {seed} unguided {kind}",
-                    unguided_dir / f"seed-{seed}" / kind,
-                    judging / f"unguided-{kind}",
-                    budget,
-                    unguided_wall,
-                )
-            )
+        if not args.no_unguided:
+            rows.extend(unguided_rows(seed, initial, budget, initial_wall, out))
         reached = write_result(out, args, rows)  # after each seed: a cut run keeps its seeds
     print_table(rows)
     print(
@@ -164,6 +153,28 @@ def main(argv: list[str] | None = None) -> int:
         f"{reached} of {len(seeds)} seeds"
     )
     return 0
+
+
+def unguided_rows(seed: int, initial, budget: int, initial_wall: float, out: Path) -> list[dict]:
+    """The unguided reference: the same run continued, without focus, to the same budget."""
+    from lyapunav.guided import runs
+
+    unguided_dir = out / f"seed-{seed}" / "unguided"
+    shutil.copytree(initial.run_dir, unguided_dir)
+    began = time.perf_counter()
+    runs.resume(unguided_dir, overrides={"training.max_total_steps": budget}, tensorboard=False)
+    wall = initial_wall + time.perf_counter() - began
+    judging = out / f"seed-{seed}" / "judged"
+    return [
+        judged_row(
+            f"seed {seed} unguided {kind}",
+            unguided_dir / f"seed-{seed}" / kind,
+            judging / f"unguided-{kind}",
+            budget,
+            wall,
+        )
+        for kind in ("last", "best-stable")
+    ]
 
 
 def write_result(out: Path, args: argparse.Namespace, rows: list[dict]) -> int:

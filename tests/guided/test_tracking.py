@@ -248,13 +248,13 @@ def test_bad_tracking_options():
 
 def test_a_snapshot_whose_actor_returns_nan_is_skipped_with_a_warning(paper):
     """A diverged snapshot has no outcome to count: no metrics, a warning, training goes on."""
-    from lyapunav.guided.tracking import _snapshot_metrics
+    from lyapunav.guided.tracking import _snapshot_analysis
 
     spec = TrackingSpec(5, 1.0, 40)
     with pytest.warns(RuntimeWarning, match="skipped the snapshot of episode 7: .*non-finite"):
-        assert _snapshot_metrics(BrokenInBand(paper, float("nan")), paper, spec, 7, 70) is None
-    healthy = _snapshot_metrics(BrokenInBand(paper, 0.0), paper, spec, 7, 70)
-    assert healthy is not None and healthy.episode == 7
+        assert _snapshot_analysis(BrokenInBand(paper, float("nan")), paper, spec, 7) is None
+    healthy = _snapshot_analysis(BrokenInBand(paper, 0.0), paper, spec, 7)
+    assert healthy is not None and healthy.statistics["counted"] > 0
 
 
 # -- continuing an agent, with focused starts -----------------------------------------------

@@ -18,9 +18,8 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    (rounded up) within a trust region around the best-stable agent (``agent.anchor_weight``),
    the others freely, all in one run and one compiled program (the trust region's weight and
    the noise's episode start are data per seed: run.json's ``members``); every seed's stability
-   is tracked every 20 episodes on the judging grid
-   itself (:data:`TRACK_EVERY`; with a sweep of K headings, at those headings, every 20 K / 2
-   episodes: a snapshot then costs K analyses);
+   is tracked every 20 episodes on the judging grid itself, screened (:data:`TRACK_EVERY`; with
+   a sweep of K headings, at those headings, every 20 K / 2 episodes: K analyses a snapshot);
 4. judges each seed's ``best-stable`` and ``last`` agent and keeps the best agent seen so far in
    the order of :mod:`lyapunav.guided.tracking` (one that meets the navigation objectives first,
    then the fewest violating starts, then the most goal-or-exit starts), the agent it started
@@ -67,7 +66,8 @@ with their preset's noise, and selection keeps whichever is better. With the noi
 free seeds too, an agent at 2,965 violating starts only reached 2,167 in 3 rounds (202 in 4 with
 free seeds at the preset's 0.5). The snapshots are judged on the judging grid itself: in a free
 retraining of the 133 agent tracked on a 0.25 m grid (29 violating starts there), no tracked
-snapshot beat the start. Tracking on the 0.1 m grid costs about 0.5 s per snapshot on one CPU core.
+snapshot beat the start. A snapshot's analysis on the 0.1 m grid costs about 1.1 s on one CPU
+core; the tracking's screen skips those that cannot be better (:mod:`lyapunav.guided.screen`).
 
 **What limits it: the actor's action encoding.** With the paper's tanh x pi actor the
 hill climb stalled at 40 violating starts (from 133; weights 100, then 30), 37 of them first-step
@@ -131,7 +131,7 @@ FORMAT_VERSION = 3  # 3: a round's plan lists its anchor weights, one per anchor
 DEFAULT_ROUNDS = 10
 #: Agent steps per agent and round (50,000 left 60 and 85 violating starts where this left 7, 74).
 DEFAULT_STEPS = 25_000
-#: Episodes between tracked snapshots of a retraining (<= 1,200 steps with :data:`EPISODE_STEPS`).
+#: Episodes between tracked (screened) snapshots of a retraining (<= 1,200 steps at 60 per episode).
 TRACK_EVERY = 20
 #: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
 ANCHORED_NOISE_START = "stationary"
@@ -295,7 +295,7 @@ def improve(
     )
     if tracking is None:  # on the judging grid (less often with a sweep)
         every = TRACK_EVERY * max(1, judging.heading_count // 2)
-        tracking = TrackingSpec(every, grid_step, horizon)
+        tracking = TrackingSpec(every, grid_step, horizon, screen=True)
     tracking = replace(tracking, headings=judging.headings)  # at the judging headings
     out = Path(out)
     require_empty_folder(out, PresetError, "already exists and is not empty")

@@ -48,6 +48,7 @@ from lyapunav.agent import save_agent
 from lyapunav.analysis.analyze import analyze
 from lyapunav.analysis.rows import NAVIGATION_THRESHOLD
 from lyapunav.errors import CheckpointError, PresetError, located
+from lyapunav.guided.screen import Screen
 from lyapunav.policies import NonFiniteActionError
 from lyapunav.scenario import Scenario
 from lyapunav.training.ddpg import DDPG, TrainState
@@ -74,12 +75,14 @@ BEST_STABLE = "best-stable"
 @dataclass(frozen=True)
 class TrackingSpec:
     """How often and how finely the stability is tracked; ``every = 0`` switches it off;
-    ``headings``: the start headings of a heading sweep (None: theta0 = 0 only)."""
+    ``headings``: the start headings of a heading sweep (None: theta0 = 0 only); ``screen``:
+    skip the analysis of snapshots that cannot be better (:mod:`lyapunav.guided.screen`)."""
 
     every: int = DEFAULT_EVERY
     grid_step: float = DEFAULT_GRID_STEP
     horizon: int = DEFAULT_HORIZON
     headings: tuple[float, ...] | None = None
+    screen: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 0:
@@ -116,6 +119,7 @@ class TrackingSpec:
             float(data["grid_step"]),
             int(data["horizon"]),
             None if headings is None else tuple(float(value) for value in headings),
+            bool(data.get("screen", False)),  # absent in runs written before the screen
         )
 
 
@@ -259,20 +263,35 @@ def analyze_snapshot(policy: Any, scenario: Scenario, spec: TrackingSpec) -> Any
     )
 
 
-def _snapshot_metrics(policy, scenario, spec, episode, total_steps) -> StabilityMetrics | None:
-    """The metrics of a snapshot, or None (with a warning) when its actor returned NaN or inf
+def _snapshot_analysis(policy, scenario, spec, episode) -> Any:
+    """The analysis of a snapshot, or None (with a warning) when its actor returned NaN or inf
     (a diverged update): such a snapshot has no outcome to count, so it is skipped (not a
     best-stable candidate, empty cells in progress.csv) and the training goes on."""
     try:
-        analysis = analyze_snapshot(policy, scenario, spec)
+        return analyze_snapshot(policy, scenario, spec)
     except NonFiniteActionError as exc:
         warnings.warn(
             f"stability tracking skipped the snapshot of episode {int(episode)}: {exc}",
             RuntimeWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         return None
-    return StabilityMetrics.of(analysis, episode, total_steps)
+
+
+def screened_out(
+    screen: Screen | None, policy: Any, best_violating: int, best_navigating: int
+) -> bool:
+    """Whether the screen proves the snapshot no better than the member's best
+    (:mod:`lyapunav.guided.screen`): the best meets the navigation objectives and the snapshot
+    breaks Eq. 19 at more of the suspects than the best does over the grid."""
+    if screen is None or screen.required is None or best_navigating < screen.required:
+        return False
+    if best_violating == NO_SNAPSHOT or screen.count <= best_violating:
+        return False
+    try:
+        return screen.lower_bound(policy) > best_violating
+    except NonFiniteActionError:
+        return False  # the full analysis warns and skips it
 
 
 @jax.jit
@@ -298,15 +317,22 @@ def _update(snapshots: Snapshots, done, violating, navigating, required, next_ep
 
 
 def track(
-    snapshots: Snapshots, networks: Any, scenario: Scenario, spec: TrackingSpec
+    snapshots: Snapshots,
+    networks: Any,
+    scenario: Scenario,
+    spec: TrackingSpec,
+    screen: Screen | None = None,
 ) -> tuple[Snapshots, dict[int, StabilityMetrics], set[int]]:
     """Analyze the waiting snapshots of a population; returns the updated snapshots, the
-    metrics per member index, and the members whose best-stable agent improved."""
+    metrics per member index, and the members whose best-stable agent improved. With a
+    ``screen``, a snapshot it proves no better than its member's best is consumed unanalyzed."""
     waiting = np.asarray(snapshots.episode)
     members = [int(index) for index in np.flatnonzero(waiting >= 0)]
     if not members:
         return snapshots, {}, set()
     steps = np.asarray(snapshots.total_steps)
+    best_violating = np.asarray(snapshots.best_violating)
+    best_navigating = np.asarray(snapshots.best_navigating)
     size = waiting.shape[0]
     done = np.zeros(size, bool)
     violating = np.full(size, NO_SNAPSHOT, np.int32)
@@ -317,13 +343,18 @@ def track(
         policy = TrackedActor(
             networks, scenario, member(snapshots.actor, index), member(snapshots.critic, index)
         )
-        found = _snapshot_metrics(policy, scenario, spec, waiting[index], steps[index])
         done[index] = True  # a skipped snapshot is consumed too, never better than any
-        if found is not None:
+        if screened_out(screen, policy, int(best_violating[index]), int(best_navigating[index])):
+            continue
+        analysis = _snapshot_analysis(policy, scenario, spec, waiting[index])
+        if analysis is not None:
+            found = StabilityMetrics.of(analysis, waiting[index], steps[index])
             metrics[index] = found
             violating[index] = found.violating
             navigating[index] = found.navigating
             feasible = found.feasible
+            if screen is not None:
+                screen.learn(analysis, required_navigating(feasible))
     required = np.int32(required_navigating(feasible))
     before = np.asarray(snapshots.best_episode)
     next_episode = np.where(done, waiting + spec.every, NO_SNAPSHOT).astype(np.int32)
@@ -341,6 +372,7 @@ class StabilityTracking(ChunkHook):
     def __init__(self, spec: TrackingSpec | None = None):
         self.spec = TrackingSpec() if spec is None else spec
         self.best_stable: dict[int, StabilityMetrics] = {}
+        self.screen: Screen | None = None  # built on the first chunk, on the run's map
 
     def settings(self) -> dict[str, Any]:
         return {"tracking": self.spec.to_dict()}
@@ -364,8 +396,10 @@ class StabilityTracking(ChunkHook):
         """Analyze the waiting snapshots (:func:`track`) and keep the better ones."""
         if not self.spec.enabled:
             return state, {}
+        if self.spec.screen and self.screen is None:
+            self.screen = Screen.of(trainer.scenario, self.spec)
         snapshots, metrics, improved = track(
-            state.snapshots, trainer.networks, trainer.scenario, self.spec
+            state.snapshots, trainer.networks, trainer.scenario, self.spec, self.screen
         )
         for index in improved:
             self.best_stable[index] = metrics[index]
