@@ -12,6 +12,7 @@ from lyapunav.guided.schedule import (
     REFINE_WEIGHTS,
     RoundPlan,
     Schedule,
+    expected_round_s,
     phase_of,
 )
 from lyapunav.guided.tracking import StabilityMetrics
@@ -84,12 +85,12 @@ def test_options_given_hold_for_every_round():
 
 def test_the_stops():
     schedule = Schedule(patience=2, minutes=10)
-    assert schedule.stop_reason(stalled=1, elapsed_s=0.0, longest_round_s=0.0) is None
+    assert schedule.stop_reason(stalled=1, elapsed_s=0.0, next_round_s=0.0) is None
     assert "2 rounds in a row" in schedule.stop_reason(2, 0.0, 0.0)
     # a round that would end after the budget does not start; one that fits does
-    assert schedule.stop_reason(0, elapsed_s=400.0, longest_round_s=199.0) is None
-    assert schedule.stop_reason(0, elapsed_s=400.0, longest_round_s=200.0) is None
-    assert "10 minutes" in schedule.stop_reason(0, elapsed_s=400.0, longest_round_s=201.0)
+    assert schedule.stop_reason(0, elapsed_s=400.0, next_round_s=199.0) is None
+    assert schedule.stop_reason(0, elapsed_s=400.0, next_round_s=200.0) is None
+    assert "10 minutes" in schedule.stop_reason(0, elapsed_s=400.0, next_round_s=201.0)
     assert Schedule().stop_reason(2, 10**9, 10**9) is None  # no budget, patience 3
     # a budget left over from a benchmark's wall time is named as a person would write it
     assert Schedule(minutes=16.61942).stop_reason(0, 10**9, 0.0).endswith(" 16.6 minutes")
@@ -115,3 +116,20 @@ def test_bad_options_are_refused_with_one_line(options, named):
     with pytest.raises(PresetError, match=named) as error:
         Schedule(**options)
     assert "\n" not in str(error.value)
+
+
+def rounds(*entries: tuple[int, float]) -> list[dict]:
+    """improve.json's round entries: (agents, round_s) each."""
+    return [{"plan": {"seeds": seeds}, "round_s": seconds} for seeds, seconds in entries]
+
+
+def test_the_next_rounds_time_is_that_of_the_last_two_alike():
+    """The first round compiles and the screen shortens later ones: the longer of the last two
+    rounds with as many agents, else the longest round, 0 before any."""
+    assert expected_round_s([], 4) == 0.0
+    assert expected_round_s(rounds((4, 205.0), (4, 149.0), (4, 67.0), (4, 58.0)), 4) == 67.0
+    assert expected_round_s(rounds((4, 205.0)), 4) == 205.0
+    # a refine round (4 agents) after coarse ones (2): the longest until one of 4 has run
+    assert expected_round_s(rounds((2, 90.0), (2, 120.0), (2, 80.0)), 4) == 120.0
+    assert expected_round_s(rounds((2, 90.0), (4, 150.0), (2, 80.0)), 2) == 90.0
+    assert Schedule().next_round_s(rounds((2, 90.0), (4, 150.0)), 4) == 150.0

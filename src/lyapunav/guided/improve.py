@@ -310,7 +310,7 @@ def improve(
     say(line(best))
     history: list[dict[str, Any]] = []
     capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
-    stalled, longest, next_seed = 0, 0.0, seed
+    stalled, next_seed = 0, seed
     stop = f"the most rounds ({rounds})"
     for round_number in itertools.count(1) if rounds is None else range(1, rounds + 1):
         folder = out / f"round-{round_number}"
@@ -321,7 +321,9 @@ def improve(
             stop = f"{best.name} is done"
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
-        reason = schedule.stop_reason(stalled, time.perf_counter() - began, longest)
+        plan = schedule.plan(best.metrics, stalled)
+        expected = schedule.next_round_s(history, plan.seeds)
+        reason = schedule.stop_reason(stalled, time.perf_counter() - began, expected)
         if reason is None and next_seed + 2 * schedule.most_seeds > 2**32:
             reason = f"the next round's seeds would pass 2**32 - 1 (from {next_seed:,})"
         if reason is not None:
@@ -329,7 +331,6 @@ def improve(
             say(f"round {round_number}: stopped: {reason}")
             break
         started = time.perf_counter()
-        plan = schedule.plan(best.metrics, stalled)
         if round_number == 1:  # with a fixed count, round r retrains seeds seed + r * seeds...
             next_seed = seed + plan.seeds
         runs_plan = retraining_runs(next_seed, plan)
@@ -360,7 +361,6 @@ def improve(
                 chosen = candidate
         stalled = 0 if chosen is not best else stalled + 1
         round_s = time.perf_counter() - started
-        longest = max(longest, round_s)
         history.append(
             {
                 "round": round_number,

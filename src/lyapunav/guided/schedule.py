@@ -30,13 +30,17 @@ and the hand-made chain that made ``agents/stable-direction``:
   trust region before it stops;
 - stop when the best agent is done (stable, and reaching the goal or exiting from ``goal_share``
   of the feasible starts), after ``patience`` rounds in a row that did not improve it, when the
-  next round would not fit in the time budget (estimated from the longest round so far), or after
-  ``rounds`` rounds.
+  next round would not fit in the time budget, or after ``rounds`` rounds. The next round's time
+  is estimated from the last two rounds that trained as many agents (:func:`expected_round_s`):
+  the first round also compiles the programs, and the tracking's screen shortens the later ones
+  (from seed 1 of ``benchmarks/guided_training.py``: 205, 149, 138, 106, 81, 79, 67 and 58 s),
+  so the longest round so far, the earlier estimate, stopped that run with 162 s left.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -124,16 +128,31 @@ class Schedule:
             )
         return RoundPlan(phase, seeds, weights)
 
-    def stop_reason(self, stalled: int, elapsed_s: float, longest_round_s: float) -> str | None:
-        """Why the rounds stop before the next one (None: go on): the patience or the time."""
+    def stop_reason(self, stalled: int, elapsed_s: float, next_round_s: float) -> str | None:
+        """Why the rounds stop before the next one (None: go on): the patience or the time
+        (``next_round_s``: the next round's expected time, :func:`expected_round_s`)."""
         if stalled >= self.patience:
             return f"{stalled} rounds in a row without improvement"
-        if self.minutes is not None and elapsed_s + longest_round_s > 60 * self.minutes:
+        if self.minutes is not None and elapsed_s + next_round_s > 60 * self.minutes:
             return f"the next round would end after the {round(self.minutes, 1):g} minutes"
         return None
 
+    def next_round_s(self, history: Sequence[Mapping[str, Any]], seeds: int) -> float:
+        """The next round's expected time (:func:`expected_round_s`)."""
+        return expected_round_s(history, seeds)
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def expected_round_s(history: Sequence[Mapping[str, Any]], seeds: int) -> float:
+    """The expected time of a round of ``seeds`` agents after the rounds of ``history``
+    (improve.json's entries): the longer of the last two that trained as many agents, else the
+    longest round (0 before any)."""
+    alike = [float(entry["round_s"]) for entry in history if entry["plan"]["seeds"] == seeds]
+    if alike:
+        return max(alike[-2:])
+    return max((float(entry["round_s"]) for entry in history), default=0.0)
 
 
 def phase_of(best: StabilityMetrics) -> str:
