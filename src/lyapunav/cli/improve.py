@@ -179,7 +179,7 @@ def _tracking(
     if every is None and step is None:
         return None
     every = TRACK_EVERY if every is None else every
-    return TrackingSpec(every, grid_step if step is None else step, horizon, screen=True)
+    return TrackingSpec(every, grid_step if step is None else step, horizon)
 
 
 def _table(result) -> Table:

@@ -272,7 +272,7 @@ def improve(
     ``overrides``: preset keys for the retraining (the agent's own preset otherwise);
     ``grid_step``, ``horizon``, ``conventions`` (``strict`` or ``paper``, SPEC.md) and
     ``headings`` (a heading sweep: a count K or a list): the judging analysis; the stability
-    tracked during the retraining stays ``strict``, at the judging headings.
+    tracked during the retraining stays ``strict``, at the judging headings, screened.
     ``counterexamples``: the budget of the counterexample search (:func:`lyapunav.falsify`, over
     the heading too with a sweep) that an agent must also pass to be done; default
     :data:`FALSIFY_BUDGET` with a sweep, else 0 (no search).
@@ -295,8 +295,8 @@ def improve(
     )
     if tracking is None:  # on the judging grid (less often with a sweep)
         every = TRACK_EVERY * max(1, judging.heading_count // 2)
-        tracking = TrackingSpec(every, grid_step, horizon, screen=True)
-    tracking = replace(tracking, headings=judging.headings)  # at the judging headings
+        tracking = TrackingSpec(every, grid_step, horizon)
+    tracking = replace(tracking, headings=judging.headings, screen=True)  # exact: always on
     out = Path(out)
     require_empty_folder(out, PresetError, "already exists and is not empty")
     start = agent if isinstance(agent, Agent) else load_agent(agent)
