@@ -230,3 +230,11 @@ def test_kill_9_then_resume_gives_the_weights_of_an_uninterrupted_run(tmp_path, 
         ours = safetensors.numpy.load_file(out / "seed-0" / kind / "agent.safetensors")
         theirs = safetensors.numpy.load_file(reference / "seed-0" / kind / "agent.safetensors")
         assert all(np.array_equal(ours[name], theirs[name]) for name in theirs)
+
+
+def test_improve_help_gives_the_tracking_default_it_uses(capsys):
+    from lyapunav.guided.improve import TRACK_EVERY
+
+    assert main(["improve", "--help"]) == 0
+    shown = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    assert f"0: off; default {TRACK_EVERY}, with --headings K {TRACK_EVERY} K / 2" in shown

@@ -102,8 +102,8 @@ def improve_command(
         int | None,
         typer.Option(
             "--track-every",
-            help="Track the stability every K episodes (0: off; default 5, with --headings K "
-            "5 K / 2).",
+            help=f"Track the stability every K episodes (0: off; default {TRACK_EVERY}, with "
+            f"--headings K {TRACK_EVERY} K / 2).",
         ),
     ] = None,
     track_grid_step: Annotated[
