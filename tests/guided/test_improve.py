@@ -29,7 +29,12 @@ from lyapunav.guided.improve import (
     retraining_runs,
 )
 from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
-from lyapunav.guided.schedule import PHASE_ANCHORED_SHARE, REFINE_WEIGHTS, RoundPlan, Schedule
+from lyapunav.guided.schedule import (
+    PHASE_ANCHORED_SHARE,
+    RoundPlan,
+    Schedule,
+    refine_weights,
+)
 from lyapunav.guided.tracking import StabilityMetrics, TrackingSpec
 from lyapunav.training.presets import Preset
 
@@ -112,7 +117,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
     best = {"name": "start", **start}
     capacity = 1  # the focus's room never shrinks: later rounds reuse the compiled trainers
-    stalled = 0
+    stalled, centre = 0, 100.0  # the first refine portfolio centres on 100
     for entry in rounds:
         number = entry["round"]
         folder = out / f"round-{number}"
@@ -123,14 +128,14 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         capacity = max(capacity, capacity_for(entry["focus_starts"]))
         # the schedule's plan for what it continued, with the seeds fixed; round r retrains
         # seeds r * SEEDS onwards, the first ceil(share) of them within the trust region
-        plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled)
+        plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled, centre)
         assert entry["plan"] == plan.to_dict()
         seeds = {number * SEEDS + index for index in range(SEEDS)}
         ordered = sorted(seeds)
         weights = dict(zip(ordered, plan.anchor_weights, strict=False))  # each anchored seed's
         assert len(weights) == math.ceil(SEEDS * PHASE_ANCHORED_SHARE[plan.phase])
         if plan.phase == "refine":  # the portfolio: each agent at its own weight
-            assert plan.anchor_weights == REFINE_WEIGHTS[:SEEDS]
+            assert plan.anchor_weights == refine_weights(centre)[:SEEDS]
         for run in entry["runs"]:  # each seed in a run at its own weight (0: free)
             weight = run["anchor_weight"]
             assert all(weights.get(seed, 0.0) == weight for seed in run["seeds"])
@@ -181,6 +186,9 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         assert entry["best"] == best["name"]
         assert entry["improved"] == (best is not continued)
         stalled = 0 if entry["improved"] else stalled + 1
+        if entry["improved"]:  # the next portfolio centres on the weight of the winner's seed
+            winner = int(best["name"].split("/")[1].removeprefix("seed-"))
+            centre = weights.get(winner, centre)
     assert document["best"]["name"] == best["name"] == result.best.name
     assert document["best"]["violating"] == best["violating"]
     assert any(line.startswith("start: ") for line in lines)

@@ -13,7 +13,9 @@ from lyapunav.guided.schedule import (
     RoundPlan,
     Schedule,
     expected_round_s,
+    next_centre,
     phase_of,
+    refine_weights,
 )
 from lyapunav.guided.tracking import StabilityMetrics
 
@@ -56,6 +58,25 @@ def test_the_plans_of_the_phases():
     }
 
 
+def test_the_refine_portfolio_follows_the_weight_that_last_improved_the_agent():
+    assert REFINE_WEIGHTS == refine_weights(100.0) == (30.0, 100.0, 300.0, 100.0)
+    assert refine_weights(300.0) == (100.0, 300.0, 1000.0, 300.0)
+    assert refine_weights(1000.0) == (300.0, 1000.0, 3000.0, 1000.0)
+    # one rung from either end of the ladder at most; a weight between rungs: the nearest
+    assert refine_weights(30.0) == refine_weights(7.0) == REFINE_WEIGHTS
+    assert refine_weights(3000.0) == refine_weights(10**6) == refine_weights(1000.0)
+    assert refine_weights(250.0) == refine_weights(300.0)
+    runs = [("anchored", 30.0, [8]), ("anchored", 300.0, [9, 10]), ("free", 0.0, [11])]
+    assert next_centre(100.0, runs, winner=10) == 300.0  # the winner's weight
+    assert next_centre(100.0, runs, winner=8) == 30.0
+    assert next_centre(300.0, runs, winner=11) == 300.0  # a free seed's: unchanged
+    assert next_centre(300.0, runs, winner=None) == 300.0  # no improvement: unchanged
+    plan = Schedule().plan(measured(5, goal=15_990), stalled=0, centre=300.0)
+    assert plan.anchor_weights == (100.0, 300.0, 1000.0, 300.0)
+    coarse = Schedule().plan(measured(2000, goal=14_000), stalled=0, centre=1000.0)
+    assert coarse.anchor_weights == (COARSE_WEIGHTS[0],)  # the coarse phase has its own
+
+
 def test_a_stalled_coarse_search_tries_each_weight_in_turn_and_refine_tries_all_at_once():
     best = measured(2000, goal=14_000)
     tried = [Schedule().plan(best, stalled).anchor_weights for stalled in range(4)]
@@ -92,6 +113,11 @@ def test_the_stops():
     assert schedule.stop_reason(0, elapsed_s=400.0, next_round_s=200.0) is None
     assert "10 minutes" in schedule.stop_reason(0, elapsed_s=400.0, next_round_s=201.0)
     assert Schedule().stop_reason(2, 10**9, 10**9) is None  # no budget, patience 3
+    assert "3 rounds in a row" in Schedule().stop_reason(3, 10**9, 10**9)
+    # with a budget and no patience given, the budget alone decides
+    assert Schedule(minutes=10).stop_reason(50, 0.0, 0.0) is None
+    assert "10 minutes" in Schedule(minutes=10).stop_reason(50, 500.0, 101.0)
+    assert Schedule(patience=4, minutes=10).stop_reason(4, 0.0, 0.0) is not None
     # a budget left over from a benchmark's wall time is named as a person would write it
     assert Schedule(minutes=16.61942).stop_reason(0, 10**9, 0.0).endswith(" 16.6 minutes")
 

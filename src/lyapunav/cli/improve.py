@@ -47,8 +47,13 @@ def improve_command(
         typer.Option("--minutes", help="Wall-time budget: no round starts that would end later."),
     ] = None,
     patience: Annotated[
-        int, typer.Option("--patience", help="Stop after this many rounds without improvement.")
-    ] = DEFAULT_PATIENCE,
+        int | None,
+        typer.Option(
+            "--patience",
+            help=f"Stop after this many rounds without improvement (default {DEFAULT_PATIENCE}; "
+            "with --minutes, none: the budget decides).",
+        ),
+    ] = None,
     steps: Annotated[
         int, typer.Option("--steps", help="Agent steps of retraining per seed and round.")
     ] = DEFAULT_STEPS,

@@ -23,9 +23,7 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 4. judges each seed's ``best-stable`` and ``last`` agent and keeps the best agent seen so far in
    the order of :mod:`lyapunav.guided.tracking` (one that meets the navigation objectives first,
    then the fewest violating starts, then the most goal-or-exit starts), the agent it started
-   from included.
-
-The next round continues the best agent.
+   from included. The next round continues the best agent.
 
 **Decisions (retraining, measured on the paper's map).** Episodes of the retraining are cut at 60
 steps (:data:`EPISODE_STEPS`; 1,000 in Table 4, 250 in ``td3``), a truncation whose target
@@ -117,7 +115,7 @@ from lyapunav.guided.judging import (
     line,
 )
 from lyapunav.guided.runs import train_from
-from lyapunav.guided.schedule import DEFAULT_PATIENCE, RoundPlan, Schedule, check_count
+from lyapunav.guided.schedule import FIRST_CENTRE, RoundPlan, Schedule, check_count, next_centre
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.scenario import Scenario
 from lyapunav.training.launch import check_memory, check_networks_fit
@@ -250,7 +248,7 @@ def improve(
     overrides: dict[str, Any] | None = None,
     anchor_weight: float | None = None,
     anchored_share: float | None = None,
-    patience: int = DEFAULT_PATIENCE,
+    patience: int | None = None,
     minutes: float | None = None,
     goal_share: float = DEFAULT_GOAL_SHARE,
     headings: int | Sequence[float] | None = None,
@@ -265,10 +263,10 @@ def improve(
 
     ``steps``: agent steps per seed and round; ``seeds``, ``anchor_weight`` (the trust region,
     0: every seed free) and ``anchored_share``: fixed for every round when given, else scheduled
-    round by round (:mod:`lyapunav.guided.schedule`), as are the stops: ``patience`` rounds in a
-    row without improvement, a budget of ``minutes``, at most ``rounds`` rounds (default
-    :data:`DEFAULT_ROUNDS`, or no cap but the budget when ``minutes`` is given). Round r's seeds
-    follow those of the rounds before it, from ``seed`` plus the first round's seed count.
+    round by round (:mod:`lyapunav.guided.schedule`), as are the stops: ``patience`` rounds
+    without improvement (default 3, none with ``minutes``), a budget of ``minutes``, at most
+    ``rounds`` rounds (default :data:`DEFAULT_ROUNDS`, or none but the budget with ``minutes``).
+    Round r's seeds follow those of the rounds before it, from ``seed`` + the first round's count.
     ``overrides``: preset keys for the retraining (the agent's own preset otherwise);
     ``grid_step``, ``horizon``, ``conventions`` (``strict`` or ``paper``, SPEC.md) and
     ``headings`` (a heading sweep: a count K or a list): the judging analysis; the stability
@@ -310,8 +308,8 @@ def improve(
     say(line(best))
     history: list[dict[str, Any]] = []
     capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
-    stalled, next_seed = 0, seed
-    stop = f"the most rounds ({rounds})"
+    stalled, next_seed, centre = 0, seed, FIRST_CENTRE
+    stop = f"the most rounds ({rounds})"  # unless the loop breaks
     for round_number in itertools.count(1) if rounds is None else range(1, rounds + 1):
         folder = out / f"round-{round_number}"
         if round_number > 1:
@@ -321,7 +319,7 @@ def improve(
             stop = f"{best.name} is done"
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
-        plan = schedule.plan(best.metrics, stalled)
+        plan = schedule.plan(best.metrics, stalled, centre)
         expected = schedule.next_round_s(history, plan.seeds)
         reason = schedule.stop_reason(stalled, time.perf_counter() - began, expected)
         if reason is None and next_seed + 2 * schedule.most_seeds > 2**32:
@@ -360,6 +358,7 @@ def improve(
             if candidate.better_than(chosen):
                 chosen = candidate
         stalled = 0 if chosen is not best else stalled + 1
+        centre = next_centre(centre, runs_plan, None if chosen is best else chosen.seed)
         round_s = time.perf_counter() - started
         history.append(
             {

@@ -40,6 +40,7 @@ class Judged:
     analysis: Any  # LyapunovAnalysis
     metrics: StabilityMetrics
     counterexamples: np.ndarray | None = None  # (count, 3): x, y, theta
+    seed: int | None = None  # the retraining seed of a round's candidate
 
     @property
     def navigates(self) -> bool:
@@ -132,10 +133,13 @@ class Judging:
     def candidates(self, runs: list[Any], name: str, folder: Path) -> list[Judged]:
         """Every new candidate of a round's retraining runs, judged."""
         return [
-            self.judge(
-                f"{name}/seed-{status.seed}/{kind}",
-                load_agent(result.agent_dir(status.seed, kind)),
-                folder / "candidates" / f"seed-{status.seed}-{kind}",
+            replace(
+                self.judge(
+                    f"{name}/seed-{status.seed}/{kind}",
+                    load_agent(result.agent_dir(status.seed, kind)),
+                    folder / "candidates" / f"seed-{status.seed}-{kind}",
+                ),
+                seed=status.seed,
             )
             for result in runs
             for status in result.agents

@@ -12,12 +12,20 @@ and the hand-made chain that made ``agents/stable-direction``:
 - *coarse*, while the best agent does not meet the navigation objectives: 2 agents, the first
   within the trust region at weight 100, the other free (a trust region around a poor agent
   learns too slowly; a free retraining of a good agent makes it worse at once);
-- *refine*, once it meets them: 4 agents, all within the trust region, each at its own weight of
-  :data:`REFINE_WEIGHTS` (30, 100, 300 and 100 again), a portfolio: selection keeps whichever
-  trust region worked. The hand-made chain went from 29 violating starts to 15, 5 and 0 at 30,
-  where 100 and 10 stalled; but from a ``td3`` agent (seed 0, 1,790 violating starts, 25,000
-  steps per agent and round, 250-step episodes, 17 minutes on one core) 4 agents at 10, 30, 100
-  and 300 reached 80 where 4 at 30 reached 105, the best agent of a round came from 100 three
+- *refine*, once it meets them: 4 agents, all within the trust region, each at its own weight
+  (:func:`refine_weights`), a portfolio: selection keeps whichever trust region worked. The
+  first refine round's are 30, 100, 300 and 100 again (:data:`REFINE_WEIGHTS`); a round that
+  improved the best agent centres the next portfolio on the weight of the agent that did
+  (:func:`next_centre`: at 300, the weights 100, 300, 1000, 300; rungs of
+  :data:`WEIGHT_LADDER`). The best agent needs smaller steps as it nears stable: in the 6 runs
+  of the benchmark on seeds 0-5 with the fixed portfolio, the first three improving rounds of
+  each run took their best agent from 30 or 100 in 17 of 18, the later ones from 300 (the
+  largest) in 11 of 16; from two of their agents stalled at 2 and 3 violating starts, a
+  portfolio of 100, 300, 1000 and 300 reached 0 and 1 in 8 minutes (improving agents at 1000
+  twice, 300 twice, 100 once). The hand-made chain went from 29 violating starts to 15, 5 and
+  0 at 30, where 100 and 10 stalled; but from a ``td3`` agent (seed 0, 1,790 violating starts,
+  25,000 steps per agent and round, 250-step episodes, 17 minutes on one core) 4 agents at 10, 30,
+  100 and 300 reached 80 where 4 at 30 reached 105, the best agent of a round came from 100 three
   times, 300 twice, 30 once and 10 never (its agents were the worst of every round); with the
   60-step episodes, from seed 1 (977), 30, 100, 300, 100 made it stable in 4 rounds where 4 at 30
   stood at 28 after 5. An earlier
@@ -29,7 +37,9 @@ and the hand-made chain that made ``agents/stable-direction``:
   :data:`COARSE_WEIGHTS` (its stall count, modulo), so that a stalled search tries the other
   trust region before it stops;
 - stop when the best agent is done (stable, and reaching the goal or exiting from ``goal_share``
-  of the feasible starts), after ``patience`` rounds in a row that did not improve it, when the
+  of the feasible starts), after ``patience`` rounds in a row that did not improve it (without
+  a time budget; with one, only if given: from an agent stalled at 2 violating starts, 5 rounds
+  in a row found nothing better and the 6th a stable agent, a minute a round), when the
   next round would not fit in the time budget, or after ``rounds`` rounds. The next round's time
   is estimated from the last two rounds that trained as many agents (:func:`expected_round_s`):
   the first round also compiles the programs, and the tracking's screen shortens the later ones
@@ -49,14 +59,39 @@ from lyapunav.guided.tracking import StabilityMetrics, required_navigating
 
 #: The weights the coarse phase's anchored agent tries, in order, as its rounds stall.
 COARSE_WEIGHTS = (100.0, 30.0)
-#: The weights of a refine round's anchored agents, one each (cycled over more agents): a
-#: portfolio, so that each round tries every trust region and selection keeps what worked.
-REFINE_WEIGHTS = (30.0, 100.0, 300.0, 100.0)
+#: The weights a refine round's portfolio is drawn from, and the one its first round centres on.
+WEIGHT_LADDER = (30.0, 100.0, 300.0, 1000.0, 3000.0)
+FIRST_CENTRE = 100.0
 #: Agents per round, and the share of them within the trust region, per phase.
 PHASE_SEEDS = {"coarse": 2, "refine": 4}
 PHASE_ANCHORED_SHARE = {"coarse": 0.5, "refine": 1.0}
-#: Rounds in a row without improvement after which the schedule stops.
+#: Rounds in a row without improvement after which the schedule stops, without a time budget
+#: (with one, the budget decides: the module's Decisions).
 DEFAULT_PATIENCE = 3
+
+
+def refine_weights(centre: float) -> tuple[float, ...]:
+    """A refine round's weights, one per anchored agent (cycled over more agents): the rung of
+    :data:`WEIGHT_LADDER` nearest ``centre`` (one rung from either end at most), the rungs below
+    and above it, and it again; a portfolio, so that selection keeps what worked."""
+    rungs = len(WEIGHT_LADDER)
+    index = min(range(rungs), key=lambda rung: abs(math.log(WEIGHT_LADDER[rung] / centre)))
+    low, middle, high = WEIGHT_LADDER[min(max(index, 1), rungs - 2) - 1 :][:3]
+    return (low, middle, high, middle)
+
+
+#: The first refine round's portfolio.
+REFINE_WEIGHTS = refine_weights(FIRST_CENTRE)
+
+
+def next_centre(
+    centre: float, runs: Sequence[tuple[str, float, Sequence[int]]], winner: int | None
+) -> float:
+    """The weight the next refine portfolio centres on: that of the retraining seed ``winner``
+    whose agent became the best (its run of ``runs``: name, weight, seeds), if it trained within
+    the trust region; else ``centre`` (no improvement, or a free seed's)."""
+    weights = [weight for _, weight, seeds in runs if winner in seeds and weight > 0]
+    return weights[0] if weights else centre
 
 
 @dataclass(frozen=True)
@@ -83,7 +118,7 @@ class Schedule:
     seeds: int | None = None
     anchor_weight: float | None = None
     anchored_share: float | None = None
-    patience: int = DEFAULT_PATIENCE
+    patience: int | None = None  # None: DEFAULT_PATIENCE without minutes, none with them
     minutes: float | None = None
 
     def __post_init__(self) -> None:
@@ -110,9 +145,17 @@ class Schedule:
         """The most agents a round can retrain (for the memory check before the first round)."""
         return self.seeds if self.seeds is not None else max(PHASE_SEEDS.values())
 
-    def plan(self, best: StabilityMetrics, stalled: int) -> RoundPlan:
+    @property
+    def stall_limit(self) -> int | None:
+        """Rounds in a row without improvement that stop the rounds (None: never)."""
+        if self.patience is not None:
+            return self.patience
+        return DEFAULT_PATIENCE if self.minutes is None else None
+
+    def plan(self, best: StabilityMetrics, stalled: int, centre: float = FIRST_CENTRE) -> RoundPlan:
         """The next round's plan for the best agent so far, after ``stalled`` rounds in a row
-        that did not improve it (the module's Decisions)."""
+        that did not improve it, a refine portfolio centred on ``centre`` (the module's
+        Decisions)."""
         phase = phase_of(best)
         seeds = self.seeds if self.seeds is not None else PHASE_SEEDS[phase]
         share = self.anchored_share
@@ -123,15 +166,14 @@ class Schedule:
         elif phase == "coarse":
             weights = (COARSE_WEIGHTS[stalled % len(COARSE_WEIGHTS)],) * anchored
         else:
-            weights = tuple(
-                REFINE_WEIGHTS[index % len(REFINE_WEIGHTS)] for index in range(anchored)
-            )
+            portfolio = refine_weights(centre)
+            weights = tuple(portfolio[index % len(portfolio)] for index in range(anchored))
         return RoundPlan(phase, seeds, weights)
 
     def stop_reason(self, stalled: int, elapsed_s: float, next_round_s: float) -> str | None:
         """Why the rounds stop before the next one (None: go on): the patience or the time
         (``next_round_s``: the next round's expected time, :func:`expected_round_s`)."""
-        if stalled >= self.patience:
+        if self.stall_limit is not None and stalled >= self.stall_limit:
             return f"{stalled} rounds in a row without improvement"
         if self.minutes is not None and elapsed_s + next_round_s > 60 * self.minutes:
             return f"the next round would end after the {round(self.minutes, 1):g} minutes"
