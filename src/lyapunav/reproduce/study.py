@@ -73,7 +73,7 @@ QUICK_STEPS = 150_000
 IMPROVE_STEPS = DEFAULT_STEPS
 QUICK_IMPROVE_ROUNDS = 1
 #: The budget of ``improve`` in the full run, so that the whole fits in an hour on 2 cores; its
-#: rounds are limited by the budget and the schedule's patience, not by their number.
+#: rounds are limited by the budget (the schedule has no patience with one), not by their number.
 FULL_IMPROVE_MINUTES = 40.0
 FULL_IMPROVE_ROUNDS = 100
 #: The starts of the trajectory figures (Figures 9 and 14), per axis of a lattice.
