@@ -41,8 +41,8 @@ and the hand-made chain that made ``agents/stable-direction``:
 - stop when the best agent is done (stable, and reaching the goal or exiting from ``goal_share``
   of the feasible starts), after ``patience`` rounds in a row that did not improve it (without
   a time budget; with one, only if given: from an agent stalled at 2 violating starts, 5 rounds
-  in a row found nothing better and the 6th a stable agent, a minute a round), when the
-  next round would not fit in the time budget, or after ``rounds`` rounds. The next round's time
+  in a row found nothing better and the next one a stable agent, a minute a round), when
+  the next round would not fit in the time budget, or after ``rounds`` rounds. The next round's time
   is estimated from the last two rounds that trained as many agents (:func:`expected_round_s`):
   the first round also compiles the programs, and the tracking's screen shortens the later ones
   (from seed 1 of ``benchmarks/guided_training.py``: 205, 149, 138, 106, 81, 79, 67 and 58 s),
