@@ -40,8 +40,9 @@ and the hand-made chain that made ``agents/stable-direction``:
   trust region before it stops;
 - stop when the best agent is done (stable, and reaching the goal or exiting from ``goal_share``
   of the feasible starts), after ``patience`` rounds in a row that did not improve it (without
-  a time budget; with one, only if given: from an agent stalled at 2 violating starts, 5 rounds
-  in a row found nothing better and the next one a stable agent, a minute a round), when
+  a time budget; with one, only if given: from an agent stalled at 2 violating starts, 1 after
+  a round, then 5 rounds in a row without improvement and the next a stable agent, a minute a
+  round), when
   the next round would not fit in the time budget, or after ``rounds`` rounds. The next round's time
   is estimated from the last two rounds that trained as many agents (:func:`expected_round_s`):
   the first round also compiles the programs, and the tracking's screen shortens the later ones
