@@ -306,13 +306,15 @@ class Networks:
                 raise SpecError(key, "missing" if given == "missing" else problem)
         return networks
 
-    def init(self, key: jax.Array) -> tuple[Params, Params]:
-        """Fresh (actor_params, critic_params), Glorot-uniform weights and zero biases."""
+    def init(self, key: jax.Array, heading: bool = True) -> tuple[Params, Params]:
+        """Fresh (actor_params, critic_params), Glorot-uniform weights and zero biases; without
+        ``heading``, the heading input's weights zero (:func:`without_heading`)."""
         actor_key, critic_key = jax.random.split(key)
         observation = jnp.zeros((OBSERVATION_SIZE,), jnp.float32)
         actor_params = self.actor.init(actor_key, observation)["params"]
         critic_params = self.critic.init(critic_key, observation, jnp.zeros(()))["params"]
-        return actor_params, critic_params
+        params = actor_params, critic_params
+        return params if heading else without_heading(params)
 
     @property
     def actor_apply(self) -> ActorApply:
@@ -394,6 +396,33 @@ def _critic_apply(
 def parameter_count(params: Params) -> int:
     """The number of scalars in a parameter pytree."""
     return sum(int(leaf.size) for leaf in jax.tree_util.tree_leaves(params))
+
+
+#: The layers that read the observation, and the row of their kernels that weighs the heading.
+OBSERVATION_LAYERS = ("ActorFC1", "fc1")
+HEADING_INPUT = OBSERVATION_NAMES.index("theta")
+
+
+def without_heading(params: Params) -> Params:
+    """``params`` (a network's, or its gradient; batched or not) with the weights of the heading
+    input set to zero: a network that moves alike from every start heading (preset option
+    ``inputs.heading = "ignored"``)."""
+
+    def zeroed(path, leaf):
+        keys = [getattr(entry, "key", None) for entry in path[-2:]]
+        if keys[-1] == "kernel" and keys[0] in OBSERVATION_LAYERS:
+            return leaf.at[..., HEADING_INPUT, :].set(0)
+        return leaf
+
+    return jax.tree_util.tree_map_with_path(zeroed, params)
+
+
+def reads_heading(*params: Params) -> bool:
+    """Whether any of these networks has a heading weight that is not zero."""
+    changed = jax.tree_util.tree_map(
+        lambda a, b: bool(jnp.any(a != b)), params, without_heading(params)
+    )
+    return any(jax.tree_util.tree_leaves(changed))
 
 
 def weight_mask(params: Params) -> Params:

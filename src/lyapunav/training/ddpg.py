@@ -180,8 +180,10 @@ class DDPG:
             if preset.training.starts == "area"
             else self.scenario
         )
-        self.actor_optimizer = optimizer(preset.actor)
-        self.critic_optimizer = optimizer(preset.critic)
+        #: whether the networks read the heading (``inputs.heading``; else its weights stay 0)
+        self.heading = preset.inputs.heading == "observed"
+        self.actor_optimizer = optimizer(preset.actor, self.heading)
+        self.critic_optimizer = optimizer(preset.critic, self.heading)
         #: one gradient step (lyapunav.training.update: DDPG, with TD3's options)
         self.gradient_step = GradientStep(
             preset.agent,
@@ -209,14 +211,14 @@ class DDPG:
         with the same networks share it (most of the compile time of :meth:`init_population`).
         """
         network_key, _, _ = jax.random.split(jax.random.key(seed), 3)
-        return self.networks.init(network_key)
+        return self.networks.init(network_key, self.heading)
 
     def fresh_twin_critic(self, key: jax.Array) -> Params:
         """With ``agent.twin_critics``, a Glorot-initialized second critic (from its own stream
         of ``key``); else none (``()``)."""
         if not self.preset.agent.twin_critics:
             return ()
-        return self.networks.init(jax.random.fold_in(key, TWIN_CRITIC_STREAM))[1]
+        return self.networks.init(jax.random.fold_in(key, TWIN_CRITIC_STREAM), self.heading)[1]
 
     def init(
         self,

@@ -25,6 +25,7 @@ import numpy as np
 from lyapunav.agent import Agent, load_agent
 from lyapunav.errors import CheckpointError, LyapunavError, OutputError, PresetError, located
 from lyapunav.files import read_document, require_empty_folder, writing
+from lyapunav.networks import reads_heading
 from lyapunav.scenario import Scenario
 from lyapunav.training.checkpoints import CHECKPOINT_DIR, FORMAT_VERSION, checkpoint_folder
 from lyapunav.training.ddpg import preset_networks
@@ -386,6 +387,13 @@ def check_networks_fit(agent: Agent, preset: Preset, source: object) -> None:
         problem = (
             "the agent's networks (input scaling, layer sizes) differ from the preset's "
             "(inputs.observation_scaling, actor/critic.hidden_units)"
+        )
+        raise PresetError(located(source, "networks", problem))
+    if preset.inputs.heading == "ignored" and reads_heading(
+        agent.actor_params, agent.critic_params
+    ):
+        problem = (
+            "inputs.heading = ignored, but the agent reads the heading (train it so from the start)"
         )
         raise PresetError(located(source, "networks", problem))
 

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from lyapunav.networks import Params, weight_mask
+from lyapunav.networks import Params, weight_mask, without_heading
 from lyapunav.training.presets import NetworkTrainingSpec
 
 
@@ -36,11 +36,24 @@ def regularize_and_clip(spec: NetworkTrainingSpec) -> optax.GradientTransformati
     )
 
 
-def optimizer(spec: NetworkTrainingSpec) -> optax.GradientTransformation:
+def ignore_heading() -> optax.GradientTransformation:
+    """The gradient of the heading input's weights set to zero (``inputs.heading = "ignored"``):
+    weights that start at zero stay exactly zero (Adam's moments stay 0, and so its step)."""
+
+    def update(updates, state, params=None):
+        del params
+        return without_heading(updates), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
+
+
+def optimizer(spec: NetworkTrainingSpec, heading: bool = True) -> optax.GradientTransformation:
     """A network's optimizer (Tables 1-2): :func:`regularize_and_clip`, then Adam (MATLAB's
-    defaults: gradient decay 0.9, squared gradient decay 0.999, epsilon 1e-8) with the learn rate.
+    defaults: gradient decay 0.9, squared gradient decay 0.999, epsilon 1e-8) with the learn rate;
+    without ``heading``, :func:`ignore_heading` first.
     """
     return optax.chain(
+        *(() if heading else (ignore_heading(),)),
         regularize_and_clip(spec),
         optax.scale_by_adam(b1=0.9, b2=0.999, eps=1e-8),
         optax.scale(-spec.learn_rate),

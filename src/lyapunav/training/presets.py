@@ -148,6 +148,12 @@ class InputsSpec(_Strict):
     #: ``direction``, an actor with 2 outputs whose atan2 is the angle and a critic that reads
     #: (cos, sin): only it can steer around an island obstacle from every start.
     action_encoding: Literal["angle", "direction"] = "angle"
+    #: Whether the networks read the heading theta (the observation's third input): ``observed``
+    #: (Tables 1-2) or ``ignored``, the weights of that input held at zero from the start
+    #: (:mod:`lyapunav.training.optimizers`): the heading does not constrain the motion (Eqs. 4-8:
+    #: the action sets the direction, and theta' depends on the action and RelPos only), so such
+    #: an agent moves alike from every start heading, and the file it saves is an ordinary agent.
+    heading: Literal["observed", "ignored"] = "observed"
 
 
 class TrainingSpec(_Strict):
