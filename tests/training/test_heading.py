@@ -45,7 +45,7 @@ def one_agent(tree):
 def test_the_heading_weights_start_at_zero_and_stay_there():
     """td3 (twin critics, the direction encoding), the heading ignored: zero in the actor, both
     critics and their targets at the start and after gradient steps that move every other
-    weight; the observed heading (the default) starts with Glorot weights as every input."""
+    weight; the observed heading (Tables 1-2) starts with Glorot weights as every input."""
     preset = Preset.shipped("td3").with_overrides({**SMALL, "inputs.heading": "ignored"})
     ddpg = DDPG(preset, Scenario.paper())
     first = one_agent(ddpg.init_population([0, 1]).learner)
@@ -60,7 +60,10 @@ def test_the_heading_weights_start_at_zero_and_stay_there():
         before = np.asarray(getattr(first, name)[layer]["kernel"])
         after = np.asarray(getattr(learner, name)[layer]["kernel"])
         assert np.delete(after != before, HEADING_INPUT, axis=0).mean() > 0.5, name
-    observed = DDPG(Preset.shipped("td3").with_overrides(SMALL), Scenario.paper())
+    observed = DDPG(
+        Preset.shipped("td3").with_overrides({**SMALL, "inputs.heading": "observed"}),
+        Scenario.paper(),
+    )
     assert reads_heading(one_agent(observed.init_population([0]).learner).actor)
 
 

@@ -6,13 +6,16 @@ default preset (``td3``), the default scenario (the paper's), 100,000 environmen
 third of the preset's budget). Each seed's ``last`` agent is then judged as
 ``benchmarks/preset_outcomes.py`` judges presets, on a 0.5 m grid at n = 200 (strict
 conventions, the outcome of how each rollout ended, SPEC.md): it must end at the goal from at
-least 80% of the feasible starts. An untrained agent ends there from almost none. Measured:
-85.1% and 86.5% with the command's settings (163 s of training on one core); in the suite's
-process, without them, 85.9% and 89.4% on one machine, 84.5% and 88.0% on another (CPUs differ
-in the last bits of XLA's arithmetic, and a training's trajectory with them, so the margin
-covers a fresh draw of both seeds); 76.3% and 79.4% after 60,000 steps, 84.8% and 77.1% after
-80,000. With the whole budget (300,000 steps) the preset's ``best-stable`` agents reach the goal
-from 94.4-98.0% of the 0.1 m grid's feasible starts, 8 seeds of 8 (README).
+least 80% of the feasible starts. An untrained agent ends there from almost none. Measured
+with the preset's heading ignored (``inputs.heading``): the tracked actors of seeds 0 and 1 in
+the preset benchmark (8 seeds in one population, the command's settings, the same 0.5 m grid)
+were at 83% and 92% after 92,000 steps and 87% and 94% after 104,000. Before, with the heading
+read: 85.1% and 86.5% with the command's settings (163 s of training on one core); in the
+suite's process, without them, 85.9% and 89.4% on one machine, 84.5% and 88.0% on another (CPUs
+differ in the last bits of XLA's arithmetic, and a training's trajectory with them, so the margin
+covers a fresh draw of both seeds). With the whole budget (300,000 steps) the preset's
+``best-stable`` agents reach the goal from 91.8-98.2% of the 0.1 m grid's feasible starts, 8
+seeds of 8 (README).
 """
 
 from __future__ import annotations

@@ -72,6 +72,7 @@ TD3_DEPARTURES = {
     "agent.noise.episode_start": "stationary",
     "training.starts": "area",
     "training.max_total_steps": 300_000,
+    "inputs.heading": "ignored",
 }
 
 
