@@ -23,14 +23,14 @@ and the hand-made chain that made ``agents/stable-direction``:
   largest) in 11 of 16; from two of their agents stalled at 2 and 3 violating starts, a
   portfolio of 100, 300, 1000 and 300 reached 0 and 1 in 8 minutes (improving agents at 1000
   twice, 300 twice, 100 once). With this and no patience stop under a budget, the benchmark's
-  8 seeds ended stable on 2 (0 and 2; before, 1 of 8) and at 1 to 10 violating starts on the
-  others (before, 2 to 28); with ``td3``'s agents ignoring the heading, on 6 of 8. The
-  hand-made chain went from 29 violating starts to 15, 5 and 0 at 30, where 100 and 10 stalled; but from a ``td3`` agent (seed 0, 1,790 violating starts,
-  25,000 steps per agent and round, 250-step episodes, 17 minutes on one core) 4 agents at 10, 30,
-  100 and 300 reached 80 where 4 at 30 reached 105, the best agent of a round came from 100 three
-  times, 300 twice, 30 once and 10 never (its agents were the worst of every round); with the
-  60-step episodes, from seed 1 (977), 30, 100, 300, 100 made it stable in 4 rounds where 4 at 30
-  stood at 28 after 5. An earlier
+  8 seeds ended stable on 2 (0 and 2; before, 1 of 8) and at 1 to 10 violating starts on the others
+  (before, 2 to 28); with ``td3``'s agents ignoring the heading, on 6 of 8. The hand-made chain went
+  from 29 violating starts to 15, 5 and 0 at 30, where 100 and 10 stalled; but from a ``td3`` agent
+  (seed 0, 1,790 violating starts, 25,000 steps per agent and round, 250-step episodes, 17 minutes
+  on one core) 4 agents at 10, 30, 100 and 300 reached 80 where 4 at 30 reached 105, the best agent
+  of a round came from 100 three times, 300 twice, 30 once and 10 never (its agents were the worst
+  of every round); with the 60-step episodes, from seed 1 (977), 30, 100, 300, 100 made it stable in
+  4 rounds where 4 at 30 stood at 28 after 5. An earlier
   rule refined only from 1% of violating starts down: from a navigating ``td3`` agent at 702
   violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
   219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
