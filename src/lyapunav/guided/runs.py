@@ -23,6 +23,7 @@ from lyapunav.agent import Agent, load_agent
 from lyapunav.analysis.result import LyapunovAnalysis, load_analysis
 from lyapunav.errors import CheckpointError, PresetError, located
 from lyapunav.guided.focus import DEFAULT_SHARE, focus_from_analysis, focus_sampler, no_focus
+from lyapunav.guided.refocus import resumed_run, tracked_run
 from lyapunav.guided.tracking import BEST_STABLE, COLUMNS, StabilityTracking, TrackingSpec
 from lyapunav.scenario import Scenario
 from lyapunav.training import launch
@@ -64,18 +65,23 @@ def train(
     Everything is validated before anything is written; ``out`` must not exist or be empty (or
     hold a run stopped before its first checkpoint, which starts afresh). The preset's
     ``training.max_total_steps = 0`` means no step limit; the other limits are at least 1.
-    Returns where the agents are.
+    Returns where the agents are. With the preset's ``training.tracked_focus``, a share of the
+    episodes starts where the latest tracked snapshot fails (:mod:`lyapunav.guided.refocus`).
     """
+    resolved = Preset.resolve(preset)
+    resolved = resolved.with_overrides(overrides) if overrides else resolved
+    scenario = Scenario.resolve(scenario)
+    starts, hooks = tracked_run(resolved, scenario, tracking)
     return launch.train(
-        preset,
+        resolved,
         scenario,
         out=out,
         seeds=seeds,
         seed=seed,
-        overrides=overrides,
         chunk_steps=chunk_steps,
         checkpoint_every=checkpoint_every,
-        hooks=[StabilityTracking(tracking)],
+        starts=starts,
+        hooks=hooks,
         tensorboard=tensorboard,
         progress=progress,
     )
@@ -112,7 +118,9 @@ def train_from(
     (count, 3) = (x, y, theta), such as the counterexamples of a search, each in a cell of the
     analysis' grid step. The agent's own stability is tracked at
     episode 0, so ``best-stable`` is never worse than the agent. ``members``: per seed, the
-    settings in which its agent differs (:func:`lyapunav.training.launch.train_from`).
+    settings in which its agent differs (:func:`lyapunav.training.launch.train_from`). The
+    preset's ``training.tracked_focus`` is a fresh run's (:func:`train`): here the starts are
+    those of ``focus``, which ``improve`` schedules.
     """
     agent = agent if isinstance(agent, Agent) else load_agent(agent)
     starts, origin = StartSampler(), {}
@@ -171,7 +179,11 @@ def resume(
 def run_setup(config: dict[str, Any]) -> tuple[StartSampler, list[ChunkHook]]:
     """The start sampler and the tracking of a run from its run.json (a run written before
     tracking existed: tracking off); a focused run's sampler holds an empty focus of the run's
-    capacity, the shapes of the checkpoint that holds the focus itself."""
+    capacity, the shapes of the checkpoint that holds the focus itself; so does a run whose
+    starts follow its tracking (:func:`lyapunav.guided.refocus.resumed_run`)."""
+    followed = resumed_run(config)
+    if followed is not None:
+        return followed
     tracking = StabilityTracking(TrackingSpec.from_dict(config.get("tracking")))
     focus = config.get("focus")
     if focus is None:

@@ -322,14 +322,15 @@ def track(
     scenario: Scenario,
     spec: TrackingSpec,
     screen: Screen | None = None,
-) -> tuple[Snapshots, dict[int, StabilityMetrics], set[int]]:
+) -> tuple[Snapshots, dict[int, StabilityMetrics], set[int], dict[int, Any]]:
     """Analyze the waiting snapshots of a population; returns the updated snapshots, the
-    metrics per member index, and the members whose best-stable agent improved. With a
-    ``screen``, a snapshot it proves no better than its member's best is consumed unanalyzed."""
+    metrics per member index, the members whose best-stable agent improved, and the analyses
+    per member index. With a ``screen``, a snapshot it proves no better than its member's best
+    is consumed unanalyzed."""
     waiting = np.asarray(snapshots.episode)
     members = [int(index) for index in np.flatnonzero(waiting >= 0)]
     if not members:
-        return snapshots, {}, set()
+        return snapshots, {}, set(), {}
     steps = np.asarray(snapshots.total_steps)
     best_violating = np.asarray(snapshots.best_violating)
     best_navigating = np.asarray(snapshots.best_navigating)
@@ -337,7 +338,7 @@ def track(
     done = np.zeros(size, bool)
     violating = np.full(size, NO_SNAPSHOT, np.int32)
     navigating = np.full(size, -1, np.int32)
-    metrics = {}
+    metrics, analyses = {}, {}
     feasible = 0  # the same for every snapshot: the tracking grid's
     for index in members:
         policy = TrackedActor(
@@ -349,7 +350,7 @@ def track(
         analysis = _snapshot_analysis(policy, scenario, spec, waiting[index])
         if analysis is not None:
             found = StabilityMetrics.of(analysis, waiting[index], steps[index])
-            metrics[index] = found
+            metrics[index], analyses[index] = found, analysis
             violating[index] = found.violating
             navigating[index] = found.navigating
             feasible = found.feasible
@@ -360,7 +361,7 @@ def track(
     next_episode = np.where(done, waiting + spec.every, NO_SNAPSHOT).astype(np.int32)
     updated = _update(snapshots, done, violating, navigating, required, next_episode)
     improved = {int(i) for i in np.flatnonzero(np.asarray(updated.best_episode) != before)}
-    return updated, metrics, improved
+    return updated, metrics, improved, analyses
 
 
 class StabilityTracking(ChunkHook):
@@ -398,13 +399,19 @@ class StabilityTracking(ChunkHook):
             return state, {}
         if self.spec.screen and self.screen is None:
             self.screen = Screen.of(trainer.scenario, self.spec)
-        snapshots, metrics, improved = track(
+        snapshots, metrics, improved, analyses = track(
             state.snapshots, trainer.networks, trainer.scenario, self.spec, self.screen
         )
         for index in improved:
             self.best_stable[index] = metrics[index]
         entries = {index: found.log_entry() for index, found in metrics.items()}
-        return state._replace(snapshots=snapshots), entries
+        return self.analyzed(state._replace(snapshots=snapshots), analyses), entries
+
+    def analyzed(self, state: TrainState, analyses: Mapping[int, Any]) -> TrainState:
+        """What a subclass does with the analyses of the snapshots, per member index (this one:
+        nothing; :class:`lyapunav.guided.refocus.TrackedFocus` directs the starts with them)."""
+        del analyses
+        return state
 
     def checkpoint(self, seeds: Sequence[int]) -> dict[str, Any]:
         best = {str(seeds[index]): metrics.to_dict() for index, metrics in self.best_stable.items()}

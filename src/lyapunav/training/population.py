@@ -25,3 +25,8 @@ def stacked(tree: Any, size: int) -> Any:
 def tree_where(condition: ArrayLike, new: Any, old: Any) -> Any:
     """``new`` where ``condition`` holds, else ``old``, leaf by leaf (the condition broadcast)."""
     return jax.tree_util.tree_map(lambda a, b: jnp.where(condition, a, b), new, old)
+
+
+def with_member(tree: Any, index: int, new: Any) -> Any:
+    """A population's pytree with agent ``index`` replaced by ``new`` (one agent's pytree)."""
+    return jax.tree_util.tree_map(lambda leaf, value: leaf.at[index].set(value), tree, new)

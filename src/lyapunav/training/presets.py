@@ -176,6 +176,11 @@ class TrainingSpec(_Strict):
     #: With ``starts = "area"``: the share of the episodes that start over the area, the others
     #: from the scenario's start distribution (1: all over the area).
     area_share: Fraction = 1.0
+    #: The share of the episodes that start where the agent's latest tracked snapshot fails (0:
+    #: off, as in the paper): the cells of the tracking grid's starts that break Eq. 19 or do not
+    #: navigate, renewed at every tracked snapshot (:mod:`lyapunav.guided.refocus`; a fresh run
+    #: with the stability tracking on; the other episodes start as ``starts`` says).
+    tracked_focus: Fraction = 0.0
 
     @model_validator(mode="after")
     def _area_share_with_area_starts(self) -> TrainingSpec:
