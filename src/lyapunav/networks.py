@@ -251,14 +251,12 @@ class Actor(nn.Module):
     encoding: ActionEncoding = "angle"
 
     @nn.compact
-    def __call__(self, observation: jax.Array, vector: bool = False) -> jax.Array:
-        """The direction; with ``vector`` (direction encoding only), ActorFC3's (..., 2) outputs
-        (u, v) whose atan2 it is."""
+    def __call__(self, observation: jax.Array) -> jax.Array:
         hidden = nn.relu(_dense(self.hidden, "ActorFC1")(_normalized(observation, self.scaling)))
         hidden = nn.relu(_dense(self.hidden, "ActorFC2")(hidden))  # ActorRelu1, ActorRelu2
         if self.encoding == "direction":  # ActorAtan2 (module docstring)
             direction = _dense(2, "ActorFC3")(hidden)
-            return direction if vector else jnp.arctan2(direction[..., 1], direction[..., 0])
+            return jnp.arctan2(direction[..., 1], direction[..., 0])
         return jnp.tanh(_dense(1, "ActorFC3")(hidden)[..., 0]) * ACTION_BOUND  # tanh, scaling
 
 
@@ -327,14 +325,6 @@ class Networks:
         return _actor_apply(self.scaling, self.actor_hidden, self.action_encoding)
 
     @property
-    def direction_apply(self) -> ActorApply:
-        """Pure, ``direction`` encoding only: (actor_params, observation (..., 4)) -> ActorFC3's
-        outputs (u, v) (..., 2), the vector whose atan2 is the action."""
-        if self.action_encoding != "direction":
-            raise ValueError("the direction vector exists in the 'direction' encoding only")
-        return _direction_apply(self.scaling, self.actor_hidden)
-
-    @property
     def critic_apply(self) -> CriticApply:
         """Pure: (critic_params, observation (..., 4), action (...,)) -> Q (...,)."""
         return _critic_apply(self.scaling, self.critic_hidden, self.action_encoding)
@@ -389,16 +379,6 @@ def _actor_apply(
         return actor.apply({"params": params}, observation)
 
     return actor_apply
-
-
-@functools.cache
-def _direction_apply(scaling: InputScaling, hidden: int) -> ActorApply:
-    actor = Actor(scaling, hidden, "direction")
-
-    def direction_apply(params: Params, observation: jax.Array) -> jax.Array:
-        return actor.apply({"params": params}, observation, vector=True)
-
-    return direction_apply
 
 
 @functools.cache

@@ -117,10 +117,6 @@ class AgentSpec(_Strict):
     #: Gradient steps per environment step, each on its own mini-batch (Stable-Baselines3's
     #: gradient_steps; 1 in the paper, MATLAB's NumStepsToLookAhead being another thing).
     gradient_steps: Count = 1
-    #: Weight w of the actor's term w mean((|(u, v)| - 1)^2) on the length of its 2 outputs in
-    #: the ``direction`` encoding (not in the paper; 0: off), whose atan2 is the action
-    #: (lyapunav.training.update): the direction moves by 1/|(u, v)| per unit of the outputs.
-    direction_length_weight: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _stationary_noise_exists(self) -> AgentSpec:
@@ -205,15 +201,6 @@ class Preset(_Strict):
     critic: NetworkTrainingSpec
     inputs: InputsSpec = InputsSpec()
     training: TrainingSpec = TrainingSpec()
-
-    @model_validator(mode="after")
-    def _direction_length_with_direction(self) -> Preset:
-        if self.agent.direction_length_weight > 0 and self.inputs.action_encoding != "direction":
-            raise ValueError(
-                f"agent.direction_length_weight = {self.agent.direction_length_weight!r} needs "
-                f"inputs.action_encoding = 'direction' (got {self.inputs.action_encoding!r})"
-            )
-        return self
 
     # -- construction -------------------------------------------------------------------------
     @classmethod

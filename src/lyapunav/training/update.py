@@ -122,16 +122,15 @@ class GradientStep:
         self, learner: Learner, critic: Params, batch: jnp.ndarray, anchor: Anchor | None
     ) -> tuple[Params, optax.OptState, jnp.ndarray, jnp.ndarray]:
         """One optimizer step of the actor on -mean(Q1(s, pi(s))), plus, with an ``anchor``
-        (its actor, its weight w), the trust region w mean(d(pi(s), pi_anchor(s))^2), plus the
-        direction's length term (``agent.direction_length_weight``, :meth:`action_and_length`)."""
+        (its actor, its weight w), the trust region w mean(d(pi(s), pi_anchor(s))^2)."""
         actor_apply = self.networks.actor_apply
         observation = batch[:, OBSERVATION]
         anchor_action = None if anchor is None else actor_apply(anchor[0], observation)
 
         def loss(actor):
-            action, length_term = self.action_and_length(actor, observation)
+            action = actor_apply(actor, observation)
             q_value = jnp.mean(self.networks.critic_apply(critic, observation, action))
-            total = length_term - q_value
+            total = -q_value
             if anchor is not None:
                 gap = self.difference(action, anchor_action)
                 total = total + anchor[1] * jnp.mean(gap**2)
@@ -140,22 +139,6 @@ class GradientStep:
         (value, q_value), gradient = jax.value_and_grad(loss, has_aux=True)(learner.actor)
         step, state = self.actor_optimizer.update(gradient, learner.actor_optimizer, learner.actor)
         return optax.apply_updates(learner.actor, step), state, value, q_value
-
-    def action_and_length(
-        self, actor: Params, observation: jnp.ndarray
-    ) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """pi(s), and w mean((|(u, v)| - 1)^2) over the mini-batch for the direction encoding's
-        outputs (u, v) with w = ``agent.direction_length_weight`` (0: no term). atan2 ignores
-        the length, and the direction moves by 1/|(u, v)| per unit of the outputs, so an actor
-        whose outputs shrink steers ever more erratically from step to step: the term holds the
-        length near 1 without touching the direction."""
-        weight = self.agent.direction_length_weight
-        if weight == 0:
-            return self.networks.actor_apply(actor, observation), jnp.zeros(())
-        vector = self.networks.direction_apply(actor, observation)
-        length = jnp.sqrt(jnp.sum(vector**2, axis=-1))
-        action = jnp.arctan2(vector[..., 1], vector[..., 0])
-        return action, weight * jnp.mean((length - 1.0) ** 2)
 
     def __call__(
         self,
