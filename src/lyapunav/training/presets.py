@@ -12,8 +12,9 @@ Field names are MATLAB's option names in snake case (``TargetSmoothFactor`` ->
   (``benchmarks/preset_outcomes.py``) so that agents learn this task; ``wide``: tuned with a
   64-unit critic;
 - ``direction``: wide with an actor that outputs a direction; ``td3`` (the default,
-  :data:`DEFAULT_PRESET`): direction with TD3's changes, starts over the area and a discount of
-  0.995.
+  :data:`DEFAULT_PRESET`): direction with TD3's changes, starts over the area, a discount of
+  0.995, the heading ignored, and most episodes starting where the tracked stability fails
+  (``training.tracked_focus``).
 
 Any field can be overridden with a dotted key (``actor.learn_rate=1e-3``); values are TOML values.
 """
