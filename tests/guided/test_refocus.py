@@ -94,7 +94,7 @@ def test_without_the_option_or_the_tracking_a_run_is_the_plain_tracked_one():
     on = off.with_overrides({"training.tracked_focus": 0.5})
     assert off.training.tracked_focus == 0.0  # off in the paper's preset too
     assert Preset.shipped("paper").training.tracked_focus == 0.0
-    assert Preset.shipped("td3").training.tracked_focus == 0.75  # the default preset's
+    assert Preset.shipped("td3").training.tracked_focus == 0.9  # the default preset's
     for preset, spec in ((off, TRACKING), (on, TrackingSpec(every=0))):
         sampler, hooks = tracked_run(preset, PAPER, spec)
         assert sampler.draw is scenario_start

@@ -8,13 +8,14 @@ environment steps each (a third of the preset's budget). Each seed's ``best-stab
 one the training keeps, is then judged as ``benchmarks/preset_outcomes.py`` judges presets, on
 a 0.5 m grid at n = 200 (strict conventions, the outcome of how each rollout ended, SPEC.md): it
 must end at the goal from at least 80% of the feasible starts. An untrained agent ends there from
-almost none. Measured with the tracked focus at 0.75 (207 s of training on one core): the
-``best-stable`` agents 95.3% and 96.9% (from 99,677 and 97,099 steps), the ``last`` 96.2% and
-96.7%. Before, without the focus and the tracking, the ``last`` agents: 83-92% (heading ignored),
-85.1% and 86.5% reading it, and in the suite's process, without the command's settings, 84.5-89.4%
+almost none. Measured with the tracked focus at 0.9 (279 s of training, both cores busy with
+other work): the ``best-stable`` agents 92.2% and 94.7% (from 94,852 and 96,269 steps), the
+``last`` 95.7% and 95.5%; at 0.75: 95.3% and 96.9%, the ``last`` 96.2% and 96.7%. Before,
+without the focus and the tracking, the ``last`` agents: 83-92% (heading ignored), 85.1% and
+86.5% reading it, and in the suite's process, without the command's settings, 84.5-89.4%
 on two machines (CPUs differ in the last bits of XLA's arithmetic, and a training's trajectory
 with them, so the margin covers a fresh draw of both seeds). With the whole budget (300,000
-steps) the preset's ``best-stable`` agents reach the goal from 98.2-99.8% of the 0.1 m grid's
+steps) the preset's ``best-stable`` agents reach the goal from 97.4-99.9% of the 0.1 m grid's
 feasible starts, 8 seeds of 8 (README).
 """
 

@@ -73,7 +73,7 @@ TD3_DEPARTURES = {
     "training.starts": "area",
     "training.max_total_steps": 300_000,
     "inputs.heading": "ignored",
-    "training.tracked_focus": 0.75,
+    "training.tracked_focus": 0.9,
 }
 
 
