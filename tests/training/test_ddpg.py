@@ -380,13 +380,23 @@ def _anchor_case(trainer):
 
 def test_anchor_weight_zero_leaves_the_update_unchanged(trainer):
     """The weight is data: an agent with weight 0 in a program with the trust region's term
-    (the free agents of an improve round) learns exactly as without the term."""
+    (the free agents of an improve round) learns as without the term. Within that program the
+    anchor then counts for nothing, bit for bit: two different anchors give the same update.
+    Against the program without the term it agrees to float32 rounding only: two programs may
+    round differently (1-ulp differences in some weights on an AMD EPYC; bit-equal on the CPUs
+    this ran on before)."""
     learner, batch, anchor = _anchor_case(trainer)
+    other = agent(trainer.init_population([7, 8]).learner, 0).actor
     update = jax.jit(trainer.update)  # one program, not ~200 eager ones
     plain, plain_losses = update(learner, batch)
     with_anchor, losses = update(learner, batch, (anchor, jnp.float32(0.0)))
-    assert leaves_equal(plain, with_anchor)
-    np.testing.assert_array_equal(np.asarray(plain_losses), np.asarray(losses))
+    with_other, other_losses = update(learner, batch, (other, jnp.float32(0.0)))
+    assert not leaves_equal(anchor, other)
+    assert leaves_equal(with_anchor, with_other)
+    np.testing.assert_array_equal(np.asarray(losses), np.asarray(other_losses))
+    close = functools.partial(np.testing.assert_allclose, rtol=1e-6, atol=1e-9)
+    jax.tree_util.tree_map(close, with_anchor, plain)
+    np.testing.assert_allclose(np.asarray(losses), np.asarray(plain_losses), rtol=1e-6)
 
 
 def test_anchor_adds_its_penalty_to_the_actor_loss(trainer):
