@@ -55,9 +55,9 @@ def given(args: argparse.Namespace) -> dict:
     return {name: value for name, value in options.items() if value is not None}
 
 
-def retraining_steps(rounds: list[dict], steps: int) -> int:
-    """The agent steps of every retraining agent of every round that ran."""
-    return sum(steps * len(run["seeds"]) for entry in rounds for run in entry["runs"])
+def retraining_steps(rounds: list[dict]) -> int:
+    """The agent steps of every retraining agent of every round that ran (each round's own)."""
+    return sum(entry["steps"] * len(run["seeds"]) for entry in rounds for run in entry["runs"])
 
 
 def done(row: dict) -> bool:
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             log=print,
         )
         guided_wall = initial_wall + time.perf_counter() - began
-        budget = args.initial_steps + retraining_steps(guided.rounds, args.steps)
+        budget = args.initial_steps + retraining_steps(guided.rounds)
         judging = out / f"seed-{seed}" / "judged"
         rows.append(
             judged_row(

@@ -99,7 +99,8 @@ def test_improve_finds_a_better_agent_than_an_undertrained_one(improved):
 
 def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     result, out, document, lines = improved
-    noise = load_agent(start).metadata["preset"]["agent"]["noise"]
+    retraining = load_agent(start).metadata["preset"]
+    noise = retraining["agent"]["noise"]
     assert document["format"] == "lyapunav-improve"
     assert document["settings"]["rounds"] == ROUNDS
     assert document["settings"]["steps_per_round"] == STEPS
@@ -117,7 +118,7 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
     start = StabilityMetrics.of(load_analysis(out / "round-1" / "analysis"), 0, 0).to_dict()
     best = {"name": "start", **start}
     capacity = 1  # the focus's room never shrinks: later rounds reuse the compiled trainers
-    stalled, centre = 0, 100.0  # the first refine portfolio centres on 100
+    stalled, centre, polishing = 0, 100.0, False  # the first refine portfolio centres on 100
     for entry in rounds:
         number = entry["round"]
         folder = out / f"round-{number}"
@@ -128,13 +129,18 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         capacity = max(capacity, capacity_for(entry["focus_starts"]))
         # the schedule's plan for what it continued, with the seeds fixed; round r retrains
         # seeds r * SEEDS onwards, the first ceil(share) of them within the trust region
-        plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled, centre)
+        plan = Schedule(seeds=SEEDS).plan(metrics_of(best), stalled, centre, polishing)
         assert entry["plan"] == plan.to_dict()
+        # the polish phase's shorter, densely tracked rounds at a tenth of the learn rate
+        rate, warm_start = retraining["actor"]["learn_rate"], min(STEPS // 5, 10_000)
+        polished = (min(STEPS, warm_start + 5000), rate / 10, TRACKING.every // 10 or 1)
+        expected = polished if plan.phase == "polish" else (STEPS, rate, TRACKING.every)
+        assert (entry["steps"], entry["actor_learn_rate"], entry["track_every"]) == expected
         seeds = {number * SEEDS + index for index in range(SEEDS)}
         ordered = sorted(seeds)
         weights = dict(zip(ordered, plan.anchor_weights, strict=False))  # each anchored seed's
         assert len(weights) == math.ceil(SEEDS * PHASE_ANCHORED_SHARE[plan.phase])
-        if plan.phase == "refine":  # the portfolio: each agent at its own weight
+        if plan.phase != "coarse":  # the portfolio: each agent at its own weight
             assert plan.anchor_weights == refine_weights(centre)[:SEEDS]
         for run in entry["runs"]:  # each seed in a run at its own weight (0: free)
             weight = run["anchor_weight"]
@@ -151,6 +157,9 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
                 "policy_delay")} == {"twin_critics": False, "target_policy_noise": 0.0,
                                      "policy_delay": 1}  # fmt: skip
         assert config["preset"]["agent"]["noise"] == noise
+        assert config["preset"]["training"]["max_total_steps"] == entry["steps"]
+        assert config["preset"]["actor"]["learn_rate"] == entry["actor_learn_rate"]
+        assert config["tracking"]["every"] == entry["track_every"]
         assert config["focus"]["capacity"] == capacity >= entry["focus_starts"]
         anchored = {
             str(anchored_seed): {
@@ -186,6 +195,8 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         assert entry["best"] == best["name"]
         assert entry["improved"] == (best is not continued)
         stalled = 0 if entry["improved"] else stalled + 1
+        if plan.phase == "refine" and not entry["improved"]:  # then polish, its stalls afresh
+            polishing, stalled = True, 0
         if entry["improved"]:  # the next portfolio centres on the weight of the winner's seed
             winner = int(best["name"].split("/")[1].removeprefix("seed-"))
             centre = weights.get(winner, centre)

@@ -15,6 +15,8 @@ from lyapunav.guided.schedule import (
     expected_round_s,
     next_centre,
     phase_of,
+    polish_settings,
+    polish_tracking,
     refine_weights,
 )
 from lyapunav.guided.tracking import StabilityMetrics
@@ -146,7 +148,10 @@ def test_bad_options_are_refused_with_one_line(options, named):
 
 def rounds(*entries: tuple[int, float]) -> list[dict]:
     """improve.json's round entries: (agents, round_s) each."""
-    return [{"plan": {"seeds": seeds}, "round_s": seconds} for seeds, seconds in entries]
+    return [
+        {"plan": {"seeds": seeds, "phase": "refine"}, "round_s": seconds}
+        for seeds, seconds in entries
+    ]
 
 
 def test_the_next_rounds_time_is_that_of_the_last_two_alike():
@@ -158,4 +163,39 @@ def test_the_next_rounds_time_is_that_of_the_last_two_alike():
     # a refine round (4 agents) after coarse ones (2): the longest until one of 4 has run
     assert expected_round_s(rounds((2, 90.0), (2, 120.0), (2, 80.0)), 4) == 120.0
     assert expected_round_s(rounds((2, 90.0), (4, 150.0), (2, 80.0)), 2) == 90.0
-    assert Schedule().next_round_s(rounds((2, 90.0), (4, 150.0)), 4) == 150.0
+    plan = RoundPlan("refine", 4, REFINE_WEIGHTS)
+    assert Schedule().next_round_s(rounds((2, 90.0), (4, 150.0)), plan) == 150.0
+
+
+def test_a_refine_round_that_does_not_improve_starts_the_polish_phase():
+    refined, coarse = measured(9, goal=15_990), measured(2000, goal=14_000)
+    refine = Schedule().plan(refined, stalled=0)
+    assert Schedule.polishes_after(refine, improved=False)
+    assert not Schedule.polishes_after(refine, improved=True)
+    assert not Schedule.polishes_after(Schedule().plan(coarse, 0), improved=False)
+    polish = Schedule().plan(refined, stalled=0, centre=300.0, polishing=True)
+    # the refine portfolio and its agents, in the polish phase's rounds
+    assert polish == RoundPlan("polish", 4, refine_weights(300.0))
+    assert polish.to_dict()["phase"] == "polish"
+    assert Schedule().plan(coarse, 0, polishing=True).phase == "coarse"  # only a navigating agent
+    fixed = Schedule(seeds=2, anchor_weight=50.0).plan(refined, 0, polishing=True)
+    assert fixed == RoundPlan("polish", 2, (50.0, 50.0))  # options given still hold
+    # the warm start and 5,000 learning steps (at most the other rounds'), a tenth of the rate
+    assert polish_settings(25_000, 5000, 1e-4) == (10_000, pytest.approx(1e-5))
+    assert polish_settings(8000, 1600, 1e-3) == (6600, pytest.approx(1e-4))
+    assert polish_settings(4000, 800, 1e-4)[0] == 4000
+    # tracked ten times as often; off stays off
+    assert [polish_tracking(every) for every in (20, 80, 5, 0)] == [2, 8, 1, 0]
+
+
+def test_a_polish_round_is_expected_to_last_as_long_as_the_polish_rounds_before_it():
+    history = [
+        {"plan": {"seeds": 4, "phase": "refine"}, "round_s": 40.0},
+        {"plan": {"seeds": 4, "phase": "polish"}, "round_s": 25.0},
+        {"plan": {"seeds": 4, "phase": "polish"}, "round_s": 22.0},
+    ]
+    assert expected_round_s(history, 4, polish=True) == 25.0
+    assert expected_round_s(history, 4) == 40.0
+    assert expected_round_s(history[:1], 4, polish=True) == 40.0  # none alike: the longest
+    schedule = Schedule(minutes=1.0)
+    assert schedule.next_round_s(history, RoundPlan("polish", 4, REFINE_WEIGHTS)) == 25.0

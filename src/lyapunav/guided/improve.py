@@ -115,7 +115,15 @@ from lyapunav.guided.judging import (
     line,
 )
 from lyapunav.guided.runs import train_from
-from lyapunav.guided.schedule import FIRST_CENTRE, RoundPlan, Schedule, check_count, next_centre
+from lyapunav.guided.schedule import (
+    FIRST_CENTRE,
+    RoundPlan,
+    Schedule,
+    check_count,
+    next_centre,
+    polish_settings,
+    polish_tracking,
+)
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.scenario import Scenario
 from lyapunav.training.launch import check_memory, check_networks_fit
@@ -123,7 +131,7 @@ from lyapunav.training.presets import Preset
 from lyapunav.trajectories import checked_horizon
 
 FORMAT = "lyapunav-improve"
-FORMAT_VERSION = 3  # 3: a round's plan lists its anchor weights, one per anchored agent
+FORMAT_VERSION = 4  # 4: a round's steps, actor learn rate and tracking (the polish phase)
 #: The most rounds without a time budget (the schedule usually stops before: see
 #: :mod:`lyapunav.guided.schedule`); with ``minutes`` and no ``rounds``, the budget alone caps them.
 DEFAULT_ROUNDS = 10
@@ -222,15 +230,16 @@ def _check_tracking(tracking: TrackingSpec, scenario: Scenario) -> None:
 
 def _check_retraining(
     agent: Agent, overrides: dict[str, Any], source: str, schedule: Schedule
-) -> None:
-    """The retraining's preset (the agent's, with the overrides) must resolve before a file is
-    written, since the first retraining starts only after the first analysis is saved."""
+) -> Preset:
+    """The retraining's preset (the agent's, with the overrides), which must resolve before a
+    file is written, since the first retraining starts only after the first analysis is saved."""
     if "preset" not in agent.metadata:
         raise PresetError(located(source, "preset", "has no training preset to retrain with"))
     preset = Preset.from_dict(agent.metadata["preset"], source=f"{source}: preset")
     preset = preset.with_overrides(overrides)
     check_networks_fit(agent, preset, source)
     check_memory(schedule.most_seeds, preset)
+    return preset
 
 
 def improve(
@@ -302,13 +311,17 @@ def improve(
     _check_tracking(tracking, start.scenario)
     source = str(start.path / "agent.json") if start.path else "the agent"
     anchored = members_of([("anchored", 1.0, [0])], overrides)[0]  # the seeds within it
-    _check_retraining(start, {**_retraining(steps, overrides), **anchored}, source, schedule)
+    retraining = _check_retraining(
+        start, {**_retraining(steps, overrides), **anchored}, source, schedule
+    )
+    warm_start, learn_rate = retraining.agent.warm_start_steps, retraining.actor.learn_rate
+    polished = polish_settings(steps, warm_start, learn_rate)
     say = log or (lambda message: None)
     best = judging.judge("start", start, out / "round-1" / "analysis")
     say(line(best))
     history: list[dict[str, Any]] = []
     capacity = 1  # the focus never shrinks, so that later rounds reuse the compiled trainers
-    stalled, next_seed, centre = 0, seed, FIRST_CENTRE
+    stalled, next_seed, centre, polishing = 0, seed, FIRST_CENTRE, False
     stop = f"the most rounds ({rounds})"  # unless the loop breaks
     for round_number in itertools.count(1) if rounds is None else range(1, rounds + 1):
         folder = out / f"round-{round_number}"
@@ -319,8 +332,8 @@ def improve(
             stop = f"{best.name} is done"
             say(f"round {round_number}: {best.name} is stable and navigates; done")
             break
-        plan = schedule.plan(best.metrics, stalled, centre)
-        expected = schedule.next_round_s(history, plan.seeds)
+        plan = schedule.plan(best.metrics, stalled, centre, polishing)
+        expected = schedule.next_round_s(history, plan)
         reason = schedule.stop_reason(stalled, time.perf_counter() - began, expected)
         if reason is None and next_seed + 2 * schedule.most_seeds > 2**32:
             reason = f"the next round's seeds would pass 2**32 - 1 (from {next_seed:,})"
@@ -336,28 +349,33 @@ def improve(
         extra = best.counterexamples if best.found_counterexamples else None
         focus_starts = int(focus_points(best.analysis, extra).shape[0])
         capacity = max(capacity, capacity_for(focus_starts))
-        retraining = train_from(
+        round_steps, round_overrides, round_tracking = _round_settings(
+            plan, _retraining(steps, overrides), tracking, polished
+        )
+        retrained = train_from(
             best.agent,
             out=folder / "training",
             focus=best.analysis,
             focus_share=focus_share,
             focus_capacity=capacity,
             focus_extra=extra,
-            overrides=_retraining(steps, overrides),
+            overrides=round_overrides,
             seeds=[number for _, _, numbers in runs_plan for number in numbers],
-            tracking=tracking,
+            tracking=round_tracking,
             members=members_of(runs_plan, overrides),
             tensorboard=False,
             progress=progress,
         )
         trained = time.perf_counter() - started
-        candidates = judging.candidates([retraining], f"round-{round_number}", folder)
+        candidates = judging.candidates([retrained], f"round-{round_number}", folder)
         chosen = best
         for candidate in candidates:
             say(line(candidate))
             if candidate.better_than(chosen):
                 chosen = candidate
         stalled = 0 if chosen is not best else stalled + 1
+        if schedule.polishes_after(plan, chosen is not best):  # its stalls counted afresh
+            polishing, stalled = True, 0
         centre = next_centre(centre, runs_plan, None if chosen is best else chosen.seed)
         round_s = time.perf_counter() - started
         history.append(
@@ -365,6 +383,9 @@ def improve(
                 "round": round_number,
                 "continued": best.name,
                 "plan": plan.to_dict(),
+                "steps": round_steps,
+                "actor_learn_rate": round_overrides.get("actor.learn_rate", learn_rate),
+                "track_every": round_tracking.every,
                 "focus_starts": focus_starts,
                 "counterexample_starts": 0 if extra is None else int(extra.shape[0]),
                 "runs": [
@@ -399,6 +420,23 @@ def improve(
     }
     _save(out, best, history, elapsed, settings, judging, stop, goal_share)
     return ImproveResult(out, best, history, elapsed, stop)
+
+
+def _round_settings(
+    plan: RoundPlan,
+    overrides: dict[str, Any],
+    tracking: TrackingSpec,
+    polished: tuple[int, float],
+) -> tuple[int, dict[str, Any], TrackingSpec]:
+    """A round's agent steps, preset overrides and tracking: ``overrides`` (those of
+    :func:`_retraining`) and ``tracking``, or in the polish phase (:mod:`lyapunav.guided.schedule`)
+    ``polished``'s steps and actor learn rate (:func:`~lyapunav.guided.schedule.polish_settings`)
+    and its denser tracking."""
+    if plan.phase != "polish":
+        return overrides["training.max_total_steps"], overrides, tracking
+    steps, learn_rate = polished
+    overrides = {**overrides, "training.max_total_steps": steps, "actor.learn_rate": learn_rate}
+    return steps, overrides, replace(tracking, every=polish_tracking(tracking.every))
 
 
 def _retraining(steps: int, overrides: dict[str, Any] | None) -> dict[str, Any]:

@@ -35,6 +35,19 @@ and the hand-made chain that made ``agents/stable-direction``:
   violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
   219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
   95-99% for the anchored one), so half of each round was lost; refining reached 4;
+- *polish*, from the first refine round that did not improve the best agent on: the refine
+  portfolio, with the actor's learn rate at a tenth of the retraining's (:data:`POLISH_LEARN_RATE`;
+  ``td3``: 1e-5), rounds of the warm start and :data:`POLISH_LEARNING_STEPS` learning steps,
+  tracked ten times as often (:data:`POLISH_TRACKING`); its stalled rounds counted afresh. Near
+  stable, the first learning steps of a retraining make the best agent worse: in the 8 runs of the
+  benchmark with the refine rounds alone, 3 stalled at 1, 1 and 9 violating starts for 13, 11 and
+  20 rounds, every tracked snapshot of those rounds was worse than the agent, typically 13-35
+  violating starts within the first 1,200 learning steps, and the improvements of the last
+  rounds came within the first 60-1,050 learning steps (seeds 3, 6, 7). Retrained from those
+  stalled agents with the actor's learn rate at 1e-5, 9 violating starts fell to 7, 6, 3 and 2 in
+  9 rounds (every improvement within the first 1,056 learning steps of its round) and 1 to 0 in
+  one round, where rounds at 1e-4 with the same short, densely tracked rounds improved neither in
+  5;
 - a coarse round that did not improve the best agent moves the weight to the next of
   :data:`COARSE_WEIGHTS` (its stall count, modulo), so that a stalled search tries the other
   trust region before it stops;
@@ -66,8 +79,13 @@ COARSE_WEIGHTS = (100.0, 30.0)
 WEIGHT_LADDER = (30.0, 100.0, 300.0, 1000.0, 3000.0)
 FIRST_CENTRE = 100.0
 #: Agents per round, and the share of them within the trust region, per phase.
-PHASE_SEEDS = {"coarse": 2, "refine": 4}
-PHASE_ANCHORED_SHARE = {"coarse": 0.5, "refine": 1.0}
+PHASE_SEEDS = {"coarse": 2, "refine": 4, "polish": 4}
+PHASE_ANCHORED_SHARE = {"coarse": 0.5, "refine": 1.0, "polish": 1.0}
+#: The polish phase: the actor's learn rate, as a factor of the retraining's; the learning steps
+#: of a round after its warm start; how many times as often the stability is tracked.
+POLISH_LEARN_RATE = 0.1
+POLISH_LEARNING_STEPS = 5_000
+POLISH_TRACKING = 10
 #: Rounds in a row without improvement after which the schedule stops, without a time budget
 #: (with one, the budget decides: the module's Decisions).
 DEFAULT_PATIENCE = 3
@@ -102,7 +120,7 @@ class RoundPlan:
     """What one round retrains: ``seeds`` agents, the first ``len(anchor_weights)`` of them within
     the trust region, each at its weight, the others free."""
 
-    phase: str  # "coarse" or "refine" (the schedule's phases)
+    phase: str  # "coarse", "refine" or "polish" (the schedule's phases)
     seeds: int
     anchor_weights: tuple[float, ...]
 
@@ -155,11 +173,18 @@ class Schedule:
             return self.patience
         return DEFAULT_PATIENCE if self.minutes is None else None
 
-    def plan(self, best: StabilityMetrics, stalled: int, centre: float = FIRST_CENTRE) -> RoundPlan:
+    def plan(
+        self,
+        best: StabilityMetrics,
+        stalled: int,
+        centre: float = FIRST_CENTRE,
+        polishing: bool = False,
+    ) -> RoundPlan:
         """The next round's plan for the best agent so far, after ``stalled`` rounds in a row
-        that did not improve it, a refine portfolio centred on ``centre`` (the module's
-        Decisions)."""
+        that did not improve it, a refine portfolio centred on ``centre``, polished once
+        ``polishing`` (the module's Decisions)."""
         phase = phase_of(best)
+        phase = "polish" if phase == "refine" and polishing else phase
         seeds = self.seeds if self.seeds is not None else PHASE_SEEDS[phase]
         share = self.anchored_share
         share = PHASE_ANCHORED_SHARE[phase] if share is None else share
@@ -173,6 +198,12 @@ class Schedule:
             weights = tuple(portfolio[index % len(portfolio)] for index in range(anchored))
         return RoundPlan(phase, seeds, weights)
 
+    @staticmethod
+    def polishes_after(plan: RoundPlan, improved: bool) -> bool:
+        """Whether the rounds after one of ``plan`` polish: after a refine round that did not
+        improve the best agent (the module's Decisions; from then on, every refine round)."""
+        return plan.phase == "refine" and not improved
+
     def stop_reason(self, stalled: int, elapsed_s: float, next_round_s: float) -> str | None:
         """Why the rounds stop before the next one (None: go on): the patience or the time
         (``next_round_s``: the next round's expected time, :func:`expected_round_s`)."""
@@ -182,22 +213,40 @@ class Schedule:
             return f"the next round would end after the {round(self.minutes, 1):g} minutes"
         return None
 
-    def next_round_s(self, history: Sequence[Mapping[str, Any]], seeds: int) -> float:
+    def next_round_s(self, history: Sequence[Mapping[str, Any]], plan: RoundPlan) -> float:
         """The next round's expected time (:func:`expected_round_s`)."""
-        return expected_round_s(history, seeds)
+        return expected_round_s(history, plan.seeds, plan.phase == "polish")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def expected_round_s(history: Sequence[Mapping[str, Any]], seeds: int) -> float:
-    """The expected time of a round of ``seeds`` agents after the rounds of ``history``
-    (improve.json's entries): the longer of the last two that trained as many agents, else the
-    longest round (0 before any)."""
-    alike = [float(entry["round_s"]) for entry in history if entry["plan"]["seeds"] == seeds]
+def expected_round_s(
+    history: Sequence[Mapping[str, Any]], seeds: int, polish: bool = False
+) -> float:
+    """The expected time of a round of ``seeds`` agents (a ``polish`` round: the phase's shorter
+    rounds) after the rounds of ``history`` (improve.json's entries): the longer of the last two
+    alike, else the longest round (0 before any)."""
+    alike = [
+        float(entry["round_s"])
+        for entry in history
+        if entry["plan"]["seeds"] == seeds and (entry["plan"]["phase"] == "polish") == polish
+    ]
     if alike:
         return max(alike[-2:])
     return max((float(entry["round_s"]) for entry in history), default=0.0)
+
+
+def polish_settings(steps: int, warm_start_steps: int, learn_rate: float) -> tuple[int, float]:
+    """A polish round's agent steps (the warm start and :data:`POLISH_LEARNING_STEPS`, at most
+    the other rounds' ``steps``) and its actor's learn rate (:data:`POLISH_LEARN_RATE` of the
+    retraining's ``learn_rate``)."""
+    return min(steps, warm_start_steps + POLISH_LEARNING_STEPS), learn_rate * POLISH_LEARN_RATE
+
+
+def polish_tracking(every: int) -> int:
+    """The polish rounds' tracking interval for the other rounds' ``every`` episodes (0: off)."""
+    return max(1, every // POLISH_TRACKING) if every > 0 else 0
 
 
 def phase_of(best: StabilityMetrics) -> str:

@@ -28,7 +28,13 @@ def guided_parameters(
         "folder": result.folder.relative_to(out).as_posix(),
         "rounds": len(result.rounds),
         "steps_per_agent_and_round": steps,
-        "environment_steps": sum(entry["plan"]["seeds"] for entry in result.rounds) * steps,
+        "polish_rounds": sum(entry["plan"]["phase"] == "polish" for entry in result.rounds),
+        "polish_steps": next(
+            (entry["steps"] for entry in result.rounds if entry["plan"]["phase"] == "polish"), 0
+        ),
+        "environment_steps": sum(
+            entry["plan"]["seeds"] * entry["steps"] for entry in result.rounds
+        ),
         "stop": result.stop,
         "stable": bool(result.best.analysis.stable),
         "elapsed_s": result.elapsed_s,
@@ -54,7 +60,8 @@ def guided_section(
         rows.append(
             (
                 str(entry["round"]),
-                _retrained(entry["runs"]),
+                _retrained(entry["runs"])
+                + (", polish" if entry["plan"]["phase"] == "polish" else ""),
                 f"{entry['focus_starts']:,}",
                 entry["best"],
                 _violating(best),
@@ -66,8 +73,9 @@ def guided_section(
         f"improve continued {before}, the best of the trained agents (meeting the navigation "
         "objectives first, then the fewest violating starts, then the most goal-or-exit starts), "
         f"for {guided['rounds']} round{'s' if guided['rounds'] != 1 else ''} of "
-        f"{guided['steps_per_agent_and_round']:,} environment steps per retrained agent "
-        f"({guided['environment_steps']:,} in all, {guided['elapsed_s']:.0f} s); why it "
+        f"{guided['steps_per_agent_and_round']:,} environment steps per retrained agent"
+        f"{_polish(guided)} ({guided['environment_steps']:,} in all, "
+        f"{guided['elapsed_s']:.0f} s); why it "
         f"stopped: {guided['stop']}.",
         "Each round retrains agents from the best so far, on episodes that start in part at its "
         "violating starts and at the feasible starts from which it does not navigate, some within "
@@ -76,6 +84,15 @@ def guided_section(
         "other agents are.",
     )
     return StudySection(*GUIDED_SECTION, text, HEADER, tuple(rows))
+
+
+def _polish(guided: dict[str, Any]) -> str:
+    """The polish rounds of the paragraph (none: nothing)."""
+    count = guided["polish_rounds"]
+    if not count:
+        return ""
+    rounds = f"{count} of them polish rounds" if count > 1 else "one of them a polish round"
+    return f", {rounds} of {guided['polish_steps']:,} at a tenth of the actor's learn rate"
 
 
 def _retrained(runs: list[dict[str, Any]]) -> str:
