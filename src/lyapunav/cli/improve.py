@@ -55,7 +55,12 @@ def improve_command(
         ),
     ] = None,
     steps: Annotated[
-        int, typer.Option("--steps", help="Agent steps of retraining per seed and round.")
+        int,
+        typer.Option(
+            "--steps",
+            help="Agent steps of retraining per seed and round (a polish round's: the warm "
+            "start and 5,000).",
+        ),
     ] = DEFAULT_STEPS,
     focus_share: Annotated[
         float,
@@ -108,7 +113,7 @@ def improve_command(
         typer.Option(
             "--track-every",
             help=f"Track the stability every K episodes (0: off; default {TRACK_EVERY}, with "
-            f"--headings K {TRACK_EVERY} K / 2).",
+            f"--headings K {TRACK_EVERY} K / 2; a tenth of it in the polish rounds).",
         ),
     ] = None,
     track_grid_step: Annotated[

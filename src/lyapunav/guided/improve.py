@@ -14,8 +14,10 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
 3. otherwise retrains it (:func:`lyapunav.guided.runs.train_from`), a share of the episodes
    starting at the *focus starts* of that analysis (the starts that break Eq. 19 and the feasible
    starts that do not navigate, at their headings, and the counterexamples found),
-   for ``steps`` agent steps per seed, as many seeds as the schedule plans: a share of them
-   (rounded up) within a trust region around the best-stable agent (``agent.anchor_weight``),
+   for ``steps`` agent steps per seed (fewer, at a tenth of the actor's learn rate and
+   tracked ten times as often, in the schedule's polish phase), as many seeds as the schedule
+   plans: a share of them (rounded up) within a trust region around the best-stable agent
+   (``agent.anchor_weight``),
    the others freely, all in one run and one compiled program (the trust region's weight and
    the noise's episode start are data per seed: run.json's ``members``); every seed's stability
    is tracked every 20 episodes on the judging grid itself, screened (:data:`TRACK_EVERY`; with
