@@ -39,15 +39,17 @@ and the hand-made chain that made ``agents/stable-direction``:
   portfolio, with the actor's learn rate at a tenth of the retraining's (:data:`POLISH_LEARN_RATE`;
   ``td3``: 1e-5), rounds of the warm start and :data:`POLISH_LEARNING_STEPS` learning steps,
   tracked ten times as often (:data:`POLISH_TRACKING`); its stalled rounds counted afresh. Near
-  stable, the first learning steps of a retraining make the best agent worse: in the 8 runs of the
-  benchmark with the refine rounds alone, 3 stalled at 1, 1 and 9 violating starts for 13, 11 and
-  20 rounds, every tracked snapshot of those rounds was worse than the agent, typically 13-35
-  violating starts within the first 1,200 learning steps, and the improvements of the last
-  rounds came within the first 60-1,050 learning steps (seeds 3, 6, 7). Retrained from those
-  stalled agents with the actor's learn rate at 1e-5, 9 violating starts fell to 7, 6, 3 and 2 in
-  9 rounds (every improvement within the first 1,056 learning steps of its round) and 1 to 0 in
-  one round, where rounds at 1e-4 with the same short, densely tracked rounds improved neither in
-  5;
+  stable, the first learning steps of a retraining make the best agent worse. In the 8 runs of
+  ``benchmarks/guided_training.py`` without this phase, 3 stalled, at 1, 2 and 9 violating
+  starts, for 13, 9 and 20 rounds in a row; no tracked snapshot of those rounds was better than
+  the agent (those analyzed in full, the screen's survivors, broke Eq. 19 at 13, 20 and 35 starts
+  in the median within the first 1,200 learning steps), and the last improvements of the other
+  runs came within the first 16-1,050 learning steps of their round. From the stalled agents, at
+  1e-5: 9 violating starts fell to 7, 6, 3, 2 and 1 in 17 polish rounds (7 minutes; at 25,000
+  steps a round, to 2 in 9 rounds, every improvement within the first 1,056 learning steps), 1 to
+  0 in one round, and the third stayed at 1; the same short, densely tracked rounds at 1e-4
+  improved neither of two in 4 rounds. With the phase the benchmark's seeds 0 and 6 ended stable
+  (in 5 and 7 rounds), seed 7 at 7;
 - a coarse round that did not improve the best agent moves the weight to the next of
   :data:`COARSE_WEIGHTS` (its stall count, modulo), so that a stalled search tries the other
   trust region before it stops;
