@@ -195,8 +195,8 @@ def test_improve_json_lists_every_round_and_its_candidates(improved, start):
         assert entry["best"] == best["name"]
         assert entry["improved"] == (best is not continued)
         stalled = 0 if entry["improved"] else stalled + 1
-        if plan.phase == "refine" and not entry["improved"]:  # then polish, its stalls afresh
-            polishing, stalled = True, 0
+        # a navigating agent's rounds switch between refine and polish after a stalled one
+        polishing = plan.phase != "coarse" and (plan.phase == "polish") == entry["improved"]
         if entry["improved"]:  # the next portfolio centres on the weight of the winner's seed
             winner = int(best["name"].split("/")[1].removeprefix("seed-"))
             centre = weights.get(winner, centre)

@@ -167,13 +167,16 @@ def test_the_next_rounds_time_is_that_of_the_last_two_alike():
     assert Schedule().next_round_s(rounds((2, 90.0), (4, 150.0)), plan) == 150.0
 
 
-def test_a_refine_round_that_does_not_improve_starts_the_polish_phase():
+def test_a_stalled_round_switches_between_refine_and_polish():
     refined, coarse = measured(9, goal=15_990), measured(2000, goal=14_000)
     refine = Schedule().plan(refined, stalled=0)
+    polish = Schedule().plan(refined, stalled=0, centre=300.0, polishing=True)
+    # a round that improved keeps its phase; one that did not switches
     assert Schedule.polishes_after(refine, improved=False)
     assert not Schedule.polishes_after(refine, improved=True)
+    assert Schedule.polishes_after(polish, improved=True)
+    assert not Schedule.polishes_after(polish, improved=False)
     assert not Schedule.polishes_after(Schedule().plan(coarse, 0), improved=False)
-    polish = Schedule().plan(refined, stalled=0, centre=300.0, polishing=True)
     # the refine portfolio and its agents, in the polish phase's rounds
     assert polish == RoundPlan("polish", 4, refine_weights(300.0))
     assert polish.to_dict()["phase"] == "polish"

@@ -376,8 +376,7 @@ def improve(
             if candidate.better_than(chosen):
                 chosen = candidate
         stalled = 0 if chosen is not best else stalled + 1
-        if schedule.polishes_after(plan, chosen is not best):  # its stalls counted afresh
-            polishing, stalled = True, 0
+        polishing = schedule.polishes_after(plan, chosen is not best)
         centre = next_centre(centre, runs_plan, None if chosen is best else chosen.seed)
         round_s = time.perf_counter() - started
         history.append(

@@ -202,9 +202,10 @@ class Schedule:
 
     @staticmethod
     def polishes_after(plan: RoundPlan, improved: bool) -> bool:
-        """Whether the rounds after one of ``plan`` polish: after a refine round that did not
-        improve the best agent (the module's Decisions; from then on, every refine round)."""
-        return plan.phase == "refine" and not improved
+        """Whether the round after one of ``plan`` polishes: a navigating agent's rounds keep the
+        phase of a round that improved it and switch between refine and polish after one that
+        did not (the module's Decisions)."""
+        return plan.phase != "coarse" and (plan.phase == "polish") == improved
 
     def stop_reason(self, stalled: int, elapsed_s: float, next_round_s: float) -> str | None:
         """Why the rounds stop before the next one (None: go on): the patience or the time
