@@ -35,21 +35,24 @@ and the hand-made chain that made ``agents/stable-direction``:
   violating starts (goal 95.7%, seed 1 of ``lyapunav reproduce``), its 10 coarse rounds reached
   219 and stalled there, and their free seed was never the best (its goal share 3-90%, against
   95-99% for the anchored one), so half of each round was lost; refining reached 4;
-- *polish*, from the first refine round that did not improve the best agent on: the refine
-  portfolio, with the actor's learn rate at a tenth of the retraining's (:data:`POLISH_LEARN_RATE`;
-  ``td3``: 1e-5), rounds of the warm start and :data:`POLISH_LEARNING_STEPS` learning steps,
-  tracked ten times as often (:data:`POLISH_TRACKING`); its stalled rounds counted afresh. Near
-  stable, the first learning steps of a retraining make the best agent worse. In the 8 runs of
-  ``benchmarks/guided_training.py`` without this phase, 3 stalled, at 1, 2 and 9 violating
-  starts, for 13, 9 and 20 rounds in a row; no tracked snapshot of those rounds was better than
-  the agent (those analyzed in full, the screen's survivors, broke Eq. 19 at 13, 20 and 35 starts
-  in the median within the first 1,200 learning steps), and the last improvements of the other
-  runs came within the first 16-1,050 learning steps of their round. From the stalled agents, at
-  1e-5: 9 violating starts fell to 7, 6, 3, 2 and 1 in 17 polish rounds (7 minutes; at 25,000
-  steps a round, to 2 in 9 rounds, every improvement within the first 1,056 learning steps), 1 to
-  0 in one round, and the third stayed at 1; the same short, densely tracked rounds at 1e-4
-  improved neither of two in 4 rounds. With the phase the benchmark's seeds 0 and 6 ended stable
-  (in 5 and 7 rounds), seed 7 at 7;
+- *polish*, after a refine round that did not improve the best agent: the refine portfolio,
+  with the actor's learn rate at a tenth of the retraining's (:data:`POLISH_LEARN_RATE`; ``td3``:
+  1e-5), rounds of the warm start and :data:`POLISH_LEARNING_STEPS` learning steps, tracked ten
+  times as often (:data:`POLISH_TRACKING`). A navigating agent's rounds keep the phase of a round
+  that improved it and switch between refine and polish after one that did not
+  (:meth:`Schedule.polishes_after`). Near stable, the first learning steps of a retraining make
+  the best agent worse. In the 8 runs of ``benchmarks/guided_training.py`` with refine rounds
+  alone, 3 stalled, at 1, 2 and 9 violating starts, for 13, 9 and 20 rounds in a row; no tracked
+  snapshot of those rounds was better than the agent (those analyzed in full, the screen's
+  survivors, broke Eq. 19 at 13, 20 and 35 starts in the median within the first 1,200 learning
+  steps), and the last improvements of the other runs came within the first 16-1,050 learning
+  steps of their round. From the stalled agents, at 1e-5: 9 violating starts fell to 7, 6, 3, 2
+  and 1 in 17 polish rounds (7 minutes; at 25,000 steps a round, to 2 in 9 rounds, every
+  improvement within the first 1,056 learning steps), 1 to 0 in one round, and the third stayed
+  at 1; the same short, densely tracked rounds at 1e-4 improved neither of two in 4 rounds. Kept
+  on for good once entered, polishing made seeds 0 and 6 stable (in 5 and 7 rounds), but held
+  seed 4 at 23 violating starts for 38 rounds, where refine rounds alone had reached 1: polish
+  steps are too small far from stable, hence the switch;
 - a coarse round that did not improve the best agent moves the weight to the next of
   :data:`COARSE_WEIGHTS` (its stall count, modulo), so that a stalled search tries the other
   trust region before it stops;
