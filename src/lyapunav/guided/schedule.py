@@ -51,8 +51,9 @@ and the hand-made chain that made ``agents/stable-direction``:
   improvement within the first 1,056 learning steps), 1 to 0 in one round, and the third stayed
   at 1; the same short, densely tracked rounds at 1e-4 improved neither of two in 4 rounds. Kept
   on for good once entered, polishing made seeds 0 and 6 stable (in 5 and 7 rounds), but held
-  seed 4 at 23 violating starts for 38 rounds, where refine rounds alone had reached 1: polish
-  steps are too small far from stable, hence the switch;
+  seed 4 at 23 violating starts for 37 rounds, where refine rounds alone had reached 1: polish
+  steps are too small far from stable, hence the switch. With it, seed 4 reached 1 again (in 14
+  rounds, against 23) and seed 7 ended at 7, so 6 of 8 seeds ended stable (5 of 8 before);
 - a coarse round that did not improve the best agent moves the weight to the next of
   :data:`COARSE_WEIGHTS` (its stall count, modulo), so that a stalled search tries the other
   trust region before it stops;
