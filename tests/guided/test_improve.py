@@ -17,18 +17,15 @@ from lyapunav import load_agent, load_analysis
 from lyapunav.cli import main
 from lyapunav.errors import LyapunavError, PresetError
 from lyapunav.guided.focus import capacity_for, focus_mask, focus_points
-from lyapunav.guided.improve import (
+from lyapunav.guided.improve import DEFAULT_ROUNDS, DEFAULT_STEPS, improve, most_rounds
+from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
+from lyapunav.guided.retraining import (
     ANCHORED_NOISE_START,
-    DEFAULT_ROUNDS,
-    DEFAULT_STEPS,
     EPISODE_STEPS,
     ONE_CRITIC,
-    improve,
-    most_rounds,
     retraining_overrides,
     retraining_runs,
 )
-from lyapunav.guided.judging import CANDIDATE_KINDS, Judged, Judging, judge
 from lyapunav.guided.schedule import (
     PHASE_ANCHORED_SHARE,
     RoundPlan,

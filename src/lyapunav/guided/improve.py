@@ -28,10 +28,11 @@ decrease (Sec. 4). :func:`improve` does it in rounds. Each round
    from included. The next round continues the best agent.
 
 **Decisions (retraining, measured on the paper's map).** Episodes of the retraining are cut at 60
-steps (:data:`EPISODE_STEPS`; 1,000 in Table 4, 250 in ``td3``), a truncation whose target
-bootstraps, so the task learnt is the same: a navigating agent arrives in about 80 steps and then
-hovers, while the starts it still fails from are collisions within a few steps near the blocks (of
-229 violating starts left after 4 rounds, 180 collided within 5 steps). From a ``td3`` agent at
+steps (:data:`~lyapunav.guided.retraining.EPISODE_STEPS`; 1,000 in Table 4, 250 in ``td3``), a
+truncation whose target bootstraps, so the task learnt is the same: a navigating agent arrives in
+about 80 steps and then hovers, while the starts it still fails from are collisions within a few
+steps near the blocks (of 229 violating starts left after 4 rounds, 180 collided within 5 steps).
+From a ``td3`` agent at
 1,790 violating starts (goal 88.7%), 25,000 steps per agent and round, 17 minutes on one core:
 250-step episodes (the earlier ``horizon + 50``) reached 1,240, 544, 328, 229, 125, 125, **105**;
 60-step ones (snapshots every 20 episodes, about as many steps apart) 557, 139, 68, 44, 30, **23**
@@ -39,11 +40,11 @@ hovers, while the starts it still fails from are collisions within a few steps n
 Learning waits for 10,000 transitions (``agent.warm_start_steps``; at most a fifth of the round's
 steps), so that the trained critic is not first fitted to a few hundred transitions (from an agent
 at 1,031 violating starts, one round of 2 x 50,000 steps gave 296 and 255 so). Both are overrides
-of the agent's preset, which ``overrides`` can set otherwise.
-The retraining updates as DDPG does, with one critic (:data:`ONE_CRITIC`), whatever the
-agent's preset: an agent keeps one critic, so a TD3 agent's second critic starts afresh, and
-the target, the smaller of the two, is then an untrained critic's. From ``td3`` agents (seeds 0
-and 1 of ``benchmarks/guided_training.py``: 150,000 steps, 530 and 872 violating starts), the
+of the agent's preset, which ``overrides`` can set otherwise. The retraining updates as DDPG does,
+with one critic (:data:`~lyapunav.guided.retraining.ONE_CRITIC`), whatever the agent's preset: an
+agent keeps one critic, so a TD3 agent's second critic starts afresh, and the target, the smaller of
+the two, is then an untrained critic's. From ``td3`` agents (seeds 0 and 1 of
+``benchmarks/guided_training.py``: 150,000 steps, 530 and 872 violating starts), the
 schedule's coarse rounds with TD3's update reached 365 and 764 after one round and 342 and 704
 after four, its free seeds falling to about 50% goal; with DDPG's, 180 and 464 after one round,
 96 and 188 after two and three.
@@ -58,9 +59,10 @@ improves): with w = 100 (and the noise at 0.1) the same 4 seeds found 100, 123, 
 10: 122, 127, 143 and 280; w = 30, from the 100 agent: 97 at best). Exploration still matters
 within the trust region: from an agent at 91, 2 anchored seeds per round reached 90 in 4 rounds
 with the noise at 0.1, and 86, 81, 80 in 3 rounds with the preset's 0.5; with each episode's noise
-starting from the noise's stationary distribution (:data:`ANCHORED_NOISE_START`) rather than at 0,
-the first round reached 77. The OU noise otherwise needs tens of steps to spread out, and the
-collisions in the zones come within the first few. A trust region around a poor agent learns too
+starting from the noise's stationary distribution
+(:data:`~lyapunav.guided.retraining.ANCHORED_NOISE_START`) rather than at 0, the first round reached
+77. The OU noise otherwise needs tens of steps to spread out, and the collisions in the zones come
+within the first few. A trust region around a poor agent learns too
 slowly (a deliberately undertrained agent did not improve), so half of the seeds retrain freely,
 with their preset's noise, and selection keeps whichever is better. With the noise at 0.1 for the
 free seeds too, an agent at 2,965 violating starts only reached 2,167 in 3 rounds (202 in 4 with
@@ -116,15 +118,20 @@ from lyapunav.guided.judging import (
     checked_sweep,
     line,
 )
+from lyapunav.guided.retraining import (
+    free_overrides,
+    members_of,
+    retraining_overrides,
+    retraining_runs,
+    round_settings,
+)
 from lyapunav.guided.runs import train_from
 from lyapunav.guided.schedule import (
     FIRST_CENTRE,
-    RoundPlan,
     Schedule,
     check_count,
     next_centre,
     polish_settings,
-    polish_tracking,
 )
 from lyapunav.guided.tracking import TrackingSpec
 from lyapunav.scenario import Scenario
@@ -141,21 +148,6 @@ DEFAULT_ROUNDS = 10
 DEFAULT_STEPS = 25_000
 #: Episodes between tracked (screened) snapshots of a retraining (<= 1,200 steps at 60 per episode).
 TRACK_EVERY = 20
-#: Where the noise of an episode within the trust region starts (``agent.noise.episode_start``).
-ANCHORED_NOISE_START = "stationary"
-#: The retraining's update: DDPG's, with the one critic an agent keeps. A TD3 agent's second
-#: critic is not saved, so it would start afresh, and the smaller of the two targets is then that
-#: of an untrained critic (the module's Decisions).
-ONE_CRITIC = {
-    "agent.twin_critics": False,
-    "agent.target_policy_noise": 0.0,
-    "agent.policy_delay": 1,
-}
-#: The most steps of a retraining episode (a truncation: its last target bootstraps).
-EPISODE_STEPS = 60
-#: Transitions collected before the first gradient step of a retraining.
-WARM_START_STEPS = 10_000
-
 #: What improve.py exports of the judging (lyapunav.guided.judging), for its callers.
 __all__ = [
     "CANDIDATE_KINDS",
@@ -314,7 +306,7 @@ def improve(
     source = str(start.path / "agent.json") if start.path else "the agent"
     anchored = members_of([("anchored", 1.0, [0])], overrides)[0]  # the seeds within it
     retraining = _check_retraining(
-        start, {**_retraining(steps, overrides), **anchored}, source, schedule
+        start, {**free_overrides(steps, overrides), **anchored}, source, schedule
     )
     warm_start, learn_rate = retraining.agent.warm_start_steps, retraining.actor.learn_rate
     polished = polish_settings(steps, warm_start, learn_rate)
@@ -351,8 +343,8 @@ def improve(
         extra = best.counterexamples if best.found_counterexamples else None
         focus_starts = int(focus_points(best.analysis, extra).shape[0])
         capacity = max(capacity, capacity_for(focus_starts))
-        round_steps, round_overrides, round_tracking = _round_settings(
-            plan, _retraining(steps, overrides), tracking, polished
+        round_steps, round_overrides, round_tracking = round_settings(
+            plan, free_overrides(steps, overrides), tracking, polished
         )
         retrained = train_from(
             best.agent,
@@ -421,79 +413,6 @@ def improve(
     }
     _save(out, best, history, elapsed, settings, judging, stop, goal_share)
     return ImproveResult(out, best, history, elapsed, stop)
-
-
-def _round_settings(
-    plan: RoundPlan,
-    overrides: dict[str, Any],
-    tracking: TrackingSpec,
-    polished: tuple[int, float],
-) -> tuple[int, dict[str, Any], TrackingSpec]:
-    """A round's agent steps, preset overrides and tracking: ``overrides`` (those of
-    :func:`_retraining`) and ``tracking``, or in the polish phase (:mod:`lyapunav.guided.schedule`)
-    ``polished``'s steps and actor learn rate (:func:`~lyapunav.guided.schedule.polish_settings`)
-    and its denser tracking."""
-    if plan.phase != "polish":
-        return overrides["training.max_total_steps"], overrides, tracking
-    steps, learn_rate = polished
-    overrides = {**overrides, "training.max_total_steps": steps, "actor.learn_rate": learn_rate}
-    return steps, overrides, replace(tracking, every=polish_tracking(tracking.every))
-
-
-def _retraining(steps: int, overrides: dict[str, Any] | None) -> dict[str, Any]:
-    """The preset overrides of a round's retraining run (:func:`retraining_overrides`, then the
-    user's, then the round's budget), those of its free seeds."""
-    return {
-        **retraining_overrides(steps),
-        **(overrides or {}),
-        "training.max_total_steps": steps,
-        "agent.anchor_weight": 0.0,
-    }
-
-
-def members_of(
-    runs_plan: list[tuple[str, float, list[int]]], overrides: dict[str, Any] | None = None
-) -> dict[int, dict[str, Any]]:
-    """The seeds of a round's retraining that train within the trust region, and how: its
-    weight, and the noise of each episode from :data:`ANCHORED_NOISE_START` (unless the user's
-    ``overrides`` say where); run.json's members."""
-    start = (overrides or {}).get("agent.noise.episode_start", ANCHORED_NOISE_START)
-    return {
-        number: {"agent.anchor_weight": weight, "agent.noise.episode_start": start}
-        for _, weight, numbers in runs_plan
-        if weight > 0
-        for number in numbers
-    }
-
-
-def retraining_runs(first: int, plan: RoundPlan) -> list[tuple[str, float, list[int]]]:
-    """The retraining runs of a round: (name, anchor weight, seeds), seeds ``first`` onwards. The
-    first seeds retrain within the trust region around the best-stable agent, each at its weight
-    of ``plan.anchor_weights`` (seeds in a row at one weight share a run), the others freely."""
-    numbers = list(range(first, first + plan.seeds))
-    runs: list[tuple[str, float, list[int]]] = []
-    for number, weight in zip(numbers, plan.anchor_weights, strict=False):
-        if runs and runs[-1][1] == weight:
-            runs[-1][2].append(number)
-        else:
-            runs.append(("anchored", weight, [number]))
-    free = numbers[len(plan.anchor_weights) :]
-    return runs + ([("free", 0.0, free)] if free else [])
-
-
-def retraining_overrides(steps: int, anchored: bool = False) -> dict[str, Any]:
-    """The preset overrides of a retraining (the module's Decisions): the warm start is at most a
-    fifth of the retraining's steps; DDPG's update with the agent's one critic (:data:`ONE_CRITIC`);
-    within the trust region an episode's noise starts from the noise's stationary distribution
-    (:data:`ANCHORED_NOISE_START`)."""
-    overrides: dict[str, Any] = {
-        "training.max_steps_per_episode": EPISODE_STEPS,
-        "agent.warm_start_steps": min(WARM_START_STEPS, steps // 5),
-        **ONE_CRITIC,
-    }
-    if anchored:
-        overrides["agent.noise.episode_start"] = ANCHORED_NOISE_START
-    return overrides
 
 
 def _save(
